@@ -1,0 +1,602 @@
+//! Scene files: the TOML schema, defaults, overrides and validation.
+//!
+//! Every parameter is declared once here, as a field of [`Scene`]; the scene file, the `--set
+//! key=value` overrides and the resolved scene written into each run folder all go through it.
+//! Unknown keys and wrong types are rejected by serde (`deny_unknown_fields`) with the file, line
+//! and key; [`Scene::validate`] checks values (positive densities, regions inside the domain, ...).
+
+pub mod fill;
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors in a scene file or in the values it sets.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The file could not be read.
+    #[error("{file}: cannot read the scene file: {source}")]
+    Io { file: String, source: std::io::Error },
+    /// TOML syntax, an unknown key or a wrong type (toml's message names line, column and key).
+    #[error("{file}: {message}")]
+    Parse { file: String, message: String },
+    /// A value that parses but makes no physical or geometric sense.
+    #[error("{file}: `{key}`: {message}")]
+    Invalid { file: String, key: String, message: String },
+    /// A `--set key=value` override that cannot be applied.
+    #[error("--set {0}")]
+    Override(String),
+}
+
+fn d_attraction() -> f64 {
+    3.5
+}
+fn d_pressure() -> f64 {
+    1.75
+}
+fn d_viscosity() -> f64 {
+    3.5
+}
+fn d_rtol() -> f64 {
+    1e-6
+}
+fn d_max_iter() -> usize {
+    10_000
+}
+fn d_one() -> f64 {
+    1.0
+}
+fn d_layers() -> usize {
+    4
+}
+
+/// A whole scene (one TOML file).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    /// Spatial dimension, 2 or 3.
+    pub dim: usize,
+    /// Particle spacing `l` (m); every particle sits on the lattice of this spacing.
+    pub spacing: f64,
+    /// Time step (s).
+    pub dt: f64,
+    /// Simulated end time (s).
+    pub end_time: f64,
+    /// Gravity vector (m/s²), `dim` components; absent or zero means no gravity pass.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gravity: Option<Vec<f64>>,
+    /// Kernel radii as multiples of the spacing (method.md §1.2).
+    #[serde(default)]
+    pub kernel: KernelRatios,
+    /// The simulation box.
+    pub domain: Domain,
+    /// Fluid phases.
+    #[serde(default, rename = "phase")]
+    pub phases: Vec<Material>,
+    /// Wall groups.
+    #[serde(default, rename = "wall", skip_serializing_if = "Vec::is_empty")]
+    pub walls: Vec<Wall>,
+    /// Fluid fill regions, applied in order; a later region overrides an earlier one.
+    #[serde(default, rename = "region")]
+    pub regions: Vec<Region>,
+    /// Surface-tension weights `β[a][b]` between named phases/walls (method.md §5); default 1.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub interaction: std::collections::BTreeMap<String, std::collections::BTreeMap<String, f64>>,
+    /// Output settings.
+    #[serde(default)]
+    pub output: Output,
+    /// Linear solver settings.
+    #[serde(default)]
+    pub solver: Solver,
+}
+
+/// Kernel radius ratios `R/l` (method.md §1.2).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct KernelRatios {
+    /// Attraction (surface tension) radius `R_A / l`; also `R_G / l`.
+    #[serde(default = "d_attraction")]
+    pub attraction: f64,
+    /// Pressure radius `R_P / l`.
+    #[serde(default = "d_pressure")]
+    pub pressure: f64,
+    /// Viscosity radius `R_V / l`.
+    #[serde(default = "d_viscosity")]
+    pub viscosity: f64,
+}
+
+impl Default for KernelRatios {
+    fn default() -> Self {
+        KernelRatios { attraction: d_attraction(), pressure: d_pressure(), viscosity: d_viscosity() }
+    }
+}
+
+/// Axis-aligned simulation box.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Domain {
+    /// Lower corner (m).
+    pub min: Vec<f64>,
+    /// Upper corner (m).
+    pub max: Vec<f64>,
+    /// Periodic per axis (default: none). A non-periodic axis has no wrap; a particle leaving
+    /// the box there is an error.
+    #[serde(default)]
+    pub periodic: Vec<bool>,
+}
+
+/// The five material parameters of a phase or a wall group (SI units).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    /// Name used by regions and `[interaction]`.
+    pub name: String,
+    /// Density ρ (kg/m³), > 0.
+    pub density: f64,
+    /// Shear viscosity μ (Pa s), ≥ 0.
+    #[serde(default)]
+    pub shear_viscosity: f64,
+    /// Bulk modulus κ (Pa), ≥ 0.
+    #[serde(default)]
+    pub bulk_modulus: f64,
+    /// Bulk viscosity λ (Pa s), ≥ 0.
+    #[serde(default)]
+    pub bulk_viscosity: f64,
+    /// Surface tension σ (N/m) of a flat free surface of this type, ≥ 0 (method.md §5).
+    #[serde(default)]
+    pub surface_tension: f64,
+}
+
+/// A primitive on which lattice particles are selected.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Shape {
+    /// Axis-aligned box `[min, max]`.
+    Box { min: Vec<f64>, max: Vec<f64> },
+    /// Disk (2D) or ball (3D).
+    #[serde(alias = "sphere")]
+    Circle { center: Vec<f64>, radius: f64 },
+    /// 3D cylinder along `axis` (0, 1 or 2) between `start` and `end` along that axis; in 2D a
+    /// cylinder is a disk.
+    Cylinder { center: Vec<f64>, radius: f64, axis: usize, start: f64, end: f64 },
+    /// A closed tank: interior box `[min, max]` surrounded by the wall's `layers` of particles,
+    /// except on the faces named in `open` (e.g. `["+y"]`).
+    Tank {
+        min: Vec<f64>,
+        max: Vec<f64>,
+        #[serde(default)]
+        open: Vec<String>,
+    },
+}
+
+/// A named wall group: material, geometry, layers and motion.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Wall {
+    /// Material parameters (walls are full pressure and surface-tension participants).
+    #[serde(flatten)]
+    pub material: Material,
+    /// Geometry the wall particles fill.
+    pub geometry: Shape,
+    /// Layers of particles for a `tank` geometry; `check` warns if `layers * l < max(R_A, R_P)`.
+    #[serde(default = "d_layers")]
+    pub layers: usize,
+    /// Translation velocity (m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<Vec<f64>>,
+    /// Angular velocity (rad/s): one number in 2D (about z), three in 3D.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angular_velocity: Option<Vec<f64>>,
+    /// Centre of rotation (m); default the origin.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center: Option<Vec<f64>>,
+}
+
+/// A fluid fill region.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    /// Phase name.
+    pub phase: String,
+    /// Geometry.
+    #[serde(flatten)]
+    pub shape: Shape,
+    /// Initial velocity (m/s); default zero.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<Vec<f64>>,
+    /// Initial angular velocity about `center` of the region (rigid rotation; 2D: one number).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angular_velocity: Option<Vec<f64>>,
+}
+
+/// `[output]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Output {
+    /// Simulated time between VTU frames (s); 0 writes only the first and last frames.
+    #[serde(default)]
+    pub interval: f64,
+    /// Point fields in each frame.
+    #[serde(default = "Output::default_fields")]
+    pub fields: Vec<String>,
+}
+
+impl Output {
+    /// Every point field a frame can hold.
+    pub const ALL_FIELDS: [&'static str; 7] =
+        ["velocity", "pressure", "strain", "type", "wall", "number_density", "speed"];
+    fn default_fields() -> Vec<String> {
+        ["velocity", "pressure", "strain", "type"].iter().map(|s| s.to_string()).collect()
+    }
+}
+
+impl Default for Output {
+    fn default() -> Self {
+        Output { interval: 0.0, fields: Output::default_fields() }
+    }
+}
+
+/// `[solver]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Solver {
+    /// Backend: `native` (or `petsc` when built with the feature).
+    #[serde(default = "Solver::default_backend")]
+    pub backend: String,
+    /// Relative tolerance on `||r||/||b||` (the reference's criterion).
+    #[serde(default = "d_rtol")]
+    pub rtol: f64,
+    /// Iteration cap.
+    #[serde(default = "d_max_iter")]
+    pub max_iterations: usize,
+    /// Preconditioner of the native CG.
+    #[serde(default = "Solver::default_pc")]
+    pub preconditioner: crate::solver::Preconditioner,
+    /// PETSc-specific settings (`[solver.petsc]`).
+    #[serde(default)]
+    pub petsc: PetscSettings,
+}
+
+impl Solver {
+    fn default_backend() -> String {
+        "native".into()
+    }
+    fn default_pc() -> crate::solver::Preconditioner {
+        crate::solver::Preconditioner::BlockJacobi
+    }
+}
+
+impl Default for Solver {
+    fn default() -> Self {
+        Solver {
+            backend: Solver::default_backend(),
+            rtol: d_rtol(),
+            max_iterations: d_max_iter(),
+            preconditioner: Solver::default_pc(),
+            petsc: PetscSettings::default(),
+        }
+    }
+}
+
+/// `[solver.petsc]`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PetscSettings {
+    /// PETSc options as written on a command line (lowest precedence).
+    #[serde(default)]
+    pub options: String,
+    /// Rebuild the preconditioner only every N steps (1: every step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pc_lag: Option<usize>,
+}
+
+impl Scene {
+    /// Reads, overrides (`key.path=value` strings) and validates a scene file.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io { file: file.clone(), source })?;
+        Scene::from_toml_str(&text, &file, overrides)
+    }
+
+    /// Parses scene text; `file` names it in errors.
+    pub fn from_toml_str(text: &str, file: &str, overrides: &[String]) -> Result<Scene, SceneError> {
+        let scene: Scene = if overrides.is_empty() {
+            toml::from_str(text).map_err(|e| SceneError::Parse { file: file.into(), message: e.to_string() })?
+        } else {
+            let mut value: toml::Table =
+                toml::from_str(text).map_err(|e| SceneError::Parse { file: file.into(), message: e.to_string() })?;
+            for o in overrides {
+                apply_override(&mut value, o)?;
+            }
+            toml::Value::Table(value).try_into().map_err(|e: toml::de::Error| SceneError::Parse {
+                file: format!("{file} (after --set overrides)"),
+                message: e.to_string(),
+            })?
+        };
+        scene.validate(file)?;
+        Ok(scene)
+    }
+
+    /// The scene with every default filled in, as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a validated scene always serialises")
+    }
+
+    /// All material types: phases first (type index = phase index), then wall groups.
+    pub fn materials(&self) -> Vec<&Material> {
+        self.phases.iter().chain(self.walls.iter().map(|w| &w.material)).collect()
+    }
+
+    /// Type index of a phase or wall name.
+    pub fn type_index(&self, name: &str) -> Option<usize> {
+        self.materials().iter().position(|m| m.name == name)
+    }
+
+    /// Gravity as given, or `None` when absent or zero.
+    pub fn active_gravity(&self) -> Option<&[f64]> {
+        self.gravity.as_deref().filter(|g| g.iter().any(|v| *v != 0.0))
+    }
+
+    /// Is axis `k` periodic?
+    pub fn periodic(&self, k: usize) -> bool {
+        self.domain.periodic.get(k).copied().unwrap_or(false)
+    }
+
+    /// The `β` matrix over all types (method.md §5), row = own type, column = neighbour type.
+    pub fn beta_matrix(&self) -> Vec<Vec<f64>> {
+        let n = self.materials().len();
+        let mut beta = vec![vec![1.0; n]; n];
+        for (a, row) in &self.interaction {
+            for (b, w) in row {
+                if let (Some(i), Some(j)) = (self.type_index(a), self.type_index(b)) {
+                    beta[i][j] = *w;
+                }
+            }
+        }
+        beta
+    }
+
+    /// Value checks; `file` names the scene in errors.
+    pub fn validate(&self, file: &str) -> Result<(), SceneError> {
+        let bad = |key: &str, message: String| SceneError::Invalid { file: file.into(), key: key.into(), message };
+        let d = self.dim;
+        if d != 2 && d != 3 {
+            return Err(bad("dim", format!("must be 2 or 3, got {d}")));
+        }
+        let pos = |key: &str, v: f64| -> Result<(), SceneError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a positive number, got {v}")))
+            }
+        };
+        let nonneg = |key: &str, v: f64| -> Result<(), SceneError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be zero or positive, got {v}")))
+            }
+        };
+        let vec_len = |key: &str, v: &[f64], n: usize| -> Result<(), SceneError> {
+            if v.len() != n {
+                return Err(bad(key, format!("needs {n} components for dim = {d}, got {}", v.len())));
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(bad(key, "has a non-finite component".into()));
+            }
+            Ok(())
+        };
+        pos("spacing", self.spacing)?;
+        pos("dt", self.dt)?;
+        nonneg("end_time", self.end_time)?;
+        pos("kernel.attraction", self.kernel.attraction)?;
+        pos("kernel.pressure", self.kernel.pressure)?;
+        pos("kernel.viscosity", self.kernel.viscosity)?;
+        if let Some(g) = &self.gravity {
+            vec_len("gravity", g, d)?;
+        }
+        vec_len("domain.min", &self.domain.min, d)?;
+        vec_len("domain.max", &self.domain.max, d)?;
+        if !self.domain.periodic.is_empty() && self.domain.periodic.len() != d {
+            return Err(bad("domain.periodic", format!("needs {d} entries (one per axis), got {}", self.domain.periodic.len())));
+        }
+        for k in 0..d {
+            if self.domain.max[k] <= self.domain.min[k] {
+                return Err(bad("domain.max", format!("must exceed domain.min on axis {k}")));
+            }
+            if self.periodic(k) {
+                let w = (self.domain.max[k] - self.domain.min[k]) / self.spacing;
+                if (w - w.round()).abs() > 1e-6 {
+                    return Err(bad(
+                        "domain.periodic",
+                        format!("periodic axis {k} has width {} which is not a whole number of spacings ({w:.4}); make it a multiple of `spacing`", self.domain.max[k] - self.domain.min[k]),
+                    ));
+                }
+            }
+        }
+        if self.phases.is_empty() {
+            return Err(bad("phase", "the scene defines no [[phase]]".into()));
+        }
+        let mut names = std::collections::BTreeSet::new();
+        let check_material = |key: &str, m: &Material| -> Result<(), SceneError> {
+            pos(&format!("{key}.density"), m.density)?;
+            nonneg(&format!("{key}.shear_viscosity"), m.shear_viscosity)?;
+            nonneg(&format!("{key}.bulk_modulus"), m.bulk_modulus)?;
+            nonneg(&format!("{key}.bulk_viscosity"), m.bulk_viscosity)?;
+            nonneg(&format!("{key}.surface_tension"), m.surface_tension)
+        };
+        for (i, p) in self.phases.iter().enumerate() {
+            let key = format!("phase[{i}] ({})", p.name);
+            check_material(&key, p)?;
+            if !names.insert(p.name.clone()) {
+                return Err(bad(&format!("{key}.name"), "is used twice; phase and wall names must be unique".into()));
+            }
+        }
+        for (i, w) in self.walls.iter().enumerate() {
+            let key = format!("wall[{i}] ({})", w.material.name);
+            check_material(&key, &w.material)?;
+            if !names.insert(w.material.name.clone()) {
+                return Err(bad(&format!("{key}.name"), "is used twice; phase and wall names must be unique".into()));
+            }
+            self.check_shape(file, &format!("{key}.geometry"), &w.geometry, w.layers)?;
+            if let Some(v) = &w.velocity {
+                vec_len(&format!("{key}.velocity"), v, d)?;
+            }
+            if let Some(v) = &w.angular_velocity {
+                vec_len(&format!("{key}.angular_velocity"), v, if d == 2 { 1 } else { 3 })?;
+            }
+            if let Some(v) = &w.center {
+                vec_len(&format!("{key}.center"), v, d)?;
+            }
+        }
+        if self.regions.is_empty() {
+            return Err(bad("region", "the scene defines no [[region]] to fill with fluid".into()));
+        }
+        for (i, r) in self.regions.iter().enumerate() {
+            let key = format!("region[{i}]");
+            if !self.phases.iter().any(|p| p.name == r.phase) {
+                return Err(bad(&format!("{key}.phase"), format!("names no [[phase]]: `{}`", r.phase)));
+            }
+            if let Shape::Tank { .. } = r.shape {
+                return Err(bad(&format!("{key}.shape"), "`tank` is a wall geometry; use box, circle, sphere or cylinder".into()));
+            }
+            self.check_shape(file, &key, &r.shape, 0)?;
+            if let Some(v) = &r.velocity {
+                vec_len(&format!("{key}.velocity"), v, d)?;
+            }
+            if let Some(v) = &r.angular_velocity {
+                vec_len(&format!("{key}.angular_velocity"), v, if d == 2 { 1 } else { 3 })?;
+            }
+        }
+        for (a, row) in &self.interaction {
+            if self.type_index(a).is_none() {
+                return Err(bad(&format!("interaction.{a}"), "names no phase or wall".into()));
+            }
+            for (b, w) in row {
+                if self.type_index(b).is_none() {
+                    return Err(bad(&format!("interaction.{a}.{b}"), "names no phase or wall".into()));
+                }
+                nonneg(&format!("interaction.{a}.{b}"), *w)?;
+            }
+        }
+        pos("output.interval", self.output.interval.max(f64::MIN_POSITIVE))?;
+        for f in &self.output.fields {
+            if !Output::ALL_FIELDS.contains(&f.as_str()) {
+                return Err(bad("output.fields", format!("unknown field `{f}`; known: {}", Output::ALL_FIELDS.join(", "))));
+            }
+        }
+        pos("solver.rtol", self.solver.rtol)?;
+        if self.solver.max_iterations == 0 {
+            return Err(bad("solver.max_iterations", "must be at least 1".into()));
+        }
+        let backends: &[&str] = if cfg!(feature = "petsc") { &["native", "petsc"] } else { &["native"] };
+        if !backends.contains(&self.solver.backend.as_str()) {
+            let hint = if self.solver.backend == "petsc" {
+                " (this build has no PETSc: rebuild with the default `petsc` feature, or use --solver native)"
+            } else {
+                ""
+            };
+            return Err(bad("solver.backend", format!("unknown backend `{}`; known: {}{hint}", self.solver.backend, backends.join(", "))));
+        }
+        if self.solver.petsc.pc_lag == Some(0) {
+            return Err(bad("solver.petsc.pc_lag", "must be at least 1 (1 rebuilds the preconditioner every step)".into()));
+        }
+        Ok(())
+    }
+
+    /// Checks a shape's component counts, sizes and that it lies inside the domain.
+    fn check_shape(&self, file: &str, key: &str, s: &Shape, layers: usize) -> Result<(), SceneError> {
+        let d = self.dim;
+        let bad = |k: &str, message: String| SceneError::Invalid { file: file.into(), key: format!("{key}.{k}"), message };
+        let len = |k: &str, v: &[f64], n: usize| {
+            if v.len() == n && v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(bad(k, format!("needs {n} finite components, got {}", v.len())))
+            }
+        };
+        let (lo, hi): (Vec<f64>, Vec<f64>) = match s {
+            Shape::Box { min, max } => {
+                len("min", min, d)?;
+                len("max", max, d)?;
+                (min.clone(), max.clone())
+            }
+            Shape::Tank { min, max, open } => {
+                len("min", min, d)?;
+                len("max", max, d)?;
+                for o in open {
+                    if crate::scene::fill::parse_face(o, d).is_none() {
+                        return Err(bad("open", format!("`{o}` is not a face; write -x, +x, -y, +y (and -z, +z in 3D)")));
+                    }
+                }
+                let t = layers as f64 * self.spacing;
+                (min.iter().map(|v| v - t).collect(), max.iter().map(|v| v + t).collect())
+            }
+            Shape::Circle { center, radius } => {
+                len("center", center, d)?;
+                if !(*radius > 0.0) {
+                    return Err(bad("radius", format!("must be positive, got {radius}")));
+                }
+                (center.iter().map(|c| c - radius).collect(), center.iter().map(|c| c + radius).collect())
+            }
+            Shape::Cylinder { center, radius, axis, start, end } => {
+                len("center", center, d)?;
+                if !(*radius > 0.0) {
+                    return Err(bad("radius", format!("must be positive, got {radius}")));
+                }
+                if *axis >= d {
+                    return Err(bad("axis", format!("must be 0..{}, got {axis}", d - 1)));
+                }
+                let mut lo: Vec<f64> = center.iter().map(|c| c - radius).collect();
+                let mut hi: Vec<f64> = center.iter().map(|c| c + radius).collect();
+                if d == 3 {
+                    lo[*axis] = start.min(*end);
+                    hi[*axis] = start.max(*end);
+                }
+                (lo, hi)
+            }
+        };
+        for k in 0..d {
+            if hi[k] < lo[k] {
+                return Err(bad("max", format!("is below min on axis {k}")));
+            }
+            let eps = 1e-9 * self.spacing;
+            if !self.periodic(k) && (lo[k] < self.domain.min[k] - eps || hi[k] > self.domain.max[k] + eps) {
+                return Err(bad(
+                    "",
+                    format!(
+                        "extends outside the domain on axis {k}: [{}, {}] is not inside [{}, {}]; enlarge [domain] or move the shape",
+                        lo[k], hi[k], self.domain.min[k], self.domain.max[k]
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Applies `a.b.c=value` to a TOML table; `value` is parsed as TOML, falling back to a string.
+fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError> {
+    let (key, raw) = spec
+        .split_once('=')
+        .ok_or_else(|| SceneError::Override(format!("`{spec}`: write key=value, e.g. --set dt=5e-5")))?;
+    let key = key.trim();
+    let raw = raw.trim();
+    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").expect("just parsed"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    };
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut cur = table;
+    for (n, part) in parts.iter().enumerate() {
+        if n + 1 == parts.len() {
+            cur.insert(part.to_string(), value);
+            return Ok(());
+        }
+        let entry = cur.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = match entry {
+            toml::Value::Table(t) => t,
+            _ => return Err(SceneError::Override(format!("`{spec}`: `{part}` is not a table"))),
+        };
+    }
+    Err(SceneError::Override(format!("`{spec}`: empty key")))
+}

@@ -1,0 +1,74 @@
+//! Linear solvers for the velocity system: the seam between physics and linear algebra.
+//!
+//! A time step hands its assembled [`VelocitySystem`] to a [`LinearSolver`] and gets the new
+//! fluid velocities (in place, starting from the initial guess of method.md §3.4) and a
+//! [`SolveReport`] back. The native CG lives in [`native_cg`]; the PETSc KSP backend (cargo
+//! feature `petsc`) implements the same trait.
+
+pub mod native_cg;
+
+pub use native_cg::{NativeCg, Preconditioner};
+
+use crate::system::VelocitySystem;
+
+/// What one solve did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveReport {
+    /// Krylov iterations taken.
+    pub iterations: usize,
+    /// Final `||b - A x|| / ||b||` as the solver measured it.
+    pub relative_residual: f64,
+    /// Whether the convergence test was met.
+    pub converged: bool,
+    /// Why the solver stopped, by name (e.g. `CONVERGED_RTOL`, `DIVERGED_ITS`).
+    pub reason: String,
+    /// Krylov method used (e.g. `cg`, `gmres`).
+    pub method: String,
+    /// Preconditioner used (e.g. `jacobi`, `hypre`).
+    pub preconditioner: String,
+}
+
+/// Errors a solver backend can raise.
+#[derive(Debug, thiserror::Error)]
+pub enum SolverError {
+    /// The backend itself failed (PETSc error code, bad option, ...).
+    #[error("linear solver backend error: {0}")]
+    Backend(String),
+    /// The system contains a non-finite value.
+    #[error("the velocity system contains a non-finite value ({0}); the step diverged before the solve")]
+    NonFinite(String),
+}
+
+/// A solver for the SPD velocity system `A U = b`.
+pub trait LinearSolver {
+    /// Short name for logs and diagnostics (e.g. `native-cg`, `petsc`).
+    fn name(&self) -> String;
+    /// Solves `A x = b` with `x` holding the initial guess on entry and the solution on exit.
+    /// A solve that does not converge is reported in [`SolveReport::converged`], not as an error;
+    /// the caller decides (the time loop stops the run).
+    fn solve(&mut self, system: &VelocitySystem, x: &mut [f64]) -> Result<SolveReport, SolverError>;
+}
+
+/// Settings every backend receives from the scene's `[solver]` table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolverSettings {
+    /// Relative tolerance on `||r|| / ||b||`.
+    pub rtol: f64,
+    /// Iteration cap.
+    pub max_iterations: usize,
+}
+
+/// Rejects systems with NaN or infinity before any backend sees them.
+pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
+    if let Some(p) = system.rhs.iter().position(|v| !v.is_finite()) {
+        return Err(SolverError::NonFinite(format!(
+            "right-hand side entry {p} (fluid particle {}) is {}",
+            p / system.dim.max(1),
+            system.rhs[p]
+        )));
+    }
+    if let Some(p) = system.matrix.values.iter().position(|v| !v.is_finite()) {
+        return Err(SolverError::NonFinite(format!("matrix value {p} is {}", system.matrix.values[p])));
+    }
+    Ok(())
+}

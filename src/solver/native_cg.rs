@@ -1,0 +1,153 @@
+//! Native preconditioned conjugate gradients for the SPD velocity system.
+//!
+//! The stopping test is the reference's: `||r||_2 < rtol * ||b||_2` on the unpreconditioned
+//! residual (method.md §3.5). `b = 0` is guarded (the solution is `x = 0`, method.md §9.8).
+
+use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
+use crate::system::VelocitySystem;
+use rayon::prelude::*;
+
+/// Preconditioner of the native CG.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preconditioner {
+    /// Point Jacobi: `1 / A_rr`.
+    Jacobi,
+    /// Block Jacobi: the inverse of each particle's `d × d` diagonal block.
+    BlockJacobi,
+}
+
+/// Preconditioned CG with reusable work vectors.
+#[derive(Debug)]
+pub struct NativeCg {
+    settings: SolverSettings,
+    preconditioner: Preconditioner,
+    inv_diag: Vec<f64>,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    p: Vec<f64>,
+    q: Vec<f64>,
+}
+
+impl NativeCg {
+    /// A solver with the given tolerance, iteration cap and preconditioner.
+    pub fn new(settings: SolverSettings, preconditioner: Preconditioner) -> Self {
+        NativeCg { settings, preconditioner, inv_diag: vec![], r: vec![], z: vec![], p: vec![], q: vec![] }
+    }
+
+    /// Fills `inv_diag` with `bs*bs` values per particle: the inverse diagonal block (block
+    /// Jacobi) or a diagonal matrix of inverse diagonal entries (point Jacobi).
+    fn setup_preconditioner(&mut self, sys: &VelocitySystem) {
+        let bs = sys.dim;
+        let b2 = bs * bs;
+        let a = &sys.matrix;
+        let pc = self.preconditioner;
+        self.inv_diag.resize(sys.n_fluid * b2, 0.0);
+        self.inv_diag.par_chunks_mut(b2).enumerate().for_each(|(i, out)| {
+            let p = a.find(i, i).expect("velocity system rows always store their diagonal block");
+            let blk = &a.values[p * b2..(p + 1) * b2];
+            out.iter_mut().for_each(|v| *v = 0.0);
+            let inverted = pc == Preconditioner::BlockJacobi && {
+                let m = nalgebra::DMatrix::from_row_slice(bs, bs, blk);
+                match m.try_inverse() {
+                    Some(inv) => {
+                        for r in 0..bs {
+                            for c in 0..bs {
+                                out[r * bs + c] = inv[(r, c)];
+                            }
+                        }
+                        true
+                    }
+                    None => false,
+                }
+            };
+            if !inverted {
+                for r in 0..bs {
+                    let d = blk[r * bs + r];
+                    out[r * bs + r] = if d != 0.0 { 1.0 / d } else { 0.0 };
+                }
+            }
+        });
+    }
+
+    fn apply_preconditioner(inv_diag: &[f64], bs: usize, r: &[f64], z: &mut [f64]) {
+        let b2 = bs * bs;
+        z.par_chunks_mut(bs).zip(r.par_chunks(bs)).enumerate().for_each(|(i, (zi, ri))| {
+            let m = &inv_diag[i * b2..(i + 1) * b2];
+            for a in 0..bs {
+                zi[a] = (0..bs).map(|c| m[a * bs + c] * ri[c]).sum();
+            }
+        });
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum()
+}
+
+impl LinearSolver for NativeCg {
+    fn name(&self) -> String {
+        "native".into()
+    }
+
+    fn solve(&mut self, sys: &VelocitySystem, x: &mut [f64]) -> Result<SolveReport, SolverError> {
+        check_finite(sys)?;
+        let n = sys.unknowns();
+        assert_eq!(x.len(), n, "initial guess has the wrong length");
+        let pc_name = match self.preconditioner {
+            Preconditioner::Jacobi => "jacobi",
+            Preconditioner::BlockJacobi => "block-jacobi",
+        };
+        let report = |iterations, rel: f64, converged: bool, reason: &str| SolveReport {
+            iterations,
+            relative_residual: rel,
+            converged,
+            reason: reason.to_string(),
+            method: "cg".into(),
+            preconditioner: pc_name.into(),
+        };
+        let b_norm = dot(&sys.rhs, &sys.rhs).sqrt();
+        if b_norm == 0.0 {
+            x.iter_mut().for_each(|v| *v = 0.0);
+            return Ok(report(0, 0.0, true, "CONVERGED_ATOL"));
+        }
+        self.setup_preconditioner(sys);
+        for v in [&mut self.r, &mut self.z, &mut self.p, &mut self.q] {
+            v.resize(n, 0.0);
+        }
+        let (r, z, p, q) = (&mut self.r, &mut self.z, &mut self.p, &mut self.q);
+        sys.matrix.mul_vec(x, q);
+        r.par_iter_mut().zip(sys.rhs.par_iter()).zip(q.par_iter()).for_each(|((r, b), q)| *r = b - q);
+        let tol = self.settings.rtol * b_norm;
+        let mut r_norm = dot(r, r).sqrt();
+        if r_norm <= tol {
+            return Ok(report(0, r_norm / b_norm, true, "CONVERGED_RTOL"));
+        }
+        Self::apply_preconditioner(&self.inv_diag, sys.dim, r, z);
+        p.copy_from_slice(z);
+        let mut rz = dot(r, z);
+        for it in 1..=self.settings.max_iterations {
+            sys.matrix.mul_vec(p, q);
+            let pq = dot(p, q);
+            if !(pq > 0.0) || !pq.is_finite() {
+                return Ok(report(it, r_norm / b_norm, false, "DIVERGED_INDEFINITE_MAT"));
+            }
+            let alpha = rz / pq;
+            x.par_iter_mut().zip(p.par_iter()).for_each(|(x, p)| *x += alpha * p);
+            r.par_iter_mut().zip(q.par_iter()).for_each(|(r, q)| *r -= alpha * q);
+            r_norm = dot(r, r).sqrt();
+            if !r_norm.is_finite() {
+                return Ok(report(it, r_norm, false, "DIVERGED_NANORINF"));
+            }
+            if r_norm <= tol {
+                return Ok(report(it, r_norm / b_norm, true, "CONVERGED_RTOL"));
+            }
+            Self::apply_preconditioner(&self.inv_diag, sys.dim, r, z);
+            let rz_new = dot(r, z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            p.par_iter_mut().zip(z.par_iter()).for_each(|(p, z)| *p = z + beta * *p);
+        }
+        Ok(report(self.settings.max_iterations, r_norm / b_norm, false, "DIVERGED_ITS"))
+    }
+}

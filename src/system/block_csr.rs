@@ -1,0 +1,126 @@
+//! Sparse matrix with dense `bs × bs` blocks in compressed-row form (BCSR).
+//!
+//! The layout is the one PETSc's `MatSetValuesBlocked` takes row by row: the blocks of a block row
+//! are stored one after another, each block row-major (`bs * bs` values).
+
+/// Square block-sparse matrix, symmetric in the velocity system but stored in full.
+#[derive(Debug, Clone, Default)]
+pub struct BlockCsr {
+    /// Block size (the spatial dimension in the velocity system).
+    pub bs: usize,
+    /// `row_ptr[i]..row_ptr[i+1]` are the blocks of block row `i`.
+    pub row_ptr: Vec<usize>,
+    /// Block column of each stored block, ascending within a row.
+    pub col_idx: Vec<u32>,
+    /// `bs * bs` values per stored block, row-major.
+    pub values: Vec<f64>,
+}
+
+impl BlockCsr {
+    /// Number of block rows.
+    pub fn block_rows(&self) -> usize {
+        self.row_ptr.len().saturating_sub(1)
+    }
+
+    /// Number of scalar rows.
+    pub fn rows(&self) -> usize {
+        self.block_rows() * self.bs
+    }
+
+    /// Number of stored blocks.
+    pub fn stored_blocks(&self) -> usize {
+        self.col_idx.len()
+    }
+
+    /// Block columns of block row `i`.
+    pub fn row_cols(&self, i: usize) -> &[u32] {
+        &self.col_idx[self.row_ptr[i]..self.row_ptr[i + 1]]
+    }
+
+    /// Values of block row `i` (all its blocks, `bs*bs` each).
+    pub fn row_values(&self, i: usize) -> &[f64] {
+        let b2 = self.bs * self.bs;
+        &self.values[self.row_ptr[i] * b2..self.row_ptr[i + 1] * b2]
+    }
+
+    /// Position of block `(i, j)` in the block arrays, if stored.
+    pub fn find(&self, i: usize, j: usize) -> Option<usize> {
+        let cols = self.row_cols(i);
+        cols.binary_search(&(j as u32)).ok().map(|p| self.row_ptr[i] + p)
+    }
+
+    /// Scalar entry `(r, c)` (0 if not stored).
+    pub fn get(&self, r: usize, c: usize) -> f64 {
+        let bs = self.bs;
+        match self.find(r / bs, c / bs) {
+            Some(p) => self.values[p * bs * bs + (r % bs) * bs + c % bs],
+            None => 0.0,
+        }
+    }
+
+    /// `y = A x`, parallel over block rows.
+    pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
+        use rayon::prelude::*;
+        let bs = self.bs;
+        let b2 = bs * bs;
+        y.par_chunks_mut(bs).enumerate().for_each(|(i, yi)| {
+            yi.iter_mut().for_each(|v| *v = 0.0);
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                let j = self.col_idx[p] as usize;
+                let blk = &self.values[p * b2..(p + 1) * b2];
+                let xj = &x[j * bs..(j + 1) * bs];
+                for r in 0..bs {
+                    let mut s = 0.0;
+                    for c in 0..bs {
+                        s += blk[r * bs + c] * xj[c];
+                    }
+                    yi[r] += s;
+                }
+            }
+        });
+    }
+
+    /// The matrix as a dense row-major array (tests and tiny systems only).
+    pub fn to_dense(&self) -> Vec<f64> {
+        let n = self.rows();
+        let bs = self.bs;
+        let mut d = vec![0.0; n * n];
+        for i in 0..self.block_rows() {
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                let j = self.col_idx[p] as usize;
+                for r in 0..bs {
+                    for c in 0..bs {
+                        d[(i * bs + r) * n + j * bs + c] = self.values[p * bs * bs + r * bs + c];
+                    }
+                }
+            }
+        }
+        d
+    }
+
+    /// Largest `|A_rc - A_cr|` relative to the largest `|A_rc|`.
+    pub fn asymmetry(&self) -> f64 {
+        let bs = self.bs;
+        let mut max_abs: f64 = 0.0;
+        let mut max_diff: f64 = 0.0;
+        for i in 0..self.block_rows() {
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                let j = self.col_idx[p] as usize;
+                let q = self.find(j, i);
+                for r in 0..bs {
+                    for c in 0..bs {
+                        let a = self.values[p * bs * bs + r * bs + c];
+                        let b = q.map_or(0.0, |q| self.values[q * bs * bs + c * bs + r]);
+                        max_abs = max_abs.max(a.abs());
+                        max_diff = max_diff.max((a - b).abs());
+                    }
+                }
+            }
+        }
+        if max_abs > 0.0 {
+            max_diff / max_abs
+        } else {
+            0.0
+        }
+    }
+}
