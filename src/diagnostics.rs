@@ -1,1 +1,122 @@
-//! (in progress)
+//! Per-step diagnostics: the energy budget of method.md §7, momenta, solver report and stage
+//! times, written one row per step to `diagnostics.csv`.
+
+use crate::solver::SolveReport;
+
+/// One row of `diagnostics.csv` (one time step).
+///
+/// Energies follow method.md §7: `kinetic` is `E_kin(u^{n+1})`; the potentials are evaluated at
+/// the post-convection positions `X^n` where this step's forces were computed; `total_h` is the
+/// staggered `H^n = E_kin(u^n) + U(X^n)`, which is non-increasing for κ = σ = 0 and stationary
+/// walls. Angular momentum is `Σ m X × u^{n+1}` (exactly conserved by central and
+/// rotation-invariant forces under this update).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRecord {
+    /// Step number (1-based: the first step after the initial state is 1).
+    pub step: usize,
+    /// Time after the step (s).
+    pub time: f64,
+    /// Kinetic energy of the fluid (J, or J/m in 2D).
+    pub kinetic: f64,
+    /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles.
+    pub elastic: f64,
+    /// Surface energy `U_A + U_G`.
+    pub surface: f64,
+    /// Gravity potential `-Σ m g·x`.
+    pub gravity: f64,
+    /// Staggered total `H^n`.
+    pub total_h: f64,
+    /// Linear momentum of the fluid, `dim` components.
+    pub momentum: Vec<f64>,
+    /// Angular momentum about the origin (1 component in 2D, 3 in 3D).
+    pub angular_momentum: Vec<f64>,
+    /// Largest fluid speed after the step.
+    pub max_speed: f64,
+    /// The linear solve.
+    pub solve: SolveReport,
+    /// Wall seconds per active stage, in pipeline order.
+    pub stage_seconds: Vec<(&'static str, f64)>,
+}
+
+/// Writes `diagnostics.csv` row by row, flushing each row so a killed run leaves a readable file.
+pub struct DiagnosticsWriter {
+    csv: csv::Writer<std::fs::File>,
+    header_written: bool,
+}
+
+impl DiagnosticsWriter {
+    /// Creates (truncates) the CSV file.
+    pub fn create(path: &std::path::Path) -> std::io::Result<Self> {
+        Ok(DiagnosticsWriter {
+            csv: csv::Writer::from_writer(std::fs::File::create(path)?),
+            header_written: false,
+        })
+    }
+
+    /// Appends one row (the header comes from the first row's shape).
+    pub fn write(&mut self, r: &StepRecord) -> std::io::Result<()> {
+        let axes = ["x", "y", "z"];
+        if !self.header_written {
+            let mut h: Vec<String> = [
+                "step",
+                "time",
+                "kinetic",
+                "elastic",
+                "surface",
+                "gravity_potential",
+                "total_h",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+            h.extend((0..r.momentum.len()).map(|k| format!("momentum_{}", axes[k])));
+            if r.angular_momentum.len() == 1 {
+                h.push("angular_momentum_z".into());
+            } else {
+                h.extend((0..3).map(|k| format!("angular_momentum_{}", axes[k])));
+            }
+            h.extend(
+                [
+                    "max_speed",
+                    "solver_iterations",
+                    "solver_relative_residual",
+                    "solver_reason",
+                    "ksp_type",
+                    "pc_type",
+                ]
+                .iter()
+                .map(|s| s.to_string()),
+            );
+            h.extend(
+                r.stage_seconds
+                    .iter()
+                    .map(|(n, _)| format!("seconds_{}", n.replace('/', "_"))),
+            );
+            self.csv.write_record(&h)?;
+            self.header_written = true;
+        }
+        let mut row: Vec<String> = vec![r.step.to_string()];
+        row.extend(
+            [
+                r.time, r.kinetic, r.elastic, r.surface, r.gravity, r.total_h,
+            ]
+            .iter()
+            .map(|v| format!("{v:.12e}")),
+        );
+        row.extend(
+            r.momentum
+                .iter()
+                .chain(&r.angular_momentum)
+                .map(|v| format!("{v:.12e}")),
+        );
+        row.push(format!("{:.6e}", r.max_speed));
+        row.push(r.solve.iterations.to_string());
+        row.push(format!("{:.6e}", r.solve.relative_residual));
+        row.push(r.solve.reason.clone());
+        row.push(r.solve.method.clone());
+        row.push(r.solve.preconditioner.clone());
+        row.extend(r.stage_seconds.iter().map(|(_, s)| format!("{s:.6e}")));
+        self.csv.write_record(&row)?;
+        self.csv.flush()
+    }
+}

@@ -1,1 +1,253 @@
-//! (in progress)
+//! Weight functions, radii and lattice constants of MPH-I (method.md §1).
+
+use std::f64::consts::PI;
+
+/// Kernels and constants for one scene (method.md §1.1–§1.5, §5).
+#[derive(Debug, Clone)]
+pub struct Kernels {
+    /// Spatial dimension.
+    pub dim: usize,
+    /// Particle spacing `l`.
+    pub spacing: f64,
+    /// Particle volume `V = l^d`.
+    pub volume: f64,
+    /// Attraction radius `R_A` (also `R_G`, method.md §1.2).
+    pub r_a: f64,
+    /// Pressure radius `R_P`.
+    pub r_p: f64,
+    /// Viscosity radius `R_V`.
+    pub r_v: f64,
+    /// Neighbour-list radius `max(R_A, 2 R_P, R_V)` (method.md §1.2).
+    pub r_max: f64,
+    /// `1 / S_a` (method.md §1.1).
+    inv_s_a: f64,
+    /// `1 / S_g = 1 / S_p = 1 / S_v`.
+    inv_s_q: f64,
+    /// Lattice reference density of `w_a` (method.md §1.3).
+    pub n0a: f64,
+    /// Lattice reference density of `w_p`.
+    pub n0p: f64,
+    /// Second-moment constant `R_2g` (method.md §1.4).
+    pub r2g: f64,
+}
+
+/// `CofK` of method.md §5, per dimension.
+pub fn cof_k(dim: usize) -> f64 {
+    if dim == 2 {
+        0.350778153
+    } else {
+        0.326976006
+    }
+}
+
+fn integ_n_x(dim: usize) -> (f64, f64) {
+    if dim == 2 {
+        (0.024679383, 0.226126699)
+    } else {
+        (0.021425779, 0.233977488)
+    }
+}
+
+impl Kernels {
+    /// Kernels for spacing `l` and radius ratios `R_A/l`, `R_P/l`, `R_V/l`.
+    pub fn new(dim: usize, spacing: f64, ratio_a: f64, ratio_p: f64, ratio_v: f64) -> Self {
+        assert!(dim == 2 || dim == 3, "dimension must be 2 or 3");
+        let l = spacing;
+        let (inv_s_a, inv_s_q) = if dim == 2 {
+            (15.0 * l * l / PI, 6.0 * l * l / PI)
+        } else {
+            (15.0 * l.powi(3) / PI, 15.0 * l.powi(3) / (2.0 * PI))
+        };
+        let (r_a, r_p, r_v) = (ratio_a * l, ratio_p * l, ratio_v * l);
+        let r2g = if dim == 2 {
+            r_a * r_a / 10.0
+        } else {
+            2.0 * r_a * r_a / 21.0
+        };
+        let mut k = Kernels {
+            dim,
+            spacing: l,
+            volume: l.powi(dim as i32),
+            r_a,
+            r_p,
+            r_v,
+            r_max: r_a.max(2.0 * r_p).max(r_v),
+            inv_s_a,
+            inv_s_q,
+            n0a: 0.0,
+            n0p: 0.0,
+            r2g,
+        };
+        k.n0a = k.lattice_sum(r_a, |r| k.w_a(r));
+        k.n0p = k.lattice_sum(r_p, |r| k.w_q(r, r_p));
+        k
+    }
+
+    /// `R_G`, equal to `R_A` (method.md §1.2).
+    pub fn r_g(&self) -> f64 {
+        self.r_a
+    }
+
+    /// Sum of `w(|m| l)` over lattice offsets `0 < |m| l <= radius` (method.md §1.3), and the
+    /// number of such offsets via [`Kernels::lattice_neighbours`].
+    fn lattice_sum(&self, radius: f64, w: impl Fn(f64) -> f64) -> f64 {
+        let mut s = 0.0;
+        self.for_lattice_offsets(radius, |r| s += w(r));
+        s
+    }
+
+    /// Number of lattice offsets `0 < |m| l <= radius`.
+    pub fn lattice_neighbours(&self, radius: f64) -> usize {
+        let mut n = 0;
+        self.for_lattice_offsets(radius, |_| n += 1);
+        n
+    }
+
+    fn for_lattice_offsets(&self, radius: f64, mut f: impl FnMut(f64)) {
+        let l = self.spacing;
+        let m = (radius / l).ceil() as i64;
+        let zr = if self.dim == 3 { m } else { 0 };
+        for a in -m..=m {
+            for b in -m..=m {
+                for c in -zr..=zr {
+                    if a == 0 && b == 0 && c == 0 {
+                        continue;
+                    }
+                    let r = l * ((a * a + b * b + c * c) as f64).sqrt();
+                    if r <= radius * (1.0 + 1e-12) {
+                        f(r);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Attractive kernel `w_a(r; R_A)` (method.md §1.1).
+    #[inline]
+    pub fn w_a(&self, r: f64) -> f64 {
+        let h = self.r_a;
+        if r >= h {
+            return 0.0;
+        }
+        let s = r / h;
+        self.inv_s_a / h.powi(self.dim as i32) * s * (1.0 - s) * (1.0 - s)
+    }
+
+    /// Derivative `w_a'(r; R_A)`.
+    #[inline]
+    pub fn dw_a(&self, r: f64) -> f64 {
+        let h = self.r_a;
+        if r >= h {
+            return 0.0;
+        }
+        let s = r / h;
+        self.inv_s_a / h.powi(self.dim as i32 + 1) * (1.0 - s) * (1.0 - 3.0 * s)
+    }
+
+    /// Quadratic kernel `w_q(r; h)` shared by `w_g`, `w_p`, `w_v` (method.md §1.1).
+    #[inline]
+    pub fn w_q(&self, r: f64, h: f64) -> f64 {
+        if r >= h {
+            return 0.0;
+        }
+        let s = 1.0 - r / h;
+        self.inv_s_q / h.powi(self.dim as i32) * s * s
+    }
+
+    /// Derivative `w_q'(r; h)`.
+    #[inline]
+    pub fn dw_q(&self, r: f64, h: f64) -> f64 {
+        if r >= h {
+            return 0.0;
+        }
+        -2.0 * self.inv_s_q / h.powi(self.dim as i32 + 1) * (1.0 - r / h)
+    }
+
+    /// `CofA_t` from a surface tension σ (N/m), method.md §5.
+    pub fn cof_a(&self, sigma: f64) -> f64 {
+        let (i_n, i_x) = integ_n_x(self.dim);
+        let k = cof_k(self.dim);
+        sigma / ((self.r_g() / self.spacing) * (i_n + k * k * i_x))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Radial integral of `w` over the ball of radius h, in 2D or 3D.
+    fn integral(dim: usize, h: f64, w: impl Fn(f64) -> f64) -> f64 {
+        let n = 20_000;
+        let dr = h / n as f64;
+        (0..n)
+            .map(|i| {
+                let r = (i as f64 + 0.5) * dr;
+                let shell = if dim == 2 {
+                    2.0 * PI * r
+                } else {
+                    4.0 * PI * r * r
+                };
+                w(r) * shell * dr
+            })
+            .sum()
+    }
+
+    #[test]
+    fn kernels_integrate_to_one_particle_volume() {
+        for dim in [2, 3] {
+            let k = Kernels::new(dim, 0.02, 3.5, 1.75, 3.5);
+            let v = k.volume;
+            for (name, h, val) in [
+                ("w_a", k.r_a, integral(dim, k.r_a, |r| k.w_a(r))),
+                ("w_p", k.r_p, integral(dim, k.r_p, |r| k.w_q(r, k.r_p))),
+                ("w_v", k.r_v, integral(dim, k.r_v, |r| k.w_q(r, k.r_v))),
+            ] {
+                assert!(
+                    (val / v - 1.0).abs() < 1e-6,
+                    "{dim}D {name} (h={h}) integrates to {} V",
+                    val / v
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        let k = Kernels::new(3, 0.1, 3.5, 1.75, 3.5);
+        for r in [0.01, 0.05, 0.1, 0.2, 0.3] {
+            let e = 1e-7;
+            let fa = (k.w_a(r + e) - k.w_a(r - e)) / (2.0 * e);
+            assert!((fa - k.dw_a(r)).abs() < 1e-5 * k.dw_a(r).abs().max(1.0));
+            let fq = (k.w_q(r + e, 0.35) - k.w_q(r - e, 0.35)) / (2.0 * e);
+            assert!((fq - k.dw_q(r, 0.35)).abs() < 1e-5 * k.dw_q(r, 0.35).abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn lattice_constants_match_method_table() {
+        // method.md §1.5
+        let cases = [
+            (2, 0.974309607, 36, 0.550016091, 8, 1.225, 5.441844),
+            (3, 0.990702271, 178, 0.688078658, 26, 1.1666667, 6.152188),
+        ];
+        for (dim, n0a, na, n0p, np, r2g, cofa) in cases {
+            for l in [0.02, 1.0] {
+                let k = Kernels::new(dim, l, 3.5, 1.75, 3.5);
+                assert!((k.n0a - n0a).abs() < 1e-8, "{dim}D N0a = {}", k.n0a);
+                assert!((k.n0p - n0p).abs() < 1e-8, "{dim}D N0p = {}", k.n0p);
+                assert_eq!(k.lattice_neighbours(k.r_a), na);
+                assert_eq!(k.lattice_neighbours(k.r_p), np);
+                assert!(
+                    (k.r2g / (l * l) - r2g).abs() < 1e-6,
+                    "{dim}D R2g/l² = {}",
+                    k.r2g / (l * l)
+                );
+                assert!(
+                    (k.cof_a(1.0) - cofa).abs() < 1e-5,
+                    "{dim}D CofA/σ = {}",
+                    k.cof_a(1.0)
+                );
+            }
+        }
+    }
+}

@@ -1,1 +1,595 @@
-//! (in progress)
+//! The MPH-I time step (method.md §2), composed once from the scene.
+//!
+//! [`Simulation::new`] decides which effects exist: surface tension only if some σ > 0, gravity
+//! only if g ≠ 0, wall motion only for moving walls, periodic wrap only on periodic axes, the
+//! viscous block only if some μ > 0, wall terms only if there are walls. Each active effect is
+//! one stage of [`Simulation::step`] and reports its wall time; an inactive one never runs.
+
+use crate::densities;
+use crate::diagnostics::StepRecord;
+use crate::effects::{Gravity, PeriodicWrap, SurfaceTension, WallMotion};
+use crate::kernel::{cof_k, Kernels};
+use crate::neighbors::{BoxGeometry, NeighborLists};
+use crate::particles::{MaterialTable, Particles};
+use crate::scene::fill::{fill, to_vector};
+use crate::scene::Scene;
+use crate::solver::{LinearSolver, SolveReport, SolverError};
+use crate::system::{VelocityAssembler, VelocitySystem};
+use crate::Vector;
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Why a step could not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    /// A particle left the box through a non-periodic side.
+    #[error("step {step}: {kind} particle {index} left the domain at {position}; enlarge [domain], add walls, or reduce dt")]
+    LeftDomain {
+        step: usize,
+        kind: &'static str,
+        index: usize,
+        position: String,
+    },
+    /// NaN or infinity appeared.
+    #[error("step {step}: non-finite {what}; the run diverged (reduce dt, check kappa*dt <= 2*lambda with `mphflow check`)")]
+    NonFinite { step: usize, what: String },
+    /// The linear solve did not converge.
+    #[error("step {step}: the velocity solve did not converge ({}: {} iterations, relative residual {:.3e}, {}+{}); raise [solver] max_iterations, loosen rtol, or try another preconditioner", report.reason, report.iterations, report.relative_residual, report.method, report.preconditioner)]
+    NotConverged { step: usize, report: SolveReport },
+    /// The solver backend failed.
+    #[error("step {step}: {source}")]
+    Solver { step: usize, source: SolverError },
+}
+
+/// Options that change which stages run, for tests and studies.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SimulationOptions {
+    /// Run the surface-tension stage even when every σ is 0.
+    pub force_surface_tension: bool,
+}
+
+/// Names of the effects a scene activates, in pipeline order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActiveEffects {
+    /// Some σ > 0.
+    pub surface_tension: bool,
+    /// g ≠ 0.
+    pub gravity: bool,
+    /// Some wall moves.
+    pub wall_motion: bool,
+    /// Some axis is periodic.
+    pub periodic_wrap: bool,
+    /// Some μ > 0.
+    pub viscosity: bool,
+    /// The scene has walls.
+    pub walls: bool,
+    /// Some κ > 0.
+    pub elasticity: bool,
+}
+
+impl ActiveEffects {
+    /// Effects of a validated scene.
+    pub fn of(scene: &Scene) -> Self {
+        let m = scene.materials();
+        ActiveEffects {
+            surface_tension: m.iter().any(|m| m.surface_tension > 0.0),
+            gravity: scene.active_gravity().is_some(),
+            wall_motion: scene.walls.iter().any(|w| {
+                w.velocity
+                    .as_ref()
+                    .is_some_and(|v| v.iter().any(|c| *c != 0.0))
+                    || w.angular_velocity
+                        .as_ref()
+                        .is_some_and(|v| v.iter().any(|c| *c != 0.0))
+            }),
+            periodic_wrap: (0..scene.dim).any(|k| scene.periodic(k)),
+            viscosity: m.iter().any(|m| m.shear_viscosity > 0.0),
+            walls: !scene.walls.is_empty(),
+            elasticity: m.iter().any(|m| m.bulk_modulus > 0.0),
+        }
+    }
+
+    /// The active ones by name.
+    pub fn names(&self) -> Vec<&'static str> {
+        let mut v = vec![];
+        for (on, name) in [
+            (self.wall_motion, "wall_motion"),
+            (self.periodic_wrap, "periodic_wrap"),
+            (self.surface_tension, "surface_tension"),
+            (self.gravity, "gravity"),
+            (self.elasticity, "elasticity"),
+            (self.walls, "wall_terms"),
+            (self.viscosity, "viscosity"),
+        ] {
+            if on {
+                v.push(name);
+            }
+        }
+        v
+    }
+}
+
+/// Builds the per-type material table (method.md §5 coefficients included).
+pub fn material_table(scene: &Scene, k: &Kernels) -> MaterialTable {
+    let m = scene.materials();
+    let kk = cof_k(scene.dim);
+    let cof_a: Vec<f64> = m.iter().map(|m| k.cof_a(m.surface_tension)).collect();
+    MaterialTable {
+        names: m.iter().map(|m| m.name.clone()).collect(),
+        density: m.iter().map(|m| m.density).collect(),
+        shear_viscosity: m.iter().map(|m| m.shear_viscosity).collect(),
+        bulk_modulus: m.iter().map(|m| m.bulk_modulus).collect(),
+        bulk_viscosity: m.iter().map(|m| m.bulk_viscosity).collect(),
+        surface_tension: m.iter().map(|m| m.surface_tension).collect(),
+        a: cof_a.iter().map(|c| c * kk * kk).collect(),
+        cof_a,
+        beta: scene.beta_matrix().into_iter().flatten().collect(),
+        n_phases: scene.phases.len(),
+    }
+}
+
+/// Kernels of a scene.
+pub fn scene_kernels(scene: &Scene) -> Kernels {
+    Kernels::new(
+        scene.dim,
+        scene.spacing,
+        scene.kernel.attraction,
+        scene.kernel.pressure,
+        scene.kernel.viscosity,
+    )
+}
+
+/// A running simulation of dimension `D`.
+pub struct Simulation<const D: usize> {
+    /// The validated scene.
+    pub scene: Scene,
+    /// Kernels and constants.
+    pub kernels: Kernels,
+    /// Per-type materials.
+    pub materials: MaterialTable,
+    /// The box.
+    pub geometry: BoxGeometry<D>,
+    /// Particle state.
+    pub particles: Particles<D>,
+    /// Neighbour lists at the current positions.
+    pub neighbors: NeighborLists<D>,
+    /// Volumetric strain `ε` per particle.
+    pub strain: Vec<f64>,
+    /// `n^a` per particle (surface tension only).
+    pub n_a: Vec<f64>,
+    /// `G` per particle (surface tension only).
+    pub grad: Vec<Vector<D>>,
+    /// Which effects run.
+    pub effects: ActiveEffects,
+    /// The last assembled system.
+    pub system: VelocitySystem,
+    /// Simulated time (s).
+    pub time: f64,
+    /// Steps taken.
+    pub step: usize,
+    surface_tension: Option<SurfaceTension>,
+    gravity: Option<Gravity<D>>,
+    wall_motion: Option<WallMotion<D>>,
+    periodic: Option<PeriodicWrap<D>>,
+    assembler: VelocityAssembler<D>,
+    solver: Box<dyn LinearSolver>,
+    masses: Vec<f64>,
+    forces: Vec<Vector<D>>,
+    u_star: Vec<Vector<D>>,
+    solution: Vec<f64>,
+}
+
+impl<const D: usize> Simulation<D> {
+    /// Fills the scene's particles and composes the step pipeline.
+    pub fn new(scene: Scene, solver: Box<dyn LinearSolver>, options: SimulationOptions) -> Self {
+        assert_eq!(
+            scene.dim, D,
+            "Simulation::<{D}> built for a {}D scene",
+            scene.dim
+        );
+        let kernels = scene_kernels(&scene);
+        let materials = material_table(&scene, &kernels);
+        let mut effects = ActiveEffects::of(&scene);
+        effects.surface_tension |= options.force_surface_tension;
+        let geometry = BoxGeometry {
+            min: to_vector(&scene.domain.min),
+            max: to_vector(&scene.domain.max),
+            periodic: std::array::from_fn(|k| scene.periodic(k)),
+        };
+        let particles = fill::<D>(&scene);
+        let masses = particles.type_id[..particles.n_fluid]
+            .iter()
+            .map(|t| materials.density[*t as usize] * kernels.volume)
+            .collect();
+        let mut sim = Simulation {
+            gravity: scene.active_gravity().map(|g| Gravity { g: to_vector(g) }),
+            wall_motion: WallMotion::from_scene(&scene),
+            periodic: effects.periodic_wrap.then_some(PeriodicWrap { geometry }),
+            surface_tension: effects.surface_tension.then(SurfaceTension::default),
+            scene,
+            kernels,
+            materials,
+            geometry,
+            particles,
+            neighbors: NeighborLists::default(),
+            strain: vec![],
+            n_a: vec![],
+            grad: vec![],
+            effects,
+            system: VelocitySystem::default(),
+            time: 0.0,
+            step: 0,
+            assembler: VelocityAssembler::default(),
+            solver,
+            masses,
+            forces: vec![],
+            u_star: vec![],
+            solution: vec![],
+        };
+        sim.refresh_neighbors_and_densities();
+        sim
+    }
+
+    /// Name of the solver backend.
+    pub fn solver_name(&self) -> String {
+        self.solver.name()
+    }
+
+    /// Rebuilds neighbour lists and densities at the current positions (for output of the
+    /// initial state; the step does this itself).
+    pub fn refresh_neighbors_and_densities(&mut self) {
+        self.neighbors
+            .build(&self.geometry, &self.particles.x, self.kernels.r_max);
+        densities::volumetric_strain(&self.kernels, &self.neighbors, &mut self.strain);
+        if self.surface_tension.is_some() {
+            let p = &self.particles;
+            densities::surface_densities(
+                &self.kernels,
+                &self.neighbors,
+                &p.type_id,
+                &self.materials,
+                &mut self.n_a,
+                &mut self.grad,
+            );
+        }
+    }
+
+    /// Kinetic energy `Σ ½ m |u|²` of the fluid.
+    pub fn kinetic_energy(&self) -> f64 {
+        let nf = self.particles.n_fluid;
+        self.particles.u[..nf]
+            .par_iter()
+            .zip(self.masses.par_iter())
+            .map(|(u, m)| 0.5 * m * u.norm_squared())
+            .sum()
+    }
+
+    /// Fluid masses.
+    pub fn masses(&self) -> &[f64] {
+        &self.masses
+    }
+
+    /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles (method.md §7).
+    pub fn elastic_energy(&self) -> f64 {
+        let v = self.kernels.volume;
+        let (t, k) = (&self.particles.type_id, &self.materials.bulk_modulus);
+        self.strain
+            .par_iter()
+            .enumerate()
+            .map(|(i, e)| 0.5 * k[t[i] as usize] * e.max(0.0).powi(2) * v)
+            .sum()
+    }
+
+    /// Surface energy `U_A + U_G` (0 without surface tension).
+    pub fn surface_energy(&self) -> f64 {
+        if self.surface_tension.is_none() {
+            return 0.0;
+        }
+        SurfaceTension::energy(
+            &self.kernels,
+            &self.materials,
+            &self.particles.type_id,
+            &self.n_a,
+            &self.grad,
+        )
+    }
+
+    /// Gravity potential `-Σ m g·x` from unwrapped positions (0 without gravity).
+    pub fn gravity_energy(&self) -> f64 {
+        self.gravity.as_ref().map_or(0.0, |g| {
+            g.potential(&self.masses, &self.particles.x_unwrapped)
+        })
+    }
+
+    /// Conservative forces on fluid particles at the current positions: surface tension, gravity
+    /// and the elastic force `-V C (κ ε⁺)` (method.md §7, test 1). Needs current densities.
+    pub fn conservative_forces(&mut self) -> Vec<Vector<D>> {
+        let nf = self.particles.n_fluid;
+        let mut f = vec![Vector::<D>::zeros(); nf];
+        self.add_explicit_forces(&mut f);
+        let k = &self.kernels;
+        let v = k.volume;
+        let p = &self.particles;
+        let kap: Vec<f64> = (0..p.len())
+            .map(|i| self.materials.bulk_modulus[p.type_id[i] as usize] * self.strain[i].max(0.0))
+            .collect();
+        for (i, fi) in f.iter_mut().enumerate() {
+            for e in self.neighbors.within(i, k.r_p) {
+                if e.r > 0.0 {
+                    let g = -k.dw_q(e.r, k.r_p);
+                    *fi -= (v * g * (kap[i] + kap[e.j as usize]) / e.r) * e.dx;
+                }
+            }
+        }
+        f
+    }
+
+    fn add_explicit_forces(&mut self, f: &mut [Vector<D>]) {
+        let p = &self.particles;
+        if let Some(st) = &mut self.surface_tension {
+            st.update_attractive_pressure(&self.kernels, &self.materials, &p.type_id, &self.n_a);
+            st.add_forces(
+                &self.kernels,
+                &self.neighbors,
+                &self.materials,
+                &p.type_id,
+                &self.grad,
+                f,
+            );
+        }
+        if let Some(g) = &self.gravity {
+            g.add_forces(&self.masses, f);
+        }
+    }
+
+    /// Potential energy `U_el + U_A + U_G + U_grav` at the current positions.
+    pub fn potential_energy(&self) -> f64 {
+        self.elastic_energy() + self.surface_energy() + self.gravity_energy()
+    }
+
+    /// Advances one step (method.md §2 steps 2–13) and returns its diagnostics row.
+    pub fn step(&mut self) -> Result<StepRecord, StepError> {
+        let step = self.step + 1;
+        let dt = self.scene.dt;
+        let nf = self.particles.n_fluid;
+        let mut stages: Vec<(&'static str, f64)> = Vec::with_capacity(12);
+        let mut clock = Instant::now();
+        let mut lap = |stages: &mut Vec<(&'static str, f64)>, name: &'static str| {
+            let now = Instant::now();
+            stages.push((name, (now - clock).as_secs_f64()));
+            clock = now;
+        };
+        let kinetic_old = self.kinetic_energy();
+
+        // 2. convection (fluid)
+        {
+            let p = &mut self.particles;
+            let (xf, uf) = (&mut p.x[..nf], &p.u[..nf]);
+            xf.par_iter_mut()
+                .zip(uf.par_iter())
+                .for_each(|(x, u)| *x += dt * u);
+            p.x_unwrapped
+                .par_iter_mut()
+                .zip(uf.par_iter())
+                .for_each(|(x, u)| *x += dt * u);
+        }
+        lap(&mut stages, "convection");
+        // 3. moving walls
+        if let Some(w) = &mut self.wall_motion {
+            let p = &mut self.particles;
+            w.apply(&mut p.x, &mut p.u, &p.type_id, nf, dt);
+            lap(&mut stages, "wall_motion");
+        }
+        // 4. periodic wrap
+        if let Some(w) = &self.periodic {
+            w.apply(&mut self.particles.x);
+            lap(&mut stages, "periodic_wrap");
+        }
+        self.check_inside(step)?;
+        // 6.–7. neighbours, densities
+        self.neighbors
+            .build(&self.geometry, &self.particles.x, self.kernels.r_max);
+        lap(&mut stages, "neighbour_search");
+        densities::volumetric_strain(&self.kernels, &self.neighbors, &mut self.strain);
+        if self.surface_tension.is_some() {
+            let p = &self.particles;
+            densities::surface_densities(
+                &self.kernels,
+                &self.neighbors,
+                &p.type_id,
+                &self.materials,
+                &mut self.n_a,
+                &mut self.grad,
+            );
+        }
+        lap(&mut stages, "densities");
+        // 9.–11. explicit forces
+        self.forces.clear();
+        self.forces.resize(nf, Vector::<D>::zeros());
+        if let Some(st) = &mut self.surface_tension {
+            let p = &self.particles;
+            st.update_attractive_pressure(&self.kernels, &self.materials, &p.type_id, &self.n_a);
+            st.add_forces(
+                &self.kernels,
+                &self.neighbors,
+                &self.materials,
+                &p.type_id,
+                &self.grad,
+                &mut self.forces,
+            );
+            lap(&mut stages, "surface_tension");
+        }
+        if let Some(g) = &self.gravity {
+            g.add_forces(&self.masses, &mut self.forces);
+            lap(&mut stages, "gravity");
+        }
+        // 12. explicit intermediate velocity
+        self.u_star.clear();
+        self.u_star.par_extend(
+            self.particles.u[..nf]
+                .par_iter()
+                .zip(self.forces.par_iter())
+                .zip(self.masses.par_iter())
+                .map(|((u, f), m)| u + (dt / m) * f),
+        );
+        let potential = self.potential_energy();
+        let total_h = kinetic_old + potential;
+        lap(&mut stages, "energy");
+        // 13. implicit velocity solve
+        let (k, nl, p, mats) = (
+            &self.kernels,
+            &self.neighbors,
+            &self.particles,
+            &self.materials,
+        );
+        self.assembler.pattern(nl, nf, &mut self.system);
+        lap(&mut stages, "assembly/pattern");
+        self.assembler
+            .explicit_pressure(k, nl, p, mats, &self.strain);
+        if self.effects.walls {
+            self.assembler.wall_pressure(k, nl, p, mats);
+        }
+        self.assembler
+            .inertia_and_pressure(k, nl, p, mats, &self.u_star, dt, &mut self.system);
+        lap(&mut stages, "assembly/pressure");
+        if self.effects.viscosity {
+            self.assembler.viscosity(k, nl, p, mats, &mut self.system);
+            lap(&mut stages, "assembly/viscosity");
+        }
+        self.solution.clear();
+        self.solution.extend(
+            self.particles.u[..nf]
+                .iter()
+                .flat_map(|u| u.iter().copied()),
+        );
+        let report = self
+            .solver
+            .solve(&self.system, &mut self.solution)
+            .map_err(|source| match source {
+                SolverError::NonFinite(what) => StepError::NonFinite { step, what },
+                source => StepError::Solver { step, source },
+            })?;
+        lap(&mut stages, "solve");
+        if !report.converged {
+            return Err(StepError::NotConverged { step, report });
+        }
+        if let Some(i) = self.solution.iter().position(|v| !v.is_finite()) {
+            return Err(StepError::NonFinite {
+                step,
+                what: format!("velocity of fluid particle {}", i / D),
+            });
+        }
+        for (i, u) in self.particles.u[..nf].iter_mut().enumerate() {
+            *u = Vector::<D>::from_fn(|r, _| self.solution[i * D + r]);
+        }
+        self.step = step;
+        self.time = step as f64 * dt;
+        let record = StepRecord {
+            step,
+            time: self.time,
+            kinetic: self.kinetic_energy(),
+            elastic: self.elastic_energy(),
+            surface: self.surface_energy(),
+            gravity: self.gravity_energy(),
+            total_h,
+            momentum: self.momentum().iter().copied().collect(),
+            angular_momentum: self.angular_momentum(),
+            max_speed: self.max_speed(),
+            solve: report,
+            stage_seconds: vec![],
+        };
+        lap(&mut stages, "diagnostics");
+        Ok(StepRecord {
+            stage_seconds: stages,
+            ..record
+        })
+    }
+
+    fn check_inside(&self, step: usize) -> Result<(), StepError> {
+        let p = &self.particles;
+        let geom = &self.geometry;
+        if let Some(i) = (0..p.len())
+            .into_par_iter()
+            .find_first(|&i| !geom.contains(&p.x[i]) || !p.x[i].iter().all(|c| c.is_finite()))
+        {
+            if !p.x[i].iter().all(|c| c.is_finite()) {
+                return Err(StepError::NonFinite {
+                    step,
+                    what: format!("position of particle {i}"),
+                });
+            }
+            return Err(StepError::LeftDomain {
+                step,
+                kind: if p.is_wall(i) { "wall" } else { "fluid" },
+                index: i,
+                position: format!("{:?}", p.x[i].as_slice()),
+            });
+        }
+        Ok(())
+    }
+
+    /// Fluid linear momentum `Σ m u`.
+    pub fn momentum(&self) -> Vector<D> {
+        let nf = self.particles.n_fluid;
+        self.particles.u[..nf]
+            .iter()
+            .zip(&self.masses)
+            .map(|(u, m)| *m * u)
+            .sum()
+    }
+
+    /// Fluid angular momentum `Σ m x × u` about the origin, from unwrapped positions.
+    pub fn angular_momentum(&self) -> Vec<f64> {
+        let p = &self.particles;
+        let mut l = [0.0; 3];
+        for i in 0..p.n_fluid {
+            let (x, u, m) = (&p.x_unwrapped[i], &p.u[i], self.masses[i]);
+            if D == 2 {
+                l[2] += m * (x[0] * u[1] - x[1] * u[0]);
+            } else {
+                l[0] += m * (x[1] * u[2] - x[2] * u[1]);
+                l[1] += m * (x[2] * u[0] - x[0] * u[2]);
+                l[2] += m * (x[0] * u[1] - x[1] * u[0]);
+            }
+        }
+        if D == 2 {
+            vec![l[2]]
+        } else {
+            l.to_vec()
+        }
+    }
+
+    /// Largest fluid speed.
+    pub fn max_speed(&self) -> f64 {
+        let nf = self.particles.n_fluid;
+        self.particles.u[..nf]
+            .par_iter()
+            .map(|u| u.norm())
+            .reduce(|| 0.0, f64::max)
+    }
+
+    /// Pressure `P_k = λ_k D_k(u) + κ_k ε_k⁺` of every particle with the current velocities and
+    /// neighbour lists (method.md §4).
+    pub fn pressure(&self) -> Vec<f64> {
+        let (k, p, nl, mats, strain) = (
+            &self.kernels,
+            &self.particles,
+            &self.neighbors,
+            &self.materials,
+            &self.strain,
+        );
+        (0..p.len())
+            .into_par_iter()
+            .map(|i| {
+                let t = p.type_id[i] as usize;
+                let mut d = 0.0;
+                for e in nl.within(i, k.r_p) {
+                    if e.r > 0.0 {
+                        d += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx.dot(&(p.u[i] - p.u[e.j as usize]));
+                    }
+                }
+                mats.bulk_viscosity[t] * d + mats.bulk_modulus[t] * strain[i].max(0.0)
+            })
+            .collect()
+    }
+}

@@ -1,8 +1,248 @@
-//! fill
+//! Lattice fill of the scene's primitives: fluid regions in order (a later region overrides an
+//! earlier one), then wall groups over them (a wall overrides fluid where they overlap).
+//!
+//! Every particle sits at `domain.min + (m + 1/2) l` for integer `m`, so regions and walls share
+//! one lattice and never overlap.
+
+use super::{Scene, Shape};
+use crate::particles::Particles;
+use crate::Vector;
+use std::collections::BTreeMap;
+
 /// Parses a face name like `+y` into (axis, upper side).
 pub fn parse_face(s: &str, dim: usize) -> Option<(usize, bool)> {
+    if s.len() != 2 {
+        return None;
+    }
     let (sign, axis) = s.split_at(1);
-    let upper = match sign { "+" => true, "-" => false, _ => return None };
-    let k = match axis { "x" => 0, "y" => 1, "z" => 2, _ => return None };
+    let upper = match sign {
+        "+" => true,
+        "-" => false,
+        _ => return None,
+    };
+    let k = match axis {
+        "x" => 0,
+        "y" => 1,
+        "z" => 2,
+        _ => return None,
+    };
     (k < dim).then_some((k, upper))
+}
+
+/// Converts a scene vector (already validated to have `D` components) to a fixed vector.
+pub fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
+    Vector::<D>::from_fn(|k, _| v[k])
+}
+
+/// Rigid-body velocity `ω × r` for a 2D scalar or 3D vector `ω`.
+pub fn rotation_velocity<const D: usize>(omega: &[f64], r: &Vector<D>) -> Vector<D> {
+    let mut v = Vector::<D>::zeros();
+    if D == 2 {
+        v[0] = -omega[0] * r[1];
+        v[1] = omega[0] * r[0];
+    } else {
+        v[0] = omega[1] * r[2] - omega[2] * r[1];
+        v[1] = omega[2] * r[0] - omega[0] * r[2];
+        v[2] = omega[0] * r[1] - omega[1] * r[0];
+    }
+    v
+}
+
+#[derive(Clone, Copy)]
+struct Slot<const D: usize> {
+    type_id: u16,
+    velocity: Vector<D>,
+    wall: bool,
+}
+
+fn inside<const D: usize>(shape: &Shape, p: &Vector<D>, layers_thickness: f64) -> bool {
+    match shape {
+        Shape::Box { min, max } => (0..D).all(|k| p[k] >= min[k] && p[k] <= max[k]),
+        Shape::Circle { center, radius } => {
+            (0..D).map(|k| (p[k] - center[k]).powi(2)).sum::<f64>() <= radius * radius
+        }
+        Shape::Cylinder {
+            center,
+            radius,
+            axis,
+            start,
+            end,
+        } => {
+            if D == 2 {
+                return (0..D).map(|k| (p[k] - center[k]).powi(2)).sum::<f64>() <= radius * radius;
+            }
+            let along = p[*axis];
+            let r2: f64 = (0..D)
+                .filter(|k| k != axis)
+                .map(|k| (p[k] - center[k]).powi(2))
+                .sum();
+            r2 <= radius * radius && along >= start.min(*end) && along <= start.max(*end)
+        }
+        Shape::Tank { min, max, open } => {
+            let t = layers_thickness;
+            let mut in_outer = true;
+            let mut in_inner = true;
+            for k in 0..D {
+                let lo_open = open.iter().any(|o| parse_face(o, D) == Some((k, false)));
+                let hi_open = open.iter().any(|o| parse_face(o, D) == Some((k, true)));
+                let lo = if lo_open { min[k] } else { min[k] - t };
+                let hi = if hi_open { max[k] } else { max[k] + t };
+                in_outer &= p[k] >= lo && p[k] <= hi;
+                in_inner &= p[k] >= min[k] && p[k] <= max[k];
+            }
+            in_outer && !in_inner
+        }
+    }
+}
+
+fn shape_center<const D: usize>(shape: &Shape) -> Vector<D> {
+    match shape {
+        Shape::Box { min, max } | Shape::Tank { min, max, .. } => {
+            Vector::<D>::from_fn(|k, _| 0.5 * (min[k] + max[k]))
+        }
+        Shape::Circle { center, .. } | Shape::Cylinder { center, .. } => to_vector(center),
+    }
+}
+
+/// Builds the initial particles of a validated scene; wall velocities follow their motion.
+pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
+    assert_eq!(scene.dim, D, "fill called with the wrong dimension");
+    let l = scene.spacing;
+    let dmin = to_vector::<D>(&scene.domain.min);
+    let dmax = to_vector::<D>(&scene.domain.max);
+    let counts: [i64; D] = std::array::from_fn(|k| ((dmax[k] - dmin[k]) / l + 1e-9).floor() as i64);
+    let point = |m: &[i64; D]| Vector::<D>::from_fn(|k, _| dmin[k] + (m[k] as f64 + 0.5) * l);
+    let mut slots: BTreeMap<[i64; D], Slot<D>> = BTreeMap::new();
+    let n_phases = scene.phases.len();
+
+    let visit = |shape: &Shape, thickness: f64, f: &mut dyn FnMut([i64; D], Vector<D>)| {
+        // Lattice range of the shape's bounding box, clipped to the domain.
+        let (lo, hi): (Vector<D>, Vector<D>) = match shape {
+            Shape::Box { min, max } => (to_vector(min), to_vector(max)),
+            Shape::Tank { min, max, .. } => (
+                to_vector::<D>(min).add_scalar(-thickness),
+                to_vector::<D>(max).add_scalar(thickness),
+            ),
+            Shape::Circle { center, radius } | Shape::Cylinder { center, radius, .. } => (
+                to_vector::<D>(center).add_scalar(-radius),
+                to_vector::<D>(center).add_scalar(*radius),
+            ),
+        };
+        let (mut lo, mut hi) = (lo, hi);
+        if let Shape::Cylinder {
+            axis, start, end, ..
+        } = shape
+        {
+            if D == 3 {
+                lo[*axis] = start.min(*end);
+                hi[*axis] = start.max(*end);
+            }
+        }
+        let m_lo: [i64; D] =
+            std::array::from_fn(|k| (((lo[k] - dmin[k]) / l - 0.5).floor() as i64).max(0));
+        let m_hi: [i64; D] = std::array::from_fn(|k| {
+            (((hi[k] - dmin[k]) / l - 0.5).ceil() as i64).min(counts[k] - 1)
+        });
+        if (0..D).any(|k| m_hi[k] < m_lo[k]) {
+            return;
+        }
+        let mut m = m_lo;
+        loop {
+            let p = point(&m);
+            if inside(shape, &p, thickness) {
+                f(m, p);
+            }
+            let mut k = 0;
+            loop {
+                if k == D {
+                    return;
+                }
+                m[k] += 1;
+                if m[k] <= m_hi[k] {
+                    break;
+                }
+                m[k] = m_lo[k];
+                k += 1;
+            }
+        }
+    };
+
+    for region in &scene.regions {
+        let type_id = scene
+            .phases
+            .iter()
+            .position(|p| p.name == region.phase)
+            .expect("validated phase name") as u16;
+        let v0 = region
+            .velocity
+            .as_deref()
+            .map(to_vector::<D>)
+            .unwrap_or_else(Vector::<D>::zeros);
+        let c = shape_center::<D>(&region.geometry);
+        let omega = region.angular_velocity.clone();
+        visit(&region.geometry, 0.0, &mut |m, p| {
+            let mut v = v0;
+            if let Some(w) = &omega {
+                v += rotation_velocity(w, &(p - c));
+            }
+            slots.insert(
+                m,
+                Slot {
+                    type_id,
+                    velocity: v,
+                    wall: false,
+                },
+            );
+        });
+    }
+    for (w_idx, wall) in scene.walls.iter().enumerate() {
+        let type_id = (n_phases + w_idx) as u16;
+        let v0 = wall
+            .velocity
+            .as_deref()
+            .map(to_vector::<D>)
+            .unwrap_or_else(Vector::<D>::zeros);
+        let c = wall
+            .center
+            .as_deref()
+            .map(to_vector::<D>)
+            .unwrap_or_else(Vector::<D>::zeros);
+        let omega = wall.angular_velocity.clone();
+        let thickness = wall.layers as f64 * l;
+        visit(&wall.geometry, thickness, &mut |m, p| {
+            let mut v = v0;
+            if let Some(w) = &omega {
+                v += rotation_velocity(w, &(p - c));
+            }
+            slots.insert(
+                m,
+                Slot {
+                    type_id,
+                    velocity: v,
+                    wall: true,
+                },
+            );
+        });
+    }
+    let mut x = Vec::with_capacity(slots.len());
+    let mut u = Vec::with_capacity(slots.len());
+    let mut type_id = Vec::with_capacity(slots.len());
+    for pass_wall in [false, true] {
+        for (m, s) in &slots {
+            if s.wall == pass_wall {
+                x.push(point(m));
+                u.push(s.velocity);
+                type_id.push(s.type_id);
+            }
+        }
+    }
+    let n_fluid = slots.values().filter(|s| !s.wall).count();
+    let x_unwrapped = x[..n_fluid].to_vec();
+    Particles {
+        x,
+        u,
+        type_id,
+        n_fluid,
+        x_unwrapped,
+    }
 }

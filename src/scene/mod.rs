@@ -15,13 +15,20 @@ use std::path::Path;
 pub enum SceneError {
     /// The file could not be read.
     #[error("{file}: cannot read the scene file: {source}")]
-    Io { file: String, source: std::io::Error },
+    Io {
+        file: String,
+        source: std::io::Error,
+    },
     /// TOML syntax, an unknown key or a wrong type (toml's message names line, column and key).
     #[error("{file}: {message}")]
     Parse { file: String, message: String },
     /// A value that parses but makes no physical or geometric sense.
     #[error("{file}: `{key}`: {message}")]
-    Invalid { file: String, key: String, message: String },
+    Invalid {
+        file: String,
+        key: String,
+        message: String,
+    },
     /// A `--set key=value` override that cannot be applied.
     #[error("--set {0}")]
     Override(String),
@@ -41,9 +48,6 @@ fn d_rtol() -> f64 {
 }
 fn d_max_iter() -> usize {
     10_000
-}
-fn d_one() -> f64 {
-    1.0
 }
 fn d_layers() -> usize {
     4
@@ -106,7 +110,11 @@ pub struct KernelRatios {
 
 impl Default for KernelRatios {
     fn default() -> Self {
-        KernelRatios { attraction: d_attraction(), pressure: d_pressure(), viscosity: d_viscosity() }
+        KernelRatios {
+            attraction: d_attraction(),
+            pressure: d_pressure(),
+            viscosity: d_viscosity(),
+        }
     }
 }
 
@@ -157,7 +165,13 @@ pub enum Shape {
     Circle { center: Vec<f64>, radius: f64 },
     /// 3D cylinder along `axis` (0, 1 or 2) between `start` and `end` along that axis; in 2D a
     /// cylinder is a disk.
-    Cylinder { center: Vec<f64>, radius: f64, axis: usize, start: f64, end: f64 },
+    Cylinder {
+        center: Vec<f64>,
+        radius: f64,
+        axis: usize,
+        start: f64,
+        end: f64,
+    },
     /// A closed tank: interior box `[min, max]` surrounded by the wall's `layers` of particles,
     /// except on the faces named in `open` (e.g. `["+y"]`).
     Tank {
@@ -172,9 +186,22 @@ pub enum Shape {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Wall {
-    /// Material parameters (walls are full pressure and surface-tension participants).
-    #[serde(flatten)]
-    pub material: Material,
+    /// Name used by `[interaction]`.
+    pub name: String,
+    /// Density ρ (kg/m³), > 0; walls are full pressure and surface-tension participants.
+    pub density: f64,
+    /// Shear viscosity μ (Pa s); 0 gives a free-slip (frictionless) wall.
+    #[serde(default)]
+    pub shear_viscosity: f64,
+    /// Bulk modulus κ (Pa).
+    #[serde(default)]
+    pub bulk_modulus: f64,
+    /// Bulk viscosity λ (Pa s).
+    #[serde(default)]
+    pub bulk_viscosity: f64,
+    /// Surface tension σ (N/m).
+    #[serde(default)]
+    pub surface_tension: f64,
     /// Geometry the wall particles fill.
     pub geometry: Shape,
     /// Layers of particles for a `tank` geometry; `check` warns if `layers * l < max(R_A, R_P)`.
@@ -191,15 +218,28 @@ pub struct Wall {
     pub center: Option<Vec<f64>>,
 }
 
+impl Wall {
+    /// The wall's five material parameters.
+    pub fn material(&self) -> Material {
+        Material {
+            name: self.name.clone(),
+            density: self.density,
+            shear_viscosity: self.shear_viscosity,
+            bulk_modulus: self.bulk_modulus,
+            bulk_viscosity: self.bulk_viscosity,
+            surface_tension: self.surface_tension,
+        }
+    }
+}
+
 /// A fluid fill region.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Region {
     /// Phase name.
     pub phase: String,
-    /// Geometry.
-    #[serde(flatten)]
-    pub shape: Shape,
+    /// Geometry, e.g. `{ shape = "circle", center = [0.5, 0.5], radius = 0.25 }`.
+    pub geometry: Shape,
     /// Initial velocity (m/s); default zero.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity: Option<Vec<f64>>,
@@ -222,16 +262,29 @@ pub struct Output {
 
 impl Output {
     /// Every point field a frame can hold.
-    pub const ALL_FIELDS: [&'static str; 7] =
-        ["velocity", "pressure", "strain", "type", "wall", "number_density", "speed"];
+    pub const ALL_FIELDS: [&'static str; 7] = [
+        "velocity",
+        "pressure",
+        "strain",
+        "type",
+        "wall",
+        "number_density",
+        "speed",
+    ];
     fn default_fields() -> Vec<String> {
-        ["velocity", "pressure", "strain", "type"].iter().map(|s| s.to_string()).collect()
+        ["velocity", "pressure", "strain", "type"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
     }
 }
 
 impl Default for Output {
     fn default() -> Self {
-        Output { interval: 0.0, fields: Output::default_fields() }
+        Output {
+            interval: 0.0,
+            fields: Output::default_fields(),
+        }
     }
 }
 
@@ -293,24 +346,38 @@ impl Scene {
     /// Reads, overrides (`key.path=value` strings) and validates a scene file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io { file: file.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+            file: file.clone(),
+            source,
+        })?;
         Scene::from_toml_str(&text, &file, overrides)
     }
 
     /// Parses scene text; `file` names it in errors.
-    pub fn from_toml_str(text: &str, file: &str, overrides: &[String]) -> Result<Scene, SceneError> {
+    pub fn from_toml_str(
+        text: &str,
+        file: &str,
+        overrides: &[String],
+    ) -> Result<Scene, SceneError> {
         let scene: Scene = if overrides.is_empty() {
-            toml::from_str(text).map_err(|e| SceneError::Parse { file: file.into(), message: e.to_string() })?
+            toml::from_str(text).map_err(|e| SceneError::Parse {
+                file: file.into(),
+                message: e.to_string(),
+            })?
         } else {
-            let mut value: toml::Table =
-                toml::from_str(text).map_err(|e| SceneError::Parse { file: file.into(), message: e.to_string() })?;
+            let mut value: toml::Table = toml::from_str(text).map_err(|e| SceneError::Parse {
+                file: file.into(),
+                message: e.to_string(),
+            })?;
             for o in overrides {
                 apply_override(&mut value, o)?;
             }
-            toml::Value::Table(value).try_into().map_err(|e: toml::de::Error| SceneError::Parse {
-                file: format!("{file} (after --set overrides)"),
-                message: e.to_string(),
-            })?
+            toml::Value::Table(value)
+                .try_into()
+                .map_err(|e: toml::de::Error| SceneError::Parse {
+                    file: format!("{file} (after --set overrides)"),
+                    message: e.to_string(),
+                })?
         };
         scene.validate(file)?;
         Ok(scene)
@@ -322,8 +389,12 @@ impl Scene {
     }
 
     /// All material types: phases first (type index = phase index), then wall groups.
-    pub fn materials(&self) -> Vec<&Material> {
-        self.phases.iter().chain(self.walls.iter().map(|w| &w.material)).collect()
+    pub fn materials(&self) -> Vec<Material> {
+        self.phases
+            .iter()
+            .cloned()
+            .chain(self.walls.iter().map(Wall::material))
+            .collect()
     }
 
     /// Type index of a phase or wall name.
@@ -333,7 +404,9 @@ impl Scene {
 
     /// Gravity as given, or `None` when absent or zero.
     pub fn active_gravity(&self) -> Option<&[f64]> {
-        self.gravity.as_deref().filter(|g| g.iter().any(|v| *v != 0.0))
+        self.gravity
+            .as_deref()
+            .filter(|g| g.iter().any(|v| *v != 0.0))
     }
 
     /// Is axis `k` periodic?
@@ -357,7 +430,11 @@ impl Scene {
 
     /// Value checks; `file` names the scene in errors.
     pub fn validate(&self, file: &str) -> Result<(), SceneError> {
-        let bad = |key: &str, message: String| SceneError::Invalid { file: file.into(), key: key.into(), message };
+        let bad = |key: &str, message: String| SceneError::Invalid {
+            file: file.into(),
+            key: key.into(),
+            message,
+        };
         let d = self.dim;
         if d != 2 && d != 3 {
             return Err(bad("dim", format!("must be 2 or 3, got {d}")));
@@ -378,7 +455,10 @@ impl Scene {
         };
         let vec_len = |key: &str, v: &[f64], n: usize| -> Result<(), SceneError> {
             if v.len() != n {
-                return Err(bad(key, format!("needs {n} components for dim = {d}, got {}", v.len())));
+                return Err(bad(
+                    key,
+                    format!("needs {n} components for dim = {d}, got {}", v.len()),
+                ));
             }
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(bad(key, "has a non-finite component".into()));
@@ -397,11 +477,20 @@ impl Scene {
         vec_len("domain.min", &self.domain.min, d)?;
         vec_len("domain.max", &self.domain.max, d)?;
         if !self.domain.periodic.is_empty() && self.domain.periodic.len() != d {
-            return Err(bad("domain.periodic", format!("needs {d} entries (one per axis), got {}", self.domain.periodic.len())));
+            return Err(bad(
+                "domain.periodic",
+                format!(
+                    "needs {d} entries (one per axis), got {}",
+                    self.domain.periodic.len()
+                ),
+            ));
         }
         for k in 0..d {
             if self.domain.max[k] <= self.domain.min[k] {
-                return Err(bad("domain.max", format!("must exceed domain.min on axis {k}")));
+                return Err(bad(
+                    "domain.max",
+                    format!("must exceed domain.min on axis {k}"),
+                ));
             }
             if self.periodic(k) {
                 let w = (self.domain.max[k] - self.domain.min[k]) / self.spacing;
@@ -428,90 +517,159 @@ impl Scene {
             let key = format!("phase[{i}] ({})", p.name);
             check_material(&key, p)?;
             if !names.insert(p.name.clone()) {
-                return Err(bad(&format!("{key}.name"), "is used twice; phase and wall names must be unique".into()));
+                return Err(bad(
+                    &format!("{key}.name"),
+                    "is used twice; phase and wall names must be unique".into(),
+                ));
             }
         }
         for (i, w) in self.walls.iter().enumerate() {
-            let key = format!("wall[{i}] ({})", w.material.name);
-            check_material(&key, &w.material)?;
-            if !names.insert(w.material.name.clone()) {
-                return Err(bad(&format!("{key}.name"), "is used twice; phase and wall names must be unique".into()));
+            let key = format!("wall[{i}] ({})", w.name);
+            check_material(&key, &w.material())?;
+            if !names.insert(w.name.clone()) {
+                return Err(bad(
+                    &format!("{key}.name"),
+                    "is used twice; phase and wall names must be unique".into(),
+                ));
             }
             self.check_shape(file, &format!("{key}.geometry"), &w.geometry, w.layers)?;
             if let Some(v) = &w.velocity {
                 vec_len(&format!("{key}.velocity"), v, d)?;
             }
             if let Some(v) = &w.angular_velocity {
-                vec_len(&format!("{key}.angular_velocity"), v, if d == 2 { 1 } else { 3 })?;
+                vec_len(
+                    &format!("{key}.angular_velocity"),
+                    v,
+                    if d == 2 { 1 } else { 3 },
+                )?;
             }
             if let Some(v) = &w.center {
                 vec_len(&format!("{key}.center"), v, d)?;
             }
         }
         if self.regions.is_empty() {
-            return Err(bad("region", "the scene defines no [[region]] to fill with fluid".into()));
+            return Err(bad(
+                "region",
+                "the scene defines no [[region]] to fill with fluid".into(),
+            ));
         }
         for (i, r) in self.regions.iter().enumerate() {
             let key = format!("region[{i}]");
             if !self.phases.iter().any(|p| p.name == r.phase) {
-                return Err(bad(&format!("{key}.phase"), format!("names no [[phase]]: `{}`", r.phase)));
+                return Err(bad(
+                    &format!("{key}.phase"),
+                    format!("names no [[phase]]: `{}`", r.phase),
+                ));
             }
-            if let Shape::Tank { .. } = r.shape {
-                return Err(bad(&format!("{key}.shape"), "`tank` is a wall geometry; use box, circle, sphere or cylinder".into()));
+            if let Shape::Tank { .. } = r.geometry {
+                return Err(bad(
+                    &format!("{key}.geometry.shape"),
+                    "`tank` is a wall geometry; use box, circle, sphere or cylinder".into(),
+                ));
             }
-            self.check_shape(file, &key, &r.shape, 0)?;
+            self.check_shape(file, &format!("{key}.geometry"), &r.geometry, 0)?;
             if let Some(v) = &r.velocity {
                 vec_len(&format!("{key}.velocity"), v, d)?;
             }
             if let Some(v) = &r.angular_velocity {
-                vec_len(&format!("{key}.angular_velocity"), v, if d == 2 { 1 } else { 3 })?;
+                vec_len(
+                    &format!("{key}.angular_velocity"),
+                    v,
+                    if d == 2 { 1 } else { 3 },
+                )?;
             }
         }
         for (a, row) in &self.interaction {
             if self.type_index(a).is_none() {
-                return Err(bad(&format!("interaction.{a}"), "names no phase or wall".into()));
+                return Err(bad(
+                    &format!("interaction.{a}"),
+                    "names no phase or wall".into(),
+                ));
             }
             for (b, w) in row {
                 if self.type_index(b).is_none() {
-                    return Err(bad(&format!("interaction.{a}.{b}"), "names no phase or wall".into()));
+                    return Err(bad(
+                        &format!("interaction.{a}.{b}"),
+                        "names no phase or wall".into(),
+                    ));
                 }
                 nonneg(&format!("interaction.{a}.{b}"), *w)?;
             }
         }
-        pos("output.interval", self.output.interval.max(f64::MIN_POSITIVE))?;
+        pos(
+            "output.interval",
+            self.output.interval.max(f64::MIN_POSITIVE),
+        )?;
         for f in &self.output.fields {
             if !Output::ALL_FIELDS.contains(&f.as_str()) {
-                return Err(bad("output.fields", format!("unknown field `{f}`; known: {}", Output::ALL_FIELDS.join(", "))));
+                return Err(bad(
+                    "output.fields",
+                    format!(
+                        "unknown field `{f}`; known: {}",
+                        Output::ALL_FIELDS.join(", ")
+                    ),
+                ));
             }
         }
         pos("solver.rtol", self.solver.rtol)?;
         if self.solver.max_iterations == 0 {
             return Err(bad("solver.max_iterations", "must be at least 1".into()));
         }
-        let backends: &[&str] = if cfg!(feature = "petsc") { &["native", "petsc"] } else { &["native"] };
+        let backends: &[&str] = if cfg!(feature = "petsc") {
+            &["native", "petsc"]
+        } else {
+            &["native"]
+        };
         if !backends.contains(&self.solver.backend.as_str()) {
             let hint = if self.solver.backend == "petsc" {
                 " (this build has no PETSc: rebuild with the default `petsc` feature, or use --solver native)"
             } else {
                 ""
             };
-            return Err(bad("solver.backend", format!("unknown backend `{}`; known: {}{hint}", self.solver.backend, backends.join(", "))));
+            return Err(bad(
+                "solver.backend",
+                format!(
+                    "unknown backend `{}`; known: {}{hint}",
+                    self.solver.backend,
+                    backends.join(", ")
+                ),
+            ));
         }
         if self.solver.petsc.pc_lag == Some(0) {
-            return Err(bad("solver.petsc.pc_lag", "must be at least 1 (1 rebuilds the preconditioner every step)".into()));
+            return Err(bad(
+                "solver.petsc.pc_lag",
+                "must be at least 1 (1 rebuilds the preconditioner every step)".into(),
+            ));
         }
         Ok(())
     }
 
     /// Checks a shape's component counts, sizes and that it lies inside the domain.
-    fn check_shape(&self, file: &str, key: &str, s: &Shape, layers: usize) -> Result<(), SceneError> {
+    fn check_shape(
+        &self,
+        file: &str,
+        key: &str,
+        s: &Shape,
+        layers: usize,
+    ) -> Result<(), SceneError> {
         let d = self.dim;
-        let bad = |k: &str, message: String| SceneError::Invalid { file: file.into(), key: format!("{key}.{k}"), message };
+        let bad = |k: &str, message: String| SceneError::Invalid {
+            file: file.into(),
+            key: if k.is_empty() {
+                key.to_string()
+            } else {
+                format!("{key}.{k}")
+            },
+            message,
+        };
         let len = |k: &str, v: &[f64], n: usize| {
             if v.len() == n && v.iter().all(|x| x.is_finite()) {
                 Ok(())
             } else {
-                Err(bad(k, format!("needs {n} finite components, got {}", v.len())))
+                Err(bad(
+                    k,
+                    format!("needs {n} finite components, got {}", v.len()),
+                ))
             }
         };
         let (lo, hi): (Vec<f64>, Vec<f64>) = match s {
@@ -525,20 +683,35 @@ impl Scene {
                 len("max", max, d)?;
                 for o in open {
                     if crate::scene::fill::parse_face(o, d).is_none() {
-                        return Err(bad("open", format!("`{o}` is not a face; write -x, +x, -y, +y (and -z, +z in 3D)")));
+                        return Err(bad(
+                            "open",
+                            format!("`{o}` is not a face; write -x, +x, -y, +y (and -z, +z in 3D)"),
+                        ));
                     }
                 }
                 let t = layers as f64 * self.spacing;
-                (min.iter().map(|v| v - t).collect(), max.iter().map(|v| v + t).collect())
+                (
+                    min.iter().map(|v| v - t).collect(),
+                    max.iter().map(|v| v + t).collect(),
+                )
             }
             Shape::Circle { center, radius } => {
                 len("center", center, d)?;
                 if !(*radius > 0.0) {
                     return Err(bad("radius", format!("must be positive, got {radius}")));
                 }
-                (center.iter().map(|c| c - radius).collect(), center.iter().map(|c| c + radius).collect())
+                (
+                    center.iter().map(|c| c - radius).collect(),
+                    center.iter().map(|c| c + radius).collect(),
+                )
             }
-            Shape::Cylinder { center, radius, axis, start, end } => {
+            Shape::Cylinder {
+                center,
+                radius,
+                axis,
+                start,
+                end,
+            } => {
                 len("center", center, d)?;
                 if !(*radius > 0.0) {
                     return Err(bad("radius", format!("must be positive, got {radius}")));
@@ -560,7 +733,9 @@ impl Scene {
                 return Err(bad("max", format!("is below min on axis {k}")));
             }
             let eps = 1e-9 * self.spacing;
-            if !self.periodic(k) && (lo[k] < self.domain.min[k] - eps || hi[k] > self.domain.max[k] + eps) {
+            if !self.periodic(k)
+                && (lo[k] < self.domain.min[k] - eps || hi[k] > self.domain.max[k] + eps)
+            {
                 return Err(bad(
                     "",
                     format!(
@@ -576,9 +751,9 @@ impl Scene {
 
 /// Applies `a.b.c=value` to a TOML table; `value` is parsed as TOML, falling back to a string.
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError> {
-    let (key, raw) = spec
-        .split_once('=')
-        .ok_or_else(|| SceneError::Override(format!("`{spec}`: write key=value, e.g. --set dt=5e-5")))?;
+    let (key, raw) = spec.split_once('=').ok_or_else(|| {
+        SceneError::Override(format!("`{spec}`: write key=value, e.g. --set dt=5e-5"))
+    })?;
     let key = key.trim();
     let raw = raw.trim();
     let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
@@ -592,10 +767,16 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
             cur.insert(part.to_string(), value);
             return Ok(());
         }
-        let entry = cur.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match entry {
             toml::Value::Table(t) => t,
-            _ => return Err(SceneError::Override(format!("`{spec}`: `{part}` is not a table"))),
+            _ => {
+                return Err(SceneError::Override(format!(
+                    "`{spec}`: `{part}` is not a table"
+                )))
+            }
         };
     }
     Err(SceneError::Override(format!("`{spec}`: empty key")))

@@ -35,7 +35,9 @@ pub enum SolverError {
     #[error("linear solver backend error: {0}")]
     Backend(String),
     /// The system contains a non-finite value.
-    #[error("the velocity system contains a non-finite value ({0}); the step diverged before the solve")]
+    #[error(
+        "the velocity system contains a non-finite value ({0}); the step diverged before the solve"
+    )]
     NonFinite(String),
 }
 
@@ -46,7 +48,8 @@ pub trait LinearSolver {
     /// Solves `A x = b` with `x` holding the initial guess on entry and the solution on exit.
     /// A solve that does not converge is reported in [`SolveReport::converged`], not as an error;
     /// the caller decides (the time loop stops the run).
-    fn solve(&mut self, system: &VelocitySystem, x: &mut [f64]) -> Result<SolveReport, SolverError>;
+    fn solve(&mut self, system: &VelocitySystem, x: &mut [f64])
+        -> Result<SolveReport, SolverError>;
 }
 
 /// Settings every backend receives from the scene's `[solver]` table.
@@ -68,7 +71,10 @@ pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
         )));
     }
     if let Some(p) = system.matrix.values.iter().position(|v| !v.is_finite()) {
-        return Err(SolverError::NonFinite(format!("matrix value {p} is {}", system.matrix.values[p])));
+        return Err(SolverError::NonFinite(format!(
+            "matrix value {p} is {}",
+            system.matrix.values[p]
+        )));
     }
     Ok(())
 }

@@ -32,7 +32,15 @@ pub struct NativeCg {
 impl NativeCg {
     /// A solver with the given tolerance, iteration cap and preconditioner.
     pub fn new(settings: SolverSettings, preconditioner: Preconditioner) -> Self {
-        NativeCg { settings, preconditioner, inv_diag: vec![], r: vec![], z: vec![], p: vec![], q: vec![] }
+        NativeCg {
+            settings,
+            preconditioner,
+            inv_diag: vec![],
+            r: vec![],
+            z: vec![],
+            p: vec![],
+            q: vec![],
+        }
     }
 
     /// Fills `inv_diag` with `bs*bs` values per particle: the inverse diagonal block (block
@@ -43,46 +51,61 @@ impl NativeCg {
         let a = &sys.matrix;
         let pc = self.preconditioner;
         self.inv_diag.resize(sys.n_fluid * b2, 0.0);
-        self.inv_diag.par_chunks_mut(b2).enumerate().for_each(|(i, out)| {
-            let p = a.find(i, i).expect("velocity system rows always store their diagonal block");
-            let blk = &a.values[p * b2..(p + 1) * b2];
-            out.iter_mut().for_each(|v| *v = 0.0);
-            let inverted = pc == Preconditioner::BlockJacobi && {
-                let m = nalgebra::DMatrix::from_row_slice(bs, bs, blk);
-                match m.try_inverse() {
-                    Some(inv) => {
-                        for r in 0..bs {
-                            for c in 0..bs {
-                                out[r * bs + c] = inv[(r, c)];
+        self.inv_diag
+            .par_chunks_mut(b2)
+            .enumerate()
+            .for_each(|(i, out)| {
+                let p = a
+                    .find(i, i)
+                    .expect("velocity system rows always store their diagonal block");
+                let blk = &a.values[p * b2..(p + 1) * b2];
+                out.iter_mut().for_each(|v| *v = 0.0);
+                let inverted = pc == Preconditioner::BlockJacobi && {
+                    let m = nalgebra::DMatrix::from_row_slice(bs, bs, blk);
+                    match m.try_inverse() {
+                        Some(inv) => {
+                            for r in 0..bs {
+                                for c in 0..bs {
+                                    out[r * bs + c] = inv[(r, c)];
+                                }
                             }
+                            true
                         }
-                        true
+                        None => false,
                     }
-                    None => false,
+                };
+                if !inverted {
+                    for r in 0..bs {
+                        let d = blk[r * bs + r];
+                        out[r * bs + r] = if d != 0.0 { 1.0 / d } else { 0.0 };
+                    }
                 }
-            };
-            if !inverted {
-                for r in 0..bs {
-                    let d = blk[r * bs + r];
-                    out[r * bs + r] = if d != 0.0 { 1.0 / d } else { 0.0 };
-                }
-            }
-        });
+            });
     }
 
     fn apply_preconditioner(inv_diag: &[f64], bs: usize, r: &[f64], z: &mut [f64]) {
         let b2 = bs * bs;
-        z.par_chunks_mut(bs).zip(r.par_chunks(bs)).enumerate().for_each(|(i, (zi, ri))| {
-            let m = &inv_diag[i * b2..(i + 1) * b2];
-            for a in 0..bs {
-                zi[a] = (0..bs).map(|c| m[a * bs + c] * ri[c]).sum();
-            }
-        });
+        z.par_chunks_mut(bs)
+            .zip(r.par_chunks(bs))
+            .enumerate()
+            .with_min_len(MIN_LEN / 4)
+            .for_each(|(i, (zi, ri))| {
+                let m = &inv_diag[i * b2..(i + 1) * b2];
+                for a in 0..bs {
+                    zi[a] = (0..bs).map(|c| m[a * bs + c] * ri[c]).sum();
+                }
+            });
     }
 }
 
+/// Smallest piece of a vector one rayon task handles (tiny tasks cost more than they save).
+const MIN_LEN: usize = 4096;
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum()
+    a.par_chunks(MIN_LEN)
+        .zip(b.par_chunks(MIN_LEN))
+        .map(|(x, y)| x.iter().zip(y).map(|(x, y)| x * y).sum::<f64>())
+        .sum()
 }
 
 impl LinearSolver for NativeCg {
@@ -117,7 +140,10 @@ impl LinearSolver for NativeCg {
         }
         let (r, z, p, q) = (&mut self.r, &mut self.z, &mut self.p, &mut self.q);
         sys.matrix.mul_vec(x, q);
-        r.par_iter_mut().zip(sys.rhs.par_iter()).zip(q.par_iter()).for_each(|((r, b), q)| *r = b - q);
+        r.par_iter_mut()
+            .zip(sys.rhs.par_iter())
+            .zip(q.par_iter())
+            .for_each(|((r, b), q)| *r = b - q);
         let tol = self.settings.rtol * b_norm;
         let mut r_norm = dot(r, r).sqrt();
         if r_norm <= tol {
@@ -130,11 +156,22 @@ impl LinearSolver for NativeCg {
             sys.matrix.mul_vec(p, q);
             let pq = dot(p, q);
             if !(pq > 0.0) || !pq.is_finite() {
-                return Ok(report(it, r_norm / b_norm, false, "DIVERGED_INDEFINITE_MAT"));
+                return Ok(report(
+                    it,
+                    r_norm / b_norm,
+                    false,
+                    "DIVERGED_INDEFINITE_MAT",
+                ));
             }
             let alpha = rz / pq;
-            x.par_iter_mut().zip(p.par_iter()).for_each(|(x, p)| *x += alpha * p);
-            r.par_iter_mut().zip(q.par_iter()).for_each(|(r, q)| *r -= alpha * q);
+            x.par_iter_mut()
+                .with_min_len(MIN_LEN)
+                .zip(p.par_iter())
+                .for_each(|(x, p)| *x += alpha * p);
+            r.par_iter_mut()
+                .with_min_len(MIN_LEN)
+                .zip(q.par_iter())
+                .for_each(|(r, q)| *r -= alpha * q);
             r_norm = dot(r, r).sqrt();
             if !r_norm.is_finite() {
                 return Ok(report(it, r_norm, false, "DIVERGED_NANORINF"));
@@ -146,8 +183,16 @@ impl LinearSolver for NativeCg {
             let rz_new = dot(r, z);
             let beta = rz_new / rz;
             rz = rz_new;
-            p.par_iter_mut().zip(z.par_iter()).for_each(|(p, z)| *p = z + beta * *p);
+            p.par_iter_mut()
+                .with_min_len(MIN_LEN)
+                .zip(z.par_iter())
+                .for_each(|(p, z)| *p = z + beta * *p);
         }
-        Ok(report(self.settings.max_iterations, r_norm / b_norm, false, "DIVERGED_ITS"))
+        Ok(report(
+            self.settings.max_iterations,
+            r_norm / b_norm,
+            false,
+            "DIVERGED_ITS",
+        ))
     }
 }

@@ -1,1 +1,316 @@
-//! assembly
+//! Assembly of the implicit velocity system `A U = b` (method.md §3.2).
+//!
+//! `A = M + K + C Λ Cᵀ` with `d × d` blocks; the block pattern of row `i` is `i` and every fluid
+//! neighbour within `R_max` (which covers both `R_V` and the `2 R_P` reach of `C Λ Cᵀ`). The
+//! `C Λ Cᵀ` blocks are formed row by row from the centre particles `k ∈ {i} ∪ N_P(i)`:
+//! block `(i, j) += λ_k C_ik C_jkᵀ` for fluid `j ∈ {k} ∪ N_P(k)` (the scatter form of §3.2).
+//! Wall particles are pressure carriers (columns of `C`) and viscous partners with prescribed
+//! velocities, which enter the right-hand side.
+
+use super::{BlockCsr, VelocitySystem};
+use crate::kernel::Kernels;
+use crate::neighbors::NeighborLists;
+use crate::particles::{MaterialTable, Particles};
+use crate::Vector;
+use rayon::prelude::*;
+
+/// Splits block values into one mutable slice per block row.
+fn split_rows<'a>(values: &'a mut [f64], row_ptr: &[usize], b2: usize) -> Vec<&'a mut [f64]> {
+    let mut rows = Vec::with_capacity(row_ptr.len().saturating_sub(1));
+    let mut rest = values;
+    for w in row_ptr.windows(2) {
+        let (a, b) = rest.split_at_mut((w[1] - w[0]) * b2);
+        rows.push(a);
+        rest = b;
+    }
+    rows
+}
+
+#[inline]
+fn add_outer<const D: usize>(blk: &mut [f64], s: f64, a: &Vector<D>, b: &Vector<D>) {
+    for r in 0..D {
+        for c in 0..D {
+            blk[r * D + c] += s * a[r] * b[c];
+        }
+    }
+}
+
+/// Assembles the velocity system in stages with reusable scratch.
+#[derive(Debug, Default)]
+pub struct VelocityAssembler<const D: usize> {
+    /// `C_kk = Σ_{m ∈ N_P(k)} g_km e_km` per particle (method.md §3.2).
+    c_self: Vec<Vector<D>>,
+    /// Explicit pressure `p_k` per particle (method.md §3.2, right-hand side).
+    pub explicit_pressure: Vec<f64>,
+}
+
+impl<const D: usize> VelocityAssembler<D> {
+    /// Block pattern from the neighbour lists; zeroes values and right-hand side.
+    pub fn pattern(&mut self, nl: &NeighborLists<D>, n_fluid: usize, sys: &mut VelocitySystem) {
+        sys.dim = D;
+        sys.n_fluid = n_fluid;
+        let a = &mut sys.matrix;
+        a.bs = D;
+        a.row_ptr.clear();
+        a.row_ptr.push(0);
+        let mut acc = 0;
+        for i in 0..n_fluid {
+            acc += 1 + nl.of(i).iter().filter(|e| (e.j as usize) < n_fluid).count();
+            a.row_ptr.push(acc);
+        }
+        a.col_idx.clear();
+        a.col_idx.resize(acc, 0);
+        let mut rows: Vec<&mut [u32]> = Vec::with_capacity(n_fluid);
+        let mut rest = &mut a.col_idx[..];
+        for w in a.row_ptr.windows(2) {
+            let (x, y) = rest.split_at_mut(w[1] - w[0]);
+            rows.push(x);
+            rest = y;
+        }
+        rows.into_par_iter().enumerate().for_each(|(i, cols)| {
+            cols[0] = i as u32;
+            let mut m = 1;
+            for e in nl.of(i) {
+                if (e.j as usize) < n_fluid {
+                    cols[m] = e.j;
+                    m += 1;
+                }
+            }
+            cols.sort_unstable();
+        });
+        a.values.clear();
+        a.values.resize(acc * D * D, 0.0);
+        sys.rhs.clear();
+        sys.rhs.resize(n_fluid * D, 0.0);
+    }
+
+    /// Explicit elastic pressure `p_k = κ_k ε_k⁺` for every particle (method.md §3.2), and the
+    /// pressure-coupling vectors `C_kk`.
+    pub fn explicit_pressure(
+        &mut self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        strain: &[f64],
+    ) {
+        let n = p.len();
+        self.c_self.clear();
+        self.c_self.par_extend((0..n).into_par_iter().map(|i| {
+            let mut c = Vector::<D>::zeros();
+            for e in nl.within(i, k.r_p) {
+                if e.r > 0.0 {
+                    c += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx;
+                }
+            }
+            c
+        }));
+        self.explicit_pressure.clear();
+        self.explicit_pressure.par_extend(
+            (0..n)
+                .into_par_iter()
+                .map(|i| mats.bulk_modulus[p.type_id[i] as usize] * strain[i].max(0.0)),
+        );
+    }
+
+    /// Adds the wall-velocity part of `p_k`, `λ_k Σ_j g_kj e_kj · (u_k[k wall] - u_j[j wall])`
+    /// (method.md §3.2); only scenes with walls run it.
+    pub fn wall_pressure(
+        &mut self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+    ) {
+        let nf = p.n_fluid;
+        self.explicit_pressure
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(i, pk)| {
+                let lam = mats.bulk_viscosity[p.type_id[i] as usize];
+                if lam == 0.0 {
+                    return;
+                }
+                let ui = if i >= nf {
+                    p.u[i]
+                } else {
+                    Vector::<D>::zeros()
+                };
+                let mut d = 0.0;
+                for e in nl.within(i, k.r_p) {
+                    let j = e.j as usize;
+                    if e.r == 0.0 || (i < nf && j < nf) {
+                        continue;
+                    }
+                    let uj = if j >= nf {
+                        p.u[j]
+                    } else {
+                        Vector::<D>::zeros()
+                    };
+                    d += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx.dot(&(ui - uj));
+                }
+                *pk += lam * d;
+            });
+    }
+
+    /// Adds inertia `M`, pressure coupling `C Λ Cᵀ` and the right-hand side
+    /// `ρ_i/Δt u*_i - (C p)_i` (method.md §3.2). Needs [`Self::explicit_pressure`] (and [`Self::wall_pressure`]) first.
+    #[allow(clippy::too_many_arguments)]
+    pub fn inertia_and_pressure(
+        &self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        u_star: &[Vector<D>],
+        dt: f64,
+        sys: &mut VelocitySystem,
+    ) {
+        let nf = p.n_fluid;
+        let b2 = D * D;
+        let a: &mut BlockCsr = &mut sys.matrix;
+        let row_ptr = &a.row_ptr;
+        let col_idx = &a.col_idx;
+        let rows = split_rows(&mut a.values, row_ptr, b2);
+        let c_self = &self.c_self;
+        let pk = &self.explicit_pressure;
+        let rp = k.r_p;
+        rows.into_par_iter()
+            .zip(sys.rhs.par_chunks_mut(D))
+            .enumerate()
+            .for_each(|(i, (vals, rhs))| {
+                let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
+                let pos = |j: usize| {
+                    cols.binary_search(&(j as u32))
+                        .expect("pattern covers 2 R_P")
+                };
+                let rho = mats.density[p.type_id[i] as usize];
+                let di = pos(i);
+                for r in 0..D {
+                    vals[di * b2 + r * D + r] += rho / dt;
+                }
+                // Centre particles k ∈ {i} ∪ N_P(i), each with C_ik.
+                let mut add_centre = |kk: usize, c_ik: Vector<D>| {
+                    let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
+                    if lam == 0.0 {
+                        return;
+                    }
+                    if kk < nf {
+                        let q = pos(kk);
+                        add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_self[kk]);
+                    }
+                    for e in nl.within(kk, rp) {
+                        let j = e.j as usize;
+                        if j >= nf || e.r == 0.0 {
+                            continue;
+                        }
+                        // C_jk = g_kj e_jk = -g_kj e_kj
+                        let c_jk = (k.dw_q(e.r, rp) / e.r) * e.dx;
+                        let q = pos(j);
+                        add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_jk);
+                    }
+                };
+                add_centre(i, c_self[i]);
+                let mut f = Vector::<D>::zeros();
+                for e in nl.within(i, rp) {
+                    if e.r == 0.0 {
+                        continue;
+                    }
+                    let kk = e.j as usize;
+                    let g_over_r = -k.dw_q(e.r, rp) / e.r;
+                    add_centre(kk, g_over_r * e.dx);
+                    f += (g_over_r * (pk[i] + pk[kk])) * e.dx;
+                }
+                let b = (rho / dt) * u_star[i] - f;
+                for r in 0..D {
+                    rhs[r] += b[r];
+                }
+            });
+    }
+
+    /// Adds the viscous block `K` and its wall right-hand side `Σ_wall c_ij e eᵀ u_j`
+    /// (method.md §3.2); `c_ij = 2(d+2) μ_ij (-w_v'(r))/r` with the harmonic-mean `μ_ij`.
+    pub fn viscosity(
+        &self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        sys: &mut VelocitySystem,
+    ) {
+        let nf = p.n_fluid;
+        let b2 = D * D;
+        let a: &mut BlockCsr = &mut sys.matrix;
+        let row_ptr = &a.row_ptr;
+        let col_idx = &a.col_idx;
+        let rows = split_rows(&mut a.values, row_ptr, b2);
+        let rv = k.r_v;
+        let factor = 2.0 * (D as f64 + 2.0);
+        rows.into_par_iter()
+            .zip(sys.rhs.par_chunks_mut(D))
+            .enumerate()
+            .for_each(|(i, (vals, rhs))| {
+                let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
+                let pos = |j: usize| cols.binary_search(&(j as u32)).expect("pattern covers R_V");
+                let ti = p.type_id[i];
+                let di = pos(i);
+                for e in nl.within(i, rv) {
+                    if e.r == 0.0 {
+                        continue;
+                    }
+                    let j = e.j as usize;
+                    let mu = mats.mu_pair(ti, p.type_id[j]);
+                    if mu == 0.0 {
+                        continue;
+                    }
+                    // c_ij e eᵀ = c_ij / r² x xᵀ
+                    let c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
+                    add_outer(&mut vals[di * b2..(di + 1) * b2], c, &e.dx, &e.dx);
+                    if j < nf {
+                        let q = pos(j);
+                        add_outer(&mut vals[q * b2..(q + 1) * b2], -c, &e.dx, &e.dx);
+                    } else {
+                        let w = (c * e.dx.dot(&p.u[j])) * e.dx;
+                        for r in 0..D {
+                            rhs[r] += w[r];
+                        }
+                    }
+                }
+            });
+    }
+}
+
+/// Flags for the optional parts of the system.
+#[derive(Debug, Clone, Copy)]
+pub struct SystemTerms {
+    /// Assemble the viscous block (some μ > 0).
+    pub viscosity: bool,
+    /// The scene has walls (wall-velocity terms of `p`).
+    pub walls: bool,
+}
+
+/// One-call assembly of the whole system (tests and tools; the time loop calls the stages).
+#[allow(clippy::too_many_arguments)]
+pub fn assemble_velocity_system<const D: usize>(
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    strain: &[f64],
+    u_star: &[Vector<D>],
+    dt: f64,
+    terms: SystemTerms,
+) -> VelocitySystem {
+    let mut asm = VelocityAssembler::<D>::default();
+    let mut sys = VelocitySystem::default();
+    asm.pattern(nl, p.n_fluid, &mut sys);
+    asm.explicit_pressure(k, nl, p, mats, strain);
+    if terms.walls {
+        asm.wall_pressure(k, nl, p, mats);
+    }
+    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, &mut sys);
+    if terms.viscosity {
+        asm.viscosity(k, nl, p, mats, &mut sys);
+    }
+    sys
+}

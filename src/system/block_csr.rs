@@ -46,7 +46,9 @@ impl BlockCsr {
     /// Position of block `(i, j)` in the block arrays, if stored.
     pub fn find(&self, i: usize, j: usize) -> Option<usize> {
         let cols = self.row_cols(i);
-        cols.binary_search(&(j as u32)).ok().map(|p| self.row_ptr[i] + p)
+        cols.binary_search(&(j as u32))
+            .ok()
+            .map(|p| self.row_ptr[i] + p)
     }
 
     /// Scalar entry `(r, c)` (0 if not stored).
@@ -60,24 +62,33 @@ impl BlockCsr {
 
     /// `y = A x`, parallel over block rows.
     pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
+        match self.bs {
+            2 => self.mul_vec_fixed::<2>(x, y),
+            3 => self.mul_vec_fixed::<3>(x, y),
+            1 => self.mul_vec_fixed::<1>(x, y),
+            bs => panic!("block size {bs} is not supported (1, 2 or 3)"),
+        }
+    }
+
+    fn mul_vec_fixed<const B: usize>(&self, x: &[f64], y: &mut [f64]) {
         use rayon::prelude::*;
-        let bs = self.bs;
-        let b2 = bs * bs;
-        y.par_chunks_mut(bs).enumerate().for_each(|(i, yi)| {
-            yi.iter_mut().for_each(|v| *v = 0.0);
-            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
-                let j = self.col_idx[p] as usize;
-                let blk = &self.values[p * b2..(p + 1) * b2];
-                let xj = &x[j * bs..(j + 1) * bs];
-                for r in 0..bs {
-                    let mut s = 0.0;
-                    for c in 0..bs {
-                        s += blk[r * bs + c] * xj[c];
+        y.par_chunks_mut(B)
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, yi)| {
+                let mut acc = [0.0; B];
+                for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                    let j = self.col_idx[p] as usize;
+                    let blk = &self.values[p * B * B..(p + 1) * B * B];
+                    let xj = &x[j * B..(j + 1) * B];
+                    for r in 0..B {
+                        for c in 0..B {
+                            acc[r] += blk[r * B + c] * xj[c];
+                        }
                     }
-                    yi[r] += s;
                 }
-            }
-        });
+                yi.copy_from_slice(&acc);
+            });
     }
 
     /// The matrix as a dense row-major array (tests and tiny systems only).

@@ -3,6 +3,7 @@
 pub mod assembly;
 pub mod block_csr;
 
+pub use assembly::{assemble_velocity_system, SystemTerms, VelocityAssembler};
 
 pub use block_csr::BlockCsr;
 
@@ -32,7 +33,11 @@ impl VelocitySystem {
     pub fn relative_residual(&self, x: &[f64]) -> f64 {
         let mut ax = vec![0.0; self.unknowns()];
         self.matrix.mul_vec(x, &mut ax);
-        let r2: f64 = ax.iter().zip(&self.rhs).map(|(a, b)| (b - a) * (b - a)).sum();
+        let r2: f64 = ax
+            .iter()
+            .zip(&self.rhs)
+            .map(|(a, b)| (b - a) * (b - a))
+            .sum();
         let b2: f64 = self.rhs.iter().map(|b| b * b).sum();
         if b2 > 0.0 {
             (r2 / b2).sqrt()

@@ -1,0 +1,28 @@
+//! Gravity (method.md §2 step 11): `F_i += m_i g` on fluid particles.
+
+use crate::Vector;
+
+/// Uniform gravity.
+#[derive(Debug, Clone, Copy)]
+pub struct Gravity<const D: usize> {
+    /// Acceleration (m/s²).
+    pub g: Vector<D>,
+}
+
+impl<const D: usize> Gravity<D> {
+    /// Adds `m g` to the first `masses.len()` (fluid) forces.
+    pub fn add_forces(&self, masses: &[f64], forces: &mut [Vector<D>]) {
+        for (f, m) in forces.iter_mut().zip(masses) {
+            *f += *m * self.g;
+        }
+    }
+
+    /// `U_grav = -Σ m g·x` over fluid particles (method.md §7), from unwrapped positions.
+    pub fn potential(&self, masses: &[f64], x: &[Vector<D>]) -> f64 {
+        -masses
+            .iter()
+            .zip(x)
+            .map(|(m, x)| m * self.g.dot(x))
+            .sum::<f64>()
+    }
+}
