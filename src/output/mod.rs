@@ -1,1 +1,109 @@
-//! Output
+//! Output: ParaView frames, run timings and plots.
+//!
+//! * [`vtu`]: one VTK XML UnstructuredGrid (`.vtu`) file per frame, particles as vertex cells,
+//!   binary base64 data; [`read_vtu`] reads such files back.
+//! * [`pvd`]: the `.pvd` collection that indexes frames by time for ParaView.
+//! * [`timing`]: a hierarchical timing tree (`"step/assembly/viscosity"` paths) and its report.
+//! * [`plot`]: SVG line plots, e.g. energy against time.
+//!
+//! Every file is written to a temporary file in the target's folder and renamed over the
+//! target, so a killed run never leaves a half-written file behind.
+
+pub mod plot;
+pub mod pvd;
+pub mod timing;
+pub mod vtu;
+
+pub use plot::plot_series;
+pub use pvd::PvdWriter;
+pub use timing::{Stopwatch, Timings};
+pub use vtu::{
+    read_vtu, write_vtu, FieldData, FieldValues, PointField, VtuData, VtuField, VtuWriter,
+};
+
+use std::fs::{self, File};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Writes `path` atomically: `fill` writes into a temporary file in the same folder, which is
+/// flushed, synced and renamed over `path`. On any error the temporary file is removed.
+pub(crate) fn write_atomic<F>(path: &Path, fill: F) -> io::Result<()>
+where
+    F: FnOnce(&mut BufWriter<File>) -> io::Result<()>,
+{
+    let tmp = temp_path(path)?;
+    let result = (|| {
+        let file = File::create(&tmp)?;
+        let mut w = BufWriter::with_capacity(1 << 16, file);
+        fill(&mut w)?;
+        w.flush()?;
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        drop(file);
+        fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// `dir/.name.<pid>.<n>.tmp` next to `path`, unique within this process.
+fn temp_path(path: &Path) -> io::Result<PathBuf> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let name = path.file_name().ok_or_else(|| {
+        io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("output path {} has no file name", path.display()),
+        )
+    })?;
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".{}.{}.tmp", std::process::id(), n));
+    Ok(path.with_file_name(tmp_name))
+}
+
+/// Escapes the five XML special characters for use in an attribute value.
+pub(crate) fn xml_escape(s: &str) -> std::borrow::Cow<'_, str> {
+    if !s.contains(['&', '<', '>', '"', '\'']) {
+        return s.into();
+    }
+    let mut out = String::with_capacity(s.len() + 8);
+    for c in s.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            c => out.push(c),
+        }
+    }
+    out.into()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn escape_special_characters() {
+        assert_eq!(xml_escape("a<b>&\"c'"), "a&lt;b&gt;&amp;&quot;c&apos;");
+        assert_eq!(xml_escape("plain"), "plain");
+    }
+
+    #[test]
+    fn failed_write_leaves_no_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("x.txt");
+        let err = write_atomic(&target, |w| {
+            w.write_all(b"partial")?;
+            Err(io::Error::other("boom"))
+        })
+        .unwrap_err();
+        assert_eq!(err.to_string(), "boom");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+}
