@@ -307,12 +307,15 @@ pub fn read_vtu(path: &Path) -> io::Result<VtuData> {
     reader.config_mut().trim_text(true);
 
     let mut header_bytes = 4usize;
+    let mut compressed = false;
     let mut seen_root = false;
     let mut n_points: Option<usize> = None;
     let mut n_cells = 0usize;
     let mut section = Section::None;
     let mut current: Option<ArrayHead> = None;
     let mut text = String::new();
+    // Elements open inside the current DataArray (VTK nests InformationKey there).
+    let mut nested = 0usize;
     let mut data = VtuData::default();
     let mut have_points = false;
 
@@ -320,12 +323,22 @@ pub fn read_vtu(path: &Path) -> io::Result<VtuData> {
         let event = reader
             .read_event()
             .map_err(|e| bad_data(path, format!("XML error: {e}")))?;
+        if matches!(event, Event::Eof) {
+            if current.is_some() {
+                return Err(bad_data(path, "unterminated DataArray"));
+            }
+            break;
+        }
         let (start, empty) = match &event {
             Event::Start(s) => (Some(s), false),
             Event::Empty(s) => (Some(s), true),
             _ => (None, false),
         };
         if let Some(s) = start {
+            if current.is_some() {
+                nested += usize::from(!empty);
+                continue;
+            }
             let attrs = attributes(path, s)?;
             let get = |k: &str| attrs.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
             match s.name().as_ref() {
@@ -337,9 +350,8 @@ pub fn read_vtu(path: &Path) -> io::Result<VtuData> {
                     if get("byte_order").is_some_and(|b| b != "LittleEndian") {
                         return Err(bad_data(path, "only LittleEndian data is supported"));
                     }
-                    if get("compressor").is_some() {
-                        return Err(bad_data(path, "compressed data is not supported"));
-                    }
+                    // Compression applies to binary arrays only; ascii ones may still be read.
+                    compressed = get("compressor").is_some_and(|c| !c.is_empty());
                     header_bytes = match get("header_type").unwrap_or("UInt32") {
                         "UInt32" => 4,
                         "UInt64" => 8,
@@ -384,6 +396,7 @@ pub fn read_vtu(path: &Path) -> io::Result<VtuData> {
                         format: get("format").unwrap_or("ascii").to_string(),
                     });
                     text.clear();
+                    nested = 0;
                 }
                 _ => {}
             }
@@ -396,6 +409,12 @@ pub fn read_vtu(path: &Path) -> io::Result<VtuData> {
             Event::Empty(e) => Some(e.name().as_ref().to_vec()),
             _ => None,
         };
+        if nested > 0 {
+            if matches!(event, Event::End(_)) {
+                nested -= 1;
+            }
+            continue;
+        }
         match &event {
             Event::Text(t) if current.is_some() => {
                 text.push_str(std::str::from_utf8(t).map_err(|e| bad_data(path, e))?);
@@ -403,13 +422,15 @@ pub fn read_vtu(path: &Path) -> io::Result<VtuData> {
             Event::CData(t) if current.is_some() => {
                 text.push_str(std::str::from_utf8(t).map_err(|e| bad_data(path, e))?);
             }
-            Event::Eof => break,
             _ => {}
         }
         match end_name.as_deref() {
             Some(b"DataArray") => {
                 let Some(head) = current.take() else { continue };
                 let n = n_points.ok_or_else(|| bad_data(path, "DataArray outside a Piece"))?;
+                if compressed && head.format == "binary" {
+                    return Err(bad_data(path, "compressed data is not supported"));
+                }
                 let values = decode_array(path, &head, &text, header_bytes)?;
                 match section {
                     Section::Points => {
