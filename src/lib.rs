@@ -21,12 +21,14 @@
 //! * [`solver`]: the [`solver::LinearSolver`] seam, native CG and (feature `petsc`) PETSc KSP.
 //! * [`diagnostics`]: energy budget, momenta, per-step CSV rows.
 //! * [`output`]: VTU/PVD frames, the timing tree.
-//! * [`simulation`]: the step pipeline composed from the scene, and the run loop.
+//! * [`simulation`]: the step pipeline composed from the scene.
+//! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`.
 //!
 //! ## Cargo features
 //! * `petsc` (default): the PETSc backend; needs Debian's `petsc-dev`, `libclang-dev`,
 //!   `pkg-config`. `--no-default-features` builds the native solver alone.
 
+pub mod check;
 pub mod densities;
 pub mod diagnostics;
 pub mod effects;
@@ -34,6 +36,7 @@ pub mod kernel;
 pub mod neighbors;
 pub mod output;
 pub mod particles;
+pub mod runner;
 pub mod scene;
 pub mod simulation;
 pub mod solver;

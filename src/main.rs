@@ -1,1 +1,108 @@
-fn main() {}
+//! `mphflow`: the command-line front end. All work happens in the library.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use mphflow::runner::{run, RunOptions};
+use mphflow::scene::Scene;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// MPH-I particle simulator for incompressible single- and multi-phase flow.
+///
+/// PETSc options (`-ksp_type cg -pc_type gamg -ksp_monitor ...`) may follow the scene of `run`;
+/// they go to PETSc's options database with the highest precedence.
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Validate a scene and print particle counts, active effects, memory, CFL and stability checks.
+    Check {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Override a scene key, e.g. `--set dt=5e-5` or `--set solver.rtol=1e-8`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
+    /// Run a scene and write frames, diagnostics and timings into a run folder.
+    Run {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Run folder.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Stop at this simulated time instead of the scene's end_time (s).
+        #[arg(long, value_name = "T")]
+        end_time: Option<f64>,
+        /// Override a scene key, e.g. `--set dt=5e-5`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Linear solver backend (overrides `[solver] backend`).
+        #[arg(long, value_name = "native|petsc")]
+        solver: Option<String>,
+        /// Rebuild the PETSc preconditioner only every N steps (overrides `[solver.petsc] pc_lag`).
+        #[arg(long, value_name = "N")]
+        pc_lag: Option<usize>,
+        /// Write the velocity system of these steps in PETSc binary format (comma-separated).
+        #[arg(long, value_name = "STEP[,STEP...]", value_delimiter = ',')]
+        dump_system: Vec<usize>,
+        /// No progress bar and no summary.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+}
+
+fn load(scene: &PathBuf, set: &[String]) -> Result<Scene> {
+    Ok(Scene::load(scene, set)?)
+}
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().collect();
+    let (clap_args, petsc_options) = mphflow::solver::split_petsc_args(args);
+    let cli = Cli::parse_from(clap_args);
+    match real_main(cli, petsc_options) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mphflow: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
+    match cli.command {
+        Command::Check { scene, set } => {
+            if !petsc_options.is_empty() {
+                anyhow::bail!("`check` takes no PETSc options (got {})", petsc_options.join(" "));
+            }
+            let s = load(&scene, &set)?;
+            let report = mphflow::check::check(&s);
+            print!("{}", report.text);
+            Ok(())
+        }
+        Command::Run { scene, out, end_time, mut set, solver, pc_lag, dump_system, quiet } => {
+            if let Some(t) = end_time {
+                set.push(format!("end_time={t}"));
+            }
+            if let Some(b) = &solver {
+                set.push(format!("solver.backend=\"{b}\""));
+            }
+            if let Some(n) = pc_lag {
+                set.push(format!("solver.petsc.pc_lag={n}"));
+            }
+            let s = load(&scene, &set)?;
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("runs").join(scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into()))
+            });
+            let solver = mphflow::solver::solver_for_scene(&s.solver, &petsc_options).context("setting up the linear solver")?;
+            let opts = RunOptions { out, progress: !quiet && std::io::stderr().is_terminal(), verbose: !quiet, dump_steps: dump_system };
+            run(s, solver, &opts, None)?;
+            Ok(())
+        }
+    }
+}

@@ -6,8 +6,10 @@
 //! feature `petsc`) implements the same trait.
 
 pub mod native_cg;
+pub mod petsc_args;
 
 pub use native_cg::{NativeCg, Preconditioner};
+pub use petsc_args::split_petsc_args;
 
 use crate::system::VelocitySystem;
 
@@ -77,4 +79,22 @@ pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
         )));
     }
     Ok(())
+}
+
+/// The solver a scene's `[solver]` table asks for. `petsc_options` are PETSc options from the
+/// command line (highest precedence); the native backend rejects them.
+pub fn solver_for_scene(solver: &crate::scene::Solver, petsc_options: &[String]) -> Result<Box<dyn LinearSolver>, SolverError> {
+    let settings = SolverSettings { rtol: solver.rtol, max_iterations: solver.max_iterations };
+    match solver.backend.as_str() {
+        "native" => {
+            if !petsc_options.is_empty() {
+                return Err(SolverError::Backend(format!(
+                    "PETSc options ({}) were given but the solver backend is `native`; add --solver petsc or set [solver] backend = \"petsc\"",
+                    petsc_options.join(" ")
+                )));
+            }
+            Ok(Box::new(NativeCg::new(settings, solver.preconditioner)))
+        }
+        other => Err(SolverError::Backend(format!("solver backend `{other}` is not available in this build"))),
+    }
 }
