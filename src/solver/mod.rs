@@ -6,8 +6,13 @@
 //! feature `petsc`) implements the same trait.
 
 pub mod native_cg;
+#[cfg(feature = "petsc")]
+pub mod petsc;
+pub mod petsc_args;
 
 pub use native_cg::{NativeCg, Preconditioner};
+#[cfg(feature = "petsc")]
+pub use petsc::PetscKsp;
 
 use crate::system::VelocitySystem;
 

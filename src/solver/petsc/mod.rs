@@ -1,0 +1,247 @@
+//! PETSc KSP backend for the velocity system (cargo feature `petsc`).
+//!
+//! Start-up: [`initialize`] once per process (the CLI passes the PETSc options it split off argv),
+//! then [`PetscKsp::new`] per run; [`options_left`] and [`finalize`] at the end.
+//!
+//! Options precedence, lowest first: the scene's `[solver.petsc] options`, the `PETSC_OPTIONS`
+//! environment variable, the command line. PETSc itself reads the environment and the command line
+//! at [`initialize`] (command line wins); [`PetscKsp::new`] then adds the scene options *only where
+//! no value is set yet*. The solver defaults (GMRES, hypre BoomerAMG, rtol and iteration cap from
+//! the scene) are set before `KSPSetFromOptions`, so every option source overrides them.
+//!
+//! The options database is process global: options a test sets stay until it clears them
+//! ([`set_option`], [`clear_option`]).
+
+pub mod ffi;
+mod objects;
+mod runtime;
+
+pub use objects::{BinaryViewer, Ksp, Mat, Vector};
+pub use runtime::{
+    clear_option, finalize, initialize, initialize_for_tests, options_left, set_option, PetscError,
+};
+
+use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
+use crate::scene::PetscSettings;
+use crate::system::VelocitySystem;
+use runtime::check;
+use std::ffi::{c_char, CStr};
+use std::path::{Path, PathBuf};
+use std::ptr;
+
+/// The PETSc solver: one KSP for the whole run, a new AIJ matrix every step.
+pub struct PetscKsp {
+    ksp: Ksp,
+    /// Rebuild the preconditioner every `pc_lag` solves (1: every solve).
+    pc_lag: usize,
+    /// Solves since the preconditioner was last rebuilt; `None` before the first build.
+    solves_since_setup: Option<usize>,
+    /// Unknowns of the previous solve; a change resets the KSP.
+    last_unknowns: Option<usize>,
+}
+
+impl PetscKsp {
+    /// A KSP with the defaults GMRES + hypre BoomerAMG and `settings`' rtol and iteration cap,
+    /// then overridden by the options database (scene options added below env and command line).
+    /// Needs [`initialize`] first.
+    pub fn new(settings: &SolverSettings, petsc: &PetscSettings) -> Result<PetscKsp, SolverError> {
+        runtime::ensure_running()?;
+        runtime::insert_with_lowest_precedence(&petsc.options)?;
+        let ksp = Ksp::create()?;
+        let max_it = ffi::PetscInt::try_from(settings.max_iterations).unwrap_or(ffi::PetscInt::MAX);
+        let pc = ksp.pc()?;
+        // SAFETY: valid KSP and PC; type names are static C strings.
+        unsafe {
+            check(ffi::KSPSetType(ksp.0, ffi::KSPGMRES.as_ptr() as _))?;
+            check(ffi::PCSetType(pc, ffi::PCHYPRE.as_ptr() as _))?;
+            check(ffi::PCHYPRESetType(pc, c"boomeramg".as_ptr()))?;
+            let default = ffi::PETSC_DEFAULT as f64;
+            check(ffi::KSPSetTolerances(
+                ksp.0,
+                settings.rtol,
+                default,
+                default,
+                max_it,
+            ))?;
+            check(ffi::KSPSetInitialGuessNonzero(
+                ksp.0,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+            check(ffi::KSPSetFromOptions(ksp.0))?;
+        }
+        Ok(PetscKsp {
+            ksp,
+            pc_lag: petsc.pc_lag.unwrap_or(1).max(1),
+            solves_since_setup: None,
+            last_unknowns: None,
+        })
+    }
+
+    /// The Krylov method after options (e.g. `gmres`, `cg`).
+    pub fn method(&self) -> Result<String, SolverError> {
+        Ok(self.ksp.method()?)
+    }
+
+    /// The preconditioner type after options (e.g. `hypre`, `jacobi`).
+    pub fn preconditioner(&self) -> Result<String, SolverError> {
+        Ok(self.ksp.preconditioner()?)
+    }
+
+    /// `(rtol, max_it)` after options.
+    pub fn tolerances(&self) -> Result<(f64, usize), SolverError> {
+        Ok(self.ksp.tolerances()?)
+    }
+
+    fn report(
+        &self,
+        iterations: usize,
+        relative_residual: f64,
+        reason: (bool, String),
+    ) -> Result<SolveReport, PetscError> {
+        Ok(SolveReport {
+            iterations,
+            relative_residual,
+            converged: reason.0,
+            reason: reason.1,
+            method: self.ksp.method()?,
+            preconditioner: self.ksp.preconditioner()?,
+        })
+    }
+
+    fn solve_checked(
+        &mut self,
+        system: &VelocitySystem,
+        x: &mut [f64],
+    ) -> Result<SolveReport, PetscError> {
+        let n = system.unknowns();
+        if system.matrix.bs != system.dim
+            || system.matrix.block_rows() != system.n_fluid
+            || system.rhs.len() != n
+        {
+            return Err(PetscError::wrapper(format!(
+                "inconsistent velocity system: dim {}, block size {}, {} fluid particles, {} block rows, rhs length {}",
+                system.dim,
+                system.matrix.bs,
+                system.n_fluid,
+                system.matrix.block_rows(),
+                system.rhs.len()
+            )));
+        }
+        if x.len() != n {
+            return Err(PetscError::wrapper(format!(
+                "initial guess has length {}, the system {n} unknowns",
+                x.len()
+            )));
+        }
+        if system.rhs.iter().all(|&b| b == 0.0) {
+            x.iter_mut().for_each(|v| *v = 0.0);
+            return self.report(0, 0.0, (true, "CONVERGED_ATOL".into()));
+        }
+        let a = Mat::from_block_csr(&system.matrix)?;
+        if self.last_unknowns.is_some_and(|m| m != n) {
+            // PETSc cannot change operator sizes on a set-up KSP.
+            // SAFETY: valid KSP; keeps its type and options.
+            check(unsafe { ffi::KSPReset(self.ksp.0) })?;
+            self.solves_since_setup = None;
+        }
+        self.last_unknowns = Some(n);
+        let rebuild = self.solves_since_setup.is_none_or(|k| k >= self.pc_lag);
+        let reuse = if rebuild {
+            ffi::PetscBool::PETSC_FALSE
+        } else {
+            ffi::PetscBool::PETSC_TRUE
+        };
+        let (mut xv, mut bv) = a.create_vecs()?;
+        bv.copy_from(&system.rhs)?;
+        xv.copy_from(x)?;
+        // SAFETY: valid KSP, Mat and Vecs; the KSP takes its own reference to the Mat.
+        unsafe {
+            check(ffi::KSPSetOperators(self.ksp.0, a.0, a.0))?;
+            check(ffi::KSPSetReusePreconditioner(self.ksp.0, reuse))?;
+            check(ffi::KSPSolve(self.ksp.0, bv.0, xv.0))?;
+        }
+        self.solves_since_setup = Some(if rebuild {
+            1
+        } else {
+            self.solves_since_setup.unwrap_or(0) + 1
+        });
+        xv.copy_to(x)?;
+        let mut iterations: ffi::PetscInt = 0;
+        let mut reason = ffi::KSPConvergedReason(0);
+        let mut reason_name: *const c_char = ptr::null();
+        // SAFETY: valid KSP and out-pointers; the reason name is a static string.
+        unsafe {
+            check(ffi::KSPGetIterationNumber(self.ksp.0, &mut iterations))?;
+            check(ffi::KSPGetConvergedReason(self.ksp.0, &mut reason))?;
+            check(ffi::KSPGetConvergedReasonString(
+                self.ksp.0,
+                &mut reason_name,
+            ))?;
+        }
+        let name = if reason_name.is_null() {
+            format!("reason {}", reason.0)
+        } else {
+            // SAFETY: non-null static C string from PETSc.
+            unsafe { CStr::from_ptr(reason_name) }
+                .to_string_lossy()
+                .into_owned()
+        };
+        // The KSP's own norm may be the preconditioned one (GMRES, left preconditioning).
+        let relative_residual = system.relative_residual(x);
+        self.report(
+            iterations.max(0) as usize,
+            relative_residual,
+            (reason.0 > 0, name),
+        )
+    }
+}
+
+impl LinearSolver for PetscKsp {
+    fn name(&self) -> String {
+        "petsc".into()
+    }
+
+    fn solve(
+        &mut self,
+        system: &VelocitySystem,
+        x: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        check_finite(system)?;
+        Ok(self.solve_checked(system, x)?)
+    }
+}
+
+/// Writes `A` then `b` to `dir/stem.bin` in PETSc binary format (plus PETSc's `dir/stem.bin.info`
+/// with the block size), readable by `MatLoad`/`VecLoad` (e.g. KSP tutorial ex10 `-f0`) and by
+/// [`load_system`]. `dir` must exist. Returns the path of the `.bin` file.
+pub fn dump_system(
+    system: &VelocitySystem,
+    dir: &Path,
+    stem: &str,
+) -> Result<PathBuf, SolverError> {
+    let path = dir.join(format!("{stem}.bin"));
+    let a = Mat::from_block_csr(&system.matrix)?;
+    let (_, mut b) = a.create_vecs()?;
+    b.copy_from(&system.rhs)?;
+    let viewer = BinaryViewer::open(&path, true)?;
+    a.view(&viewer)?;
+    b.view(&viewer)?;
+    viewer.close()?;
+    Ok(path)
+}
+
+/// Reads a system written by [`dump_system`] (needs its `.info` file for the block size).
+pub fn load_system(path: &Path) -> Result<VelocitySystem, SolverError> {
+    let viewer = BinaryViewer::open(path, false)?;
+    let a = Mat::load(&viewer)?;
+    let b = Vector::load(&viewer)?;
+    let matrix = a.to_block_csr()?;
+    let mut rhs = vec![0.0; b.size()?];
+    b.copy_to(&mut rhs)?;
+    Ok(VelocitySystem {
+        dim: matrix.bs,
+        n_fluid: matrix.block_rows(),
+        matrix,
+        rhs,
+    })
+}

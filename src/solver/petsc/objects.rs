@@ -1,0 +1,422 @@
+//! Owned PETSc objects (`Mat`, `Vec`, `KSP`, binary viewer), destroyed on drop.
+
+use super::ffi;
+use super::runtime::{c_string, check, ensure_running, running, PetscError};
+use crate::system::BlockCsr;
+use std::ffi::{c_char, CStr};
+use std::path::Path;
+use std::ptr;
+
+fn type_name(name: *const c_char) -> String {
+    if name.is_null() {
+        return String::new();
+    }
+    // SAFETY: PETSc type names are static NUL-terminated strings.
+    unsafe { CStr::from_ptr(name) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+fn petsc_int(value: usize, what: &str) -> Result<ffi::PetscInt, PetscError> {
+    ffi::PetscInt::try_from(value).map_err(|_| {
+        PetscError::wrapper(format!(
+            "{what} = {value} does not fit PETSc's 32-bit PetscInt"
+        ))
+    })
+}
+
+/// An assembled PETSc matrix.
+pub struct Mat(pub(crate) ffi::Mat);
+
+impl Drop for Mat {
+    fn drop(&mut self) {
+        if running() {
+            // SAFETY: we own one reference; MatDestroy releases it and nulls the handle.
+            unsafe { ffi::MatDestroy(&mut self.0) };
+        }
+    }
+}
+
+impl Mat {
+    fn create() -> Result<Mat, PetscError> {
+        ensure_running()?;
+        let mut m = Mat(ptr::null_mut());
+        // SAFETY: valid communicator (PETSc is running) and out-pointer.
+        check(unsafe { ffi::MatCreate(ffi::PETSC_COMM_WORLD, &mut m.0) })?;
+        Ok(m)
+    }
+
+    /// An AIJ matrix with block size `bs` (`-mat_type` may change the format), preallocated exactly
+    /// from `row_ptr`, filled with one `MatSetValuesBlocked` per block row and assembled.
+    pub fn from_block_csr(a: &BlockCsr) -> Result<Mat, PetscError> {
+        let (bs, rows) = (a.bs, a.block_rows());
+        if bs == 0 || a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() * bs * bs
+        {
+            return Err(PetscError::wrapper(
+                "malformed block matrix (block size, row_ptr or values length)",
+            ));
+        }
+        let n = petsc_int(rows * bs, "matrix rows")?;
+        let mut diagonal = Vec::with_capacity(rows);
+        let mut upper = Vec::with_capacity(rows);
+        for i in 0..rows {
+            let cols = a.row_cols(i);
+            if cols.last().is_some_and(|&c| c as usize >= rows)
+                || cols.windows(2).any(|w| w[0] >= w[1])
+            {
+                return Err(PetscError::wrapper(format!(
+                    "block row {i} has columns out of range or not ascending"
+                )));
+            }
+            diagonal.push(petsc_int(cols.len(), "blocks per row")?);
+            upper.push(petsc_int(
+                cols.iter().filter(|&&c| c as usize >= i).count(),
+                "blocks per row",
+            )?);
+        }
+        let m = Mat::create()?;
+        // SAFETY: m is a fresh Mat; the count arrays have one entry per block row.
+        unsafe {
+            check(ffi::MatSetSizes(m.0, n, n, n, n))?;
+            check(ffi::MatSetBlockSize(m.0, petsc_int(bs, "block size")?))?;
+            check(ffi::MatSetType(m.0, ffi::MATAIJ.as_ptr() as _))?;
+            check(ffi::MatSetFromOptions(m.0))?;
+            check(ffi::MatXAIJSetPreallocation(
+                m.0,
+                bs as ffi::PetscInt,
+                diagonal.as_ptr(),
+                ptr::null(),
+                upper.as_ptr(),
+                ptr::null(),
+            ))?;
+            check(ffi::MatSetOption(
+                m.0,
+                ffi::MatOption::MAT_NEW_NONZERO_ALLOCATION_ERR,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+            if m.type_name()?.contains("sbaij") {
+                // SBAIJ stores the upper triangle; the lower blocks we pass are redundant.
+                check(ffi::MatSetOption(
+                    m.0,
+                    ffi::MatOption::MAT_IGNORE_LOWER_TRIANGULAR,
+                    ffi::PetscBool::PETSC_TRUE,
+                ))?;
+            }
+        }
+        let mut cols: Vec<ffi::PetscInt> = Vec::new();
+        let mut values: Vec<f64> = Vec::new();
+        for i in 0..rows {
+            cols.clear();
+            cols.extend(a.row_cols(i).iter().map(|&c| c as ffi::PetscInt));
+            // MatSetValuesBlocked takes the block row as one row-major bs × (blocks·bs) array:
+            // scalar row r holds row r of every block in turn, not block after block.
+            let blocks = a.row_values(i);
+            values.clear();
+            for r in 0..bs {
+                for block in blocks.chunks_exact(bs * bs) {
+                    values.extend_from_slice(&block[r * bs..(r + 1) * bs]);
+                }
+            }
+            let row = i as ffi::PetscInt;
+            // SAFETY: `cols` has `cols.len()` block columns and `values` bs·bs values per block.
+            check(unsafe {
+                ffi::MatSetValuesBlocked(
+                    m.0,
+                    1,
+                    &row,
+                    cols.len() as ffi::PetscInt,
+                    cols.as_ptr(),
+                    values.as_ptr(),
+                    ffi::InsertMode::INSERT_VALUES,
+                )
+            })?;
+        }
+        // SAFETY: all values are set; assembly and a symmetry hint on a valid Mat.
+        unsafe {
+            check(ffi::MatAssemblyBegin(
+                m.0,
+                ffi::MatAssemblyType::MAT_FINAL_ASSEMBLY,
+            ))?;
+            check(ffi::MatAssemblyEnd(
+                m.0,
+                ffi::MatAssemblyType::MAT_FINAL_ASSEMBLY,
+            ))?;
+            // The velocity system is SPD by construction (method.md §3.3).
+            check(ffi::MatSetOption(
+                m.0,
+                ffi::MatOption::MAT_SPD,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+        }
+        Ok(m)
+    }
+
+    /// Reads the next matrix from a binary viewer (AIJ; the block size comes from the `.info` file).
+    pub fn load(viewer: &BinaryViewer) -> Result<Mat, PetscError> {
+        let m = Mat::create()?;
+        // SAFETY: valid Mat and viewer.
+        unsafe {
+            check(ffi::MatSetType(m.0, ffi::MATAIJ.as_ptr() as _))?;
+            check(ffi::MatLoad(m.0, viewer.0))?;
+        }
+        Ok(m)
+    }
+
+    /// The matrix format, e.g. `seqaij`.
+    pub fn type_name(&self) -> Result<String, PetscError> {
+        let mut t: ffi::MatType = ptr::null();
+        // SAFETY: valid Mat and out-pointer.
+        check(unsafe { ffi::MatGetType(self.0, &mut t) })?;
+        Ok(type_name(t))
+    }
+
+    /// Block size.
+    pub fn block_size(&self) -> Result<usize, PetscError> {
+        let mut bs: ffi::PetscInt = 0;
+        // SAFETY: valid Mat and out-pointer.
+        check(unsafe { ffi::MatGetBlockSize(self.0, &mut bs) })?;
+        Ok(bs as usize)
+    }
+
+    /// Global number of rows.
+    pub fn rows(&self) -> Result<usize, PetscError> {
+        let (mut r, mut c): (ffi::PetscInt, ffi::PetscInt) = (0, 0);
+        // SAFETY: valid Mat and out-pointers.
+        check(unsafe { ffi::MatGetSize(self.0, &mut r, &mut c) })?;
+        Ok(r as usize)
+    }
+
+    /// The stored entries as a block matrix of block size [`Mat::block_size`]; every block touched
+    /// by a stored entry is stored in full.
+    pub fn to_block_csr(&self) -> Result<BlockCsr, PetscError> {
+        let bs = self.block_size()?.max(1);
+        let n = self.rows()?;
+        if !n.is_multiple_of(bs) {
+            return Err(PetscError::wrapper(format!(
+                "{n} rows is not a multiple of the block size {bs}"
+            )));
+        }
+        let mut out = BlockCsr {
+            bs,
+            row_ptr: vec![0],
+            col_idx: vec![],
+            values: vec![],
+        };
+        for block_row in 0..n / bs {
+            let mut blocks: std::collections::BTreeMap<u32, Vec<f64>> = Default::default();
+            for r in 0..bs {
+                let row = (block_row * bs + r) as ffi::PetscInt;
+                let mut count: ffi::PetscInt = 0;
+                let mut cols: *const ffi::PetscInt = ptr::null();
+                let mut vals: *const ffi::PetscScalar = ptr::null();
+                // SAFETY: MatGetRow lends `count` columns and values until MatRestoreRow.
+                unsafe {
+                    check(ffi::MatGetRow(
+                        self.0, row, &mut count, &mut cols, &mut vals,
+                    ))?;
+                    for k in 0..count as usize {
+                        let c = *cols.add(k) as usize;
+                        let block = blocks
+                            .entry((c / bs) as u32)
+                            .or_insert_with(|| vec![0.0; bs * bs]);
+                        block[r * bs + c % bs] = *vals.add(k);
+                    }
+                    check(ffi::MatRestoreRow(
+                        self.0, row, &mut count, &mut cols, &mut vals,
+                    ))?;
+                }
+            }
+            for (c, v) in blocks {
+                out.col_idx.push(c);
+                out.values.extend(v);
+            }
+            out.row_ptr.push(out.col_idx.len());
+        }
+        Ok(out)
+    }
+
+    /// Vectors `(x, b)` with this matrix's layout and block size.
+    pub fn create_vecs(&self) -> Result<(Vector, Vector), PetscError> {
+        let (mut x, mut b) = (Vector(ptr::null_mut()), Vector(ptr::null_mut()));
+        // SAFETY: valid Mat and out-pointers.
+        check(unsafe { ffi::MatCreateVecs(self.0, &mut x.0, &mut b.0) })?;
+        Ok((x, b))
+    }
+
+    /// Writes the matrix to a binary viewer.
+    pub fn view(&self, viewer: &BinaryViewer) -> Result<(), PetscError> {
+        // SAFETY: valid Mat and viewer.
+        check(unsafe { ffi::MatView(self.0, viewer.0) })
+    }
+}
+
+/// A PETSc vector.
+pub struct Vector(pub(crate) ffi::Vec);
+
+impl Drop for Vector {
+    fn drop(&mut self) {
+        if running() {
+            // SAFETY: we own one reference; VecDestroy releases it.
+            unsafe { ffi::VecDestroy(&mut self.0) };
+        }
+    }
+}
+
+impl Vector {
+    /// Reads the next vector from a binary viewer.
+    pub fn load(viewer: &BinaryViewer) -> Result<Vector, PetscError> {
+        ensure_running()?;
+        let mut v = Vector(ptr::null_mut());
+        // SAFETY: valid communicator, out-pointer and viewer.
+        unsafe {
+            check(ffi::VecCreate(ffi::PETSC_COMM_WORLD, &mut v.0))?;
+            check(ffi::VecLoad(v.0, viewer.0))?;
+        }
+        Ok(v)
+    }
+
+    /// Global length.
+    pub fn size(&self) -> Result<usize, PetscError> {
+        let mut n: ffi::PetscInt = 0;
+        // SAFETY: valid Vec and out-pointer.
+        check(unsafe { ffi::VecGetSize(self.0, &mut n) })?;
+        Ok(n as usize)
+    }
+
+    /// Copies `values` into the vector (lengths must match).
+    pub fn copy_from(&mut self, values: &[f64]) -> Result<(), PetscError> {
+        self.expect_len(values.len())?;
+        let mut data: *mut ffi::PetscScalar = ptr::null_mut();
+        // SAFETY: VecGetArray lends `len` writable values until VecRestoreArray.
+        unsafe {
+            check(ffi::VecGetArray(self.0, &mut data))?;
+            if !values.is_empty() {
+                std::slice::from_raw_parts_mut(data, values.len()).copy_from_slice(values);
+            }
+            check(ffi::VecRestoreArray(self.0, &mut data))
+        }
+    }
+
+    /// Copies the vector into `out` (lengths must match).
+    pub fn copy_to(&self, out: &mut [f64]) -> Result<(), PetscError> {
+        self.expect_len(out.len())?;
+        let mut data: *const ffi::PetscScalar = ptr::null();
+        // SAFETY: VecGetArrayRead lends `len` values until VecRestoreArrayRead.
+        unsafe {
+            check(ffi::VecGetArrayRead(self.0, &mut data))?;
+            if !out.is_empty() {
+                out.copy_from_slice(std::slice::from_raw_parts(data, out.len()));
+            }
+            check(ffi::VecRestoreArrayRead(self.0, &mut data))
+        }
+    }
+
+    fn expect_len(&self, n: usize) -> Result<(), PetscError> {
+        let len = self.size()?;
+        if len != n {
+            return Err(PetscError::wrapper(format!(
+                "vector length {len} does not match slice length {n}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Writes the vector to a binary viewer.
+    pub fn view(&self, viewer: &BinaryViewer) -> Result<(), PetscError> {
+        // SAFETY: valid Vec and viewer.
+        check(unsafe { ffi::VecView(self.0, viewer.0) })
+    }
+}
+
+/// A PETSc binary file viewer (also writes or reads the `.info` options file next to it).
+pub struct BinaryViewer(ffi::PetscViewer);
+
+impl Drop for BinaryViewer {
+    fn drop(&mut self) {
+        if running() {
+            // SAFETY: we own the viewer; destroying it flushes and closes the file.
+            unsafe { ffi::PetscViewerDestroy(&mut self.0) };
+        }
+    }
+}
+
+impl BinaryViewer {
+    /// Opens `path` for writing (`write`) or reading.
+    pub fn open(path: &Path, write: bool) -> Result<BinaryViewer, PetscError> {
+        ensure_running()?;
+        let name = c_string(&path.to_string_lossy())?;
+        let mode = if write {
+            ffi::PetscFileMode::FILE_MODE_WRITE
+        } else {
+            ffi::PetscFileMode::FILE_MODE_READ
+        };
+        let mut v = BinaryViewer(ptr::null_mut());
+        // SAFETY: valid communicator, C string and out-pointer.
+        check(unsafe {
+            ffi::PetscViewerBinaryOpen(ffi::PETSC_COMM_WORLD, name.as_ptr(), mode, &mut v.0)
+        })?;
+        Ok(v)
+    }
+
+    /// Closes the file now, reporting errors that a drop would swallow.
+    pub fn close(mut self) -> Result<(), PetscError> {
+        // SAFETY: we own the viewer; the handle is nulled so Drop does nothing more.
+        check(unsafe { ffi::PetscViewerDestroy(&mut self.0) })
+    }
+}
+
+/// A PETSc Krylov solver context (with its preconditioner).
+pub struct Ksp(pub(crate) ffi::KSP);
+
+impl Drop for Ksp {
+    fn drop(&mut self) {
+        if running() {
+            // SAFETY: we own the KSP; KSPDestroy also releases its PC and operator references.
+            unsafe { ffi::KSPDestroy(&mut self.0) };
+        }
+    }
+}
+
+impl Ksp {
+    /// A new KSP on `PETSC_COMM_WORLD`.
+    pub fn create() -> Result<Ksp, PetscError> {
+        ensure_running()?;
+        let mut k = Ksp(ptr::null_mut());
+        // SAFETY: valid communicator and out-pointer.
+        check(unsafe { ffi::KSPCreate(ffi::PETSC_COMM_WORLD, &mut k.0) })?;
+        Ok(k)
+    }
+
+    pub(crate) fn pc(&self) -> Result<ffi::PC, PetscError> {
+        let mut pc: ffi::PC = ptr::null_mut();
+        // SAFETY: valid KSP; the PC is borrowed (owned by the KSP).
+        check(unsafe { ffi::KSPGetPC(self.0, &mut pc) })?;
+        Ok(pc)
+    }
+
+    /// The Krylov method, e.g. `gmres`.
+    pub fn method(&self) -> Result<String, PetscError> {
+        let mut t: ffi::KSPType = ptr::null();
+        // SAFETY: valid KSP and out-pointer.
+        check(unsafe { ffi::KSPGetType(self.0, &mut t) })?;
+        Ok(type_name(t))
+    }
+
+    /// The preconditioner type, e.g. `hypre`.
+    pub fn preconditioner(&self) -> Result<String, PetscError> {
+        let mut t: ffi::PCType = ptr::null();
+        // SAFETY: valid PC and out-pointer.
+        check(unsafe { ffi::PCGetType(self.pc()?, &mut t) })?;
+        Ok(type_name(t))
+    }
+
+    /// `(rtol, max_it)` as the KSP will use them.
+    pub fn tolerances(&self) -> Result<(f64, usize), PetscError> {
+        let (mut rtol, mut abstol, mut dtol, mut max_it) = (0.0, 0.0, 0.0, 0);
+        // SAFETY: valid KSP and out-pointers.
+        check(unsafe {
+            ffi::KSPGetTolerances(self.0, &mut rtol, &mut abstol, &mut dtol, &mut max_it)
+        })?;
+        Ok((rtol, max_it.max(0) as usize))
+    }
+}
