@@ -3,11 +3,11 @@
 
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
-    if std::env::var_os("CARGO_FEATURE_PETSC").is_none() {
-        return;
-    }
+    // bindgen and pkg-config are optional build-dependencies that only the feature enables.
     #[cfg(feature = "petsc")]
-    petsc::configure();
+    if std::env::var_os("CARGO_FEATURE_PETSC").is_some() {
+        petsc::configure();
+    }
 }
 
 #[cfg(feature = "petsc")]
@@ -78,14 +78,24 @@ mod petsc {
         let petsc = pkg_config::Config::new()
             .atleast_version("3.18")
             .probe("PETSc")
-            .map_err(|e| {
-                format!(
-                    "pkg-config PETSc >= 3.18: {}",
-                    e.to_string().lines().next().unwrap_or("")
-                )
-            })?;
+            .map_err(|_| pkg_config_diagnosis())?;
         petsc.link_paths.iter().for_each(|lib| add_rpath(lib));
         Ok(petsc.include_paths)
+    }
+
+    /// Why pkg-config gave no usable PETSc, in a few words.
+    fn pkg_config_diagnosis() -> String {
+        match Command::new("pkg-config")
+            .args(["--modversion", "PETSc"])
+            .output()
+        {
+            Err(_) => "pkg-config is not installed".into(),
+            Ok(o) if !o.status.success() => "pkg-config finds no PETSc.pc".into(),
+            Ok(o) => format!(
+                "pkg-config finds PETSc {}, need >= 3.18",
+                String::from_utf8_lossy(&o.stdout).trim()
+            ),
+        }
     }
 
     /// Adds a run-time search path for libraries outside the loader's default directories.
