@@ -146,6 +146,7 @@ mod petsc {
             "PetscInitialize",
             "PetscFinalize",
             "PetscPushErrorHandler",
+            "PetscPopErrorHandler",
             "PetscErrorMessage",
             "MPI_Initialized",
             "MPI_Finalized",

@@ -81,7 +81,13 @@ fn lattice_system(dim: usize, side: usize, seed: u64) -> VelocitySystem {
             rest /= side;
         }
     }
-    let mass = |i: usize| if ((i % side) / 4).is_multiple_of(2) { 1e-3 } else { 1.0 };
+    let mass = |i: usize| {
+        if ((i % side) / 4).is_multiple_of(2) {
+            1e-3
+        } else {
+            1.0
+        }
+    };
     let b2 = dim * dim;
     let mut a = BlockCsr {
         bs: dim,
@@ -236,6 +242,7 @@ fn unknown_ksp_type_is_a_backend_error_with_petscs_message() {
     let _options = Options::set(&[("-ksp_type", Some("nonsense"))]);
     match PetscKsp::new(&settings(1e-10), &PetscSettings::default()) {
         Err(SolverError::Backend(message)) => {
+            eprintln!("PETSc error as reported: {message}");
             assert!(
                 message.contains("Unable to find requested KSP type nonsense"),
                 "message: {message}"

@@ -212,6 +212,7 @@ pub fn finalize() -> Result<(), SolverError> {
     FINALIZED.store(true, Ordering::SeqCst);
     // SAFETY: PETSc is initialised and this runs once (FINALIZED guards it).
     unsafe {
+        check(ffi::PetscPopErrorHandler())?;
         check(ffi::PetscFinalize())?;
         if MPI_STARTED_HERE.load(Ordering::SeqCst) {
             check_mpi(ffi::MPI_Finalize(), "MPI_Finalize")?;
