@@ -6,9 +6,13 @@
 //! feature `petsc`) implements the same trait.
 
 pub mod native_cg;
+#[cfg(feature = "petsc")]
+pub mod petsc;
 pub mod petsc_args;
 
 pub use native_cg::{NativeCg, Preconditioner};
+#[cfg(feature = "petsc")]
+pub use petsc::PetscKsp;
 pub use petsc_args::split_petsc_args;
 
 use crate::system::VelocitySystem;
