@@ -57,6 +57,72 @@ enum Command {
     },
 }
 
+/// Writes a step's system in PETSc binary format plus a JSON sidecar (`--dump-system`).
+#[cfg(feature = "petsc")]
+fn system_dumper(
+    scene: String,
+    petsc_initialised: bool,
+    petsc_options: &[String],
+) -> Result<impl FnMut(&mphflow::system::VelocitySystem, usize, &std::path::Path) -> Result<()>> {
+    if !petsc_initialised {
+        mphflow::solver::petsc::initialize(petsc_options)?;
+    }
+    Ok(move |sys: &mphflow::system::VelocitySystem, step: usize, dir: &std::path::Path| -> Result<()> {
+        let stem = format!("system_step_{step:06}");
+        let bin = mphflow::solver::petsc::dump_system(sys, dir, &stem)?;
+        let info = serde_json::json!({
+            "scene": scene,
+            "step": step,
+            "dim": sys.dim,
+            "block_size": sys.matrix.bs,
+            "fluid_particles": sys.n_fluid,
+            "unknowns": sys.unknowns(),
+            "stored_blocks": sys.matrix.stored_blocks(),
+            "nonzeros": sys.matrix.stored_blocks() * sys.matrix.bs * sys.matrix.bs,
+            "file": bin.file_name().map(|f| f.to_string_lossy().into_owned()),
+            "contents": "PETSc binary: the matrix A (MatLoad), then the right-hand side b (VecLoad)",
+        });
+        std::fs::write(dir.join(format!("{stem}.json")), serde_json::to_string_pretty(&info)?)?;
+        Ok(())
+    })
+}
+
+#[cfg(not(feature = "petsc"))]
+fn system_dumper(
+    _scene: String,
+    _petsc_initialised: bool,
+    _petsc_options: &[String],
+) -> Result<impl FnMut(&mphflow::system::VelocitySystem, usize, &std::path::Path) -> Result<()>> {
+    anyhow::bail!("--dump-system writes PETSc binary files and needs a build with the `petsc` feature");
+    #[allow(unreachable_code)]
+    Ok(|_: &mphflow::system::VelocitySystem, _: usize, _: &std::path::Path| Ok(()))
+}
+
+/// Reports PETSc options nobody used (like `-options_left`) and finalises PETSc.
+#[cfg(feature = "petsc")]
+fn finish_petsc(used: bool, quiet: bool) {
+    if !used {
+        return;
+    }
+    match mphflow::solver::petsc::options_left() {
+        Ok(left) if !left.is_empty() => {
+            eprintln!("mphflow: warning: PETSc options never used (misspelled?): {}", left.join(", "))
+        }
+        Ok(_) => {
+            if !quiet {
+                eprintln!("mphflow: every PETSc option was used");
+            }
+        }
+        Err(e) => eprintln!("mphflow: warning: could not list unused PETSc options: {e}"),
+    }
+    if let Err(e) = mphflow::solver::petsc::finalize() {
+        eprintln!("mphflow: warning: {e}");
+    }
+}
+
+#[cfg(not(feature = "petsc"))]
+fn finish_petsc(_used: bool, _quiet: bool) {}
+
 fn load(scene: &PathBuf, set: &[String]) -> Result<Scene> {
     Ok(Scene::load(scene, set)?)
 }
@@ -100,9 +166,17 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 PathBuf::from("runs").join(scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into()))
             });
             let solver = mphflow::solver::solver_for_scene(&s.solver, &petsc_options).context("setting up the linear solver")?;
-            let opts = RunOptions { out, progress: !quiet && std::io::stderr().is_terminal(), verbose: !quiet, dump_steps: dump_system };
-            run(s, solver, &opts, None)?;
-            Ok(())
+            let uses_petsc = s.solver.backend == "petsc";
+            let opts = RunOptions { out, progress: !quiet && std::io::stderr().is_terminal(), verbose: !quiet, dump_steps: dump_system.clone() };
+            let scene_path = scene.display().to_string();
+            let result = if dump_system.is_empty() {
+                run(s, solver, &opts, None)
+            } else {
+                let mut dump = system_dumper(scene_path, uses_petsc, &petsc_options)?;
+                run(s, solver, &opts, Some(&mut dump))
+            };
+            finish_petsc(uses_petsc || !dump_system.is_empty(), quiet);
+            result.map(|_| ())
         }
     }
 }

@@ -86,7 +86,8 @@ pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
 }
 
 /// The solver a scene's `[solver]` table asks for. `petsc_options` are PETSc options from the
-/// command line (highest precedence); the native backend rejects them.
+/// command line (highest precedence); the native backend rejects them. The PETSc backend
+/// initialises PETSc (once per process) with them.
 pub fn solver_for_scene(solver: &crate::scene::Solver, petsc_options: &[String]) -> Result<Box<dyn LinearSolver>, SolverError> {
     let settings = SolverSettings { rtol: solver.rtol, max_iterations: solver.max_iterations };
     match solver.backend.as_str() {
@@ -98,6 +99,11 @@ pub fn solver_for_scene(solver: &crate::scene::Solver, petsc_options: &[String])
                 )));
             }
             Ok(Box::new(NativeCg::new(settings, solver.preconditioner)))
+        }
+        #[cfg(feature = "petsc")]
+        "petsc" => {
+            petsc::initialize(petsc_options)?;
+            Ok(Box::new(petsc::PetscKsp::new(&settings, &solver.petsc)?))
         }
         other => Err(SolverError::Backend(format!("solver backend `{other}` is not available in this build"))),
     }

@@ -1,7 +1,8 @@
 //! Sparse matrix with dense `bs × bs` blocks in compressed-row form (BCSR).
 //!
-//! The layout is the one PETSc's `MatSetValuesBlocked` takes row by row: the blocks of a block row
-//! are stored one after another, each block row-major (`bs * bs` values).
+//! The blocks of a block row are stored one after another, each block row-major (`bs * bs`
+//! values). Note that PETSc's `MatSetValuesBlocked` wants one block row as a single row-major
+//! `bs × (blocks·bs)` array instead; the PETSc backend reorders each row before inserting.
 
 /// Square block-sparse matrix, symmetric in the velocity system but stored in full.
 #[derive(Debug, Clone, Default)]
