@@ -385,7 +385,10 @@ impl Scene {
 
     /// The scene with every default filled in, as TOML.
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("a validated scene always serialises")
+        let mut s = self.clone();
+        s.domain.periodic = (0..self.dim).map(|k| self.periodic(k)).collect();
+        s.solver.petsc.pc_lag.get_or_insert(1);
+        toml::to_string(&s).expect("a validated scene always serialises")
     }
 
     /// All material types: phases first (type index = phase index), then wall groups.

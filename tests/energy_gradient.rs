@@ -1,0 +1,107 @@
+//! Forces equal minus the gradient of the potential energy (method.md §7, test 1): surface
+//! tension (`F^a + F^G`, with `a_j` from the type of `j`), the elastic force `-V C (κ ε⁺)` and
+//! gravity, on a jittered two-type cluster with different σ and an asymmetric β.
+
+mod common;
+use common::*;
+use mphflow::simulation::{Simulation, SimulationOptions};
+
+fn cluster_scene(dim: usize) -> String {
+    let (g, min, max, a_box, b_box) = if dim == 2 {
+        ("[0.3, -9.8]", "[-1.0, -1.0]", "[2.0, 2.0]", "min = [0.0, 0.0], max = [0.6, 0.6]", "min = [0.3, 0.0], max = [0.6, 0.6]")
+    } else {
+        (
+            "[0.3, 0.2, -9.8]",
+            "[-1.0, -1.0, -1.0]",
+            "[2.0, 2.0, 2.0]",
+            "min = [0.0, 0.0, 0.0], max = [0.4, 0.4, 0.4]",
+            "min = [0.2, 0.0, 0.0], max = [0.4, 0.4, 0.4]",
+        )
+    };
+    format!(
+        r#"dim = {dim}
+spacing = 0.1
+dt = 1e-3
+end_time = 1.0
+gravity = {g}
+[domain]
+min = {min}
+max = {max}
+[[phase]]
+name = "a"
+density = 1000.0
+bulk_modulus = 2.0e3
+bulk_viscosity = 10.0
+surface_tension = 1.0
+[[phase]]
+name = "b"
+density = 500.0
+bulk_modulus = 1.0e3
+bulk_viscosity = 10.0
+surface_tension = 0.3
+[[region]]
+phase = "a"
+geometry = {{ shape = "box", {a_box} }}
+[[region]]
+phase = "b"
+geometry = {{ shape = "box", {b_box} }}
+[interaction.a]
+b = 0.3
+[interaction.b]
+a = 0.7
+"#
+    )
+}
+
+fn potential<const D: usize>(sim: &mut Simulation<D>) -> f64 {
+    sim.refresh_neighbors_and_densities();
+    sim.potential_energy()
+}
+
+fn gradient_check<const D: usize>() {
+    let mut sim = sim::<D>(scene(&cluster_scene(D)), 1e-8, SimulationOptions::default());
+    let n = sim.particles.n_fluid;
+    assert!(n >= 36 && sim.particles.n_wall() == 0);
+    let l = sim.scene.spacing;
+    let jitter = pseudo_random(n * D, 11);
+    for i in 0..n {
+        for k in 0..D {
+            sim.particles.x[i][k] += 0.25 * l * (2.0 * jitter[i * D + k] - 1.0);
+        }
+    }
+    sim.particles.x_unwrapped.copy_from_slice(&sim.particles.x[..n]);
+    sim.refresh_neighbors_and_densities();
+    assert!(sim.surface_energy() > 0.0 && sim.elastic_energy() > 0.0, "both potentials must take part");
+    let forces = sim.conservative_forces();
+    let h = 1e-6 * l;
+    let mut max_err: f64 = 0.0;
+    let mut max_f: f64 = 0.0;
+    for i in 0..n {
+        for k in 0..D {
+            let x0 = sim.particles.x[i][k];
+            sim.particles.x[i][k] = x0 + h;
+            sim.particles.x_unwrapped[i][k] = x0 + h;
+            let up = potential(&mut sim);
+            sim.particles.x[i][k] = x0 - h;
+            sim.particles.x_unwrapped[i][k] = x0 - h;
+            let um = potential(&mut sim);
+            sim.particles.x[i][k] = x0;
+            sim.particles.x_unwrapped[i][k] = x0;
+            let grad = (up - um) / (2.0 * h);
+            max_err = max_err.max((forces[i][k] + grad).abs());
+            max_f = max_f.max(forces[i][k].abs());
+        }
+    }
+    assert!(max_f > 1.0, "forces too small to test: {max_f}");
+    assert!(max_err <= 1e-6 * max_f, "{D}D: max |F + dU/dx| = {max_err:e} against max |F| = {max_f:e}");
+}
+
+#[test]
+fn forces_are_minus_energy_gradient_2d() {
+    gradient_check::<2>();
+}
+
+#[test]
+fn forces_are_minus_energy_gradient_3d() {
+    gradient_check::<3>();
+}
