@@ -203,6 +203,7 @@ mod petsc {
             "KSPGetTolerances",
             "KSPSetInitialGuessNonzero",
             "KSPSetFromOptions",
+            "KSPSetPCSide",
             "KSPSetOperators",
             "KSPSetReusePreconditioner",
             "KSPSolve",

@@ -26,18 +26,41 @@ fn count_types<const D: usize>(scene: &Scene) -> (Vec<usize>, usize) {
 /// Checks a validated scene: particle counts, active effects, memory, CFL and stability rules.
 pub fn check(scene: &Scene) -> CheckReport {
     let k: Kernels = scene_kernels(scene);
-    let (counts, n_fluid) = if scene.dim == 2 { count_types::<2>(scene) } else { count_types::<3>(scene) };
+    let (counts, n_fluid) = if scene.dim == 2 {
+        count_types::<2>(scene)
+    } else {
+        count_types::<3>(scene)
+    };
     let n_all: usize = counts.iter().sum();
     let mut t = String::new();
     let mut warnings = vec![];
     let d = scene.dim;
-    let _ = writeln!(t, "scene: {}D, spacing {} m, dt {} s, end_time {} s ({} steps)", d, scene.spacing, scene.dt, scene.end_time, crate::runner::step_count(scene));
-    let _ = writeln!(t, "particles: {n_all} ({n_fluid} fluid, {} wall)", n_all - n_fluid);
+    let _ = writeln!(
+        t,
+        "scene: {}D, spacing {} m, dt {} s, end_time {} s ({} steps)",
+        d,
+        scene.spacing,
+        scene.dt,
+        scene.end_time,
+        crate::runner::step_count(scene)
+    );
+    let _ = writeln!(
+        t,
+        "particles: {n_all} ({n_fluid} fluid, {} wall)",
+        n_all - n_fluid
+    );
     for (i, m) in scene.materials().iter().enumerate() {
-        let kind = if i < scene.phases.len() { "phase" } else { "wall " };
+        let kind = if i < scene.phases.len() {
+            "phase"
+        } else {
+            "wall "
+        };
         let _ = writeln!(t, "  {kind} {:<12} {:>9} particles", m.name, counts[i]);
         if counts[i] == 0 {
-            warnings.push(format!("{kind} `{}` has no particles (a later region or a wall covers it?)", m.name));
+            warnings.push(format!(
+                "{kind} `{}` has no particles (a later region or a wall covers it?)",
+                m.name
+            ));
         }
     }
     let fx = ActiveEffects::of(scene);
@@ -53,16 +76,33 @@ pub fn check(scene: &Scene) -> CheckReport {
     let bytes = n_all as f64 * (12.0 * 8.0 * d as f64 + nb * entry)
         + n_fluid as f64 * (nb + 1.0) * (4.0 + 8.0 * (d * d) as f64)
         + 8.0 * n_fluid as f64 * d as f64 * 8.0;
-    let _ = writeln!(t, "memory estimate: {:.1} MiB (about {:.0} neighbours per particle)", bytes / 1048576.0, nb);
+    let _ = writeln!(
+        t,
+        "memory estimate: {:.1} MiB (about {:.0} neighbours per particle)",
+        bytes / 1048576.0,
+        nb
+    );
     // CFL: initial speeds, and the free-fall speed over the fluid's extent along g
     let u0 = scene
         .regions
         .iter()
-        .map(|r| r.velocity.as_ref().map_or(0.0, |v| v.iter().map(|c| c * c).sum::<f64>().sqrt()))
-        .chain(scene.walls.iter().map(|w| w.velocity.as_ref().map_or(0.0, |v| v.iter().map(|c| c * c).sum::<f64>().sqrt())))
+        .map(|r| {
+            r.velocity
+                .as_ref()
+                .map_or(0.0, |v| v.iter().map(|c| c * c).sum::<f64>().sqrt())
+        })
+        .chain(scene.walls.iter().map(|w| {
+            w.velocity
+                .as_ref()
+                .map_or(0.0, |v| v.iter().map(|c| c * c).sum::<f64>().sqrt())
+        }))
         .fold(0.0, f64::max);
-    let g = scene.active_gravity().map_or(0.0, |g| g.iter().map(|c| c * c).sum::<f64>().sqrt());
-    let height: f64 = (0..d).map(|a| scene.domain.max[a] - scene.domain.min[a]).fold(0.0, f64::max);
+    let g = scene
+        .active_gravity()
+        .map_or(0.0, |g| g.iter().map(|c| c * c).sum::<f64>().sqrt());
+    let height: f64 = (0..d)
+        .map(|a| scene.domain.max[a] - scene.domain.min[a])
+        .fold(0.0, f64::max);
     let u_ff = (2.0 * g * height).sqrt();
     let u_c = u0.max(u_ff);
     let cfl = u_c * scene.dt / scene.spacing;
@@ -71,13 +111,21 @@ pub fn check(scene: &Scene) -> CheckReport {
         "CFL: u dt / l = {cfl:.3} with u = {u_c:.3} m/s (max of initial speed {u0:.3} and free-fall speed sqrt(2 g H) = {u_ff:.3})"
     );
     if cfl > 0.5 {
-        warnings.push(format!("CFL number {cfl:.2} > 0.5: reduce dt below {:.3e} s", 0.5 * scene.spacing / u_c));
+        warnings.push(format!(
+            "CFL number {cfl:.2} > 0.5: reduce dt below {:.3e} s",
+            0.5 * scene.spacing / u_c
+        ));
     }
     let _ = writeln!(t, "stability kappa*dt <= 2*lambda (method.md §7):");
     for m in scene.materials() {
         let (a, b) = (m.bulk_modulus * scene.dt, 2.0 * m.bulk_viscosity);
         let ok = a <= b;
-        let _ = writeln!(t, "  {:<12} kappa*dt = {a:.3e}  2*lambda = {b:.3e}  {}", m.name, if ok { "ok" } else { "VIOLATED" });
+        let _ = writeln!(
+            t,
+            "  {:<12} kappa*dt = {a:.3e}  2*lambda = {b:.3e}  {}",
+            m.name,
+            if ok { "ok" } else { "VIOLATED" }
+        );
         if !ok {
             warnings.push(format!(
                 "`{}`: kappa*dt = {a:.3e} > 2*lambda = {b:.3e}; raise bulk_viscosity to {:.3e} or reduce dt to {:.3e}",
@@ -87,24 +135,47 @@ pub fn check(scene: &Scene) -> CheckReport {
             ));
         }
     }
-    let sigma_max = scene.materials().iter().map(|m| m.surface_tension).fold(0.0, f64::max);
+    let sigma_max = scene
+        .materials()
+        .iter()
+        .map(|m| m.surface_tension)
+        .fold(0.0, f64::max);
     if sigma_max > 0.0 {
-        let rho_min = scene.phases.iter().map(|p| p.density).fold(f64::INFINITY, f64::min);
+        let rho_min = scene
+            .phases
+            .iter()
+            .map(|p| p.density)
+            .fold(f64::INFINITY, f64::min);
         let rho_max = scene.phases.iter().map(|p| p.density).fold(0.0, f64::max);
-        let dt_cap = ((rho_min + rho_max) * scene.spacing.powi(3) / (4.0 * std::f64::consts::PI * sigma_max)).sqrt();
-        let _ = writeln!(t, "capillary time-step limit sqrt((rho1+rho2) l^3 / (4 pi sigma)) = {dt_cap:.3e} s");
+        let dt_cap = ((rho_min + rho_max) * scene.spacing.powi(3)
+            / (4.0 * std::f64::consts::PI * sigma_max))
+            .sqrt();
+        let _ = writeln!(
+            t,
+            "capillary time-step limit sqrt((rho1+rho2) l^3 / (4 pi sigma)) = {dt_cap:.3e} s"
+        );
         if scene.dt > dt_cap {
-            warnings.push(format!("dt = {} exceeds the capillary limit {dt_cap:.3e} s", scene.dt));
+            warnings.push(format!(
+                "dt = {} exceeds the capillary limit {dt_cap:.3e} s",
+                scene.dt
+            ));
         }
     }
     let need = k.r_a.max(k.r_p);
     for w in &scene.walls {
         let thick = match &w.geometry {
             Shape::Tank { .. } => w.layers as f64 * scene.spacing,
-            Shape::Box { min, max } => (0..d).map(|a| max[a] - min[a]).fold(f64::INFINITY, f64::min),
+            Shape::Box { min, max } => (0..d)
+                .map(|a| max[a] - min[a])
+                .fold(f64::INFINITY, f64::min),
             Shape::Circle { radius, .. } | Shape::Cylinder { radius, .. } => 2.0 * radius,
         };
-        let _ = writeln!(t, "wall `{}`: thickness {thick:.4} m ({:.1} spacings), kernel support needs {need:.4} m", w.name, thick / scene.spacing);
+        let _ = writeln!(
+            t,
+            "wall `{}`: thickness {thick:.4} m ({:.1} spacings), kernel support needs {need:.4} m",
+            w.name,
+            thick / scene.spacing
+        );
         if thick + 1e-12 < need {
             warnings.push(format!(
                 "wall `{}` is {:.1} spacings thick, less than max(R_A, R_P) = {:.2} spacings: fluid next to it sees a truncated kernel; use at least {} layers",

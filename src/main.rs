@@ -67,24 +67,32 @@ fn system_dumper(
     if !petsc_initialised {
         mphflow::solver::petsc::initialize(petsc_options)?;
     }
-    Ok(move |sys: &mphflow::system::VelocitySystem, step: usize, dir: &std::path::Path| -> Result<()> {
-        let stem = format!("system_step_{step:06}");
-        let bin = mphflow::solver::petsc::dump_system(sys, dir, &stem)?;
-        let info = serde_json::json!({
-            "scene": scene,
-            "step": step,
-            "dim": sys.dim,
-            "block_size": sys.matrix.bs,
-            "fluid_particles": sys.n_fluid,
-            "unknowns": sys.unknowns(),
-            "stored_blocks": sys.matrix.stored_blocks(),
-            "nonzeros": sys.matrix.stored_blocks() * sys.matrix.bs * sys.matrix.bs,
-            "file": bin.file_name().map(|f| f.to_string_lossy().into_owned()),
-            "contents": "PETSc binary: the matrix A (MatLoad), then the right-hand side b (VecLoad)",
-        });
-        std::fs::write(dir.join(format!("{stem}.json")), serde_json::to_string_pretty(&info)?)?;
-        Ok(())
-    })
+    Ok(
+        move |sys: &mphflow::system::VelocitySystem,
+              step: usize,
+              dir: &std::path::Path|
+              -> Result<()> {
+            let stem = format!("system_step_{step:06}");
+            let bin = mphflow::solver::petsc::dump_system(sys, dir, &stem)?;
+            let info = serde_json::json!({
+                "scene": scene,
+                "step": step,
+                "dim": sys.dim,
+                "block_size": sys.matrix.bs,
+                "fluid_particles": sys.n_fluid,
+                "unknowns": sys.unknowns(),
+                "stored_blocks": sys.matrix.stored_blocks(),
+                "nonzeros": sys.matrix.stored_blocks() * sys.matrix.bs * sys.matrix.bs,
+                "file": bin.file_name().map(|f| f.to_string_lossy().into_owned()),
+                "contents": "PETSc binary: the matrix A (MatLoad), then the right-hand side b (VecLoad)",
+            });
+            std::fs::write(
+                dir.join(format!("{stem}.json")),
+                serde_json::to_string_pretty(&info)?,
+            )?;
+            Ok(())
+        },
+    )
 }
 
 #[cfg(not(feature = "petsc"))]
@@ -93,7 +101,9 @@ fn system_dumper(
     _petsc_initialised: bool,
     _petsc_options: &[String],
 ) -> Result<impl FnMut(&mphflow::system::VelocitySystem, usize, &std::path::Path) -> Result<()>> {
-    anyhow::bail!("--dump-system writes PETSc binary files and needs a build with the `petsc` feature");
+    anyhow::bail!(
+        "--dump-system writes PETSc binary files and needs a build with the `petsc` feature"
+    );
     #[allow(unreachable_code)]
     Ok(|_: &mphflow::system::VelocitySystem, _: usize, _: &std::path::Path| Ok(()))
 }
@@ -106,7 +116,10 @@ fn finish_petsc(used: bool, quiet: bool) {
     }
     match mphflow::solver::petsc::options_left() {
         Ok(left) if !left.is_empty() => {
-            eprintln!("mphflow: warning: PETSc options never used (misspelled?): {}", left.join(", "))
+            eprintln!(
+                "mphflow: warning: PETSc options never used (misspelled?): {}",
+                left.join(", ")
+            )
         }
         Ok(_) => {
             if !quiet {
@@ -144,14 +157,26 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
     match cli.command {
         Command::Check { scene, set } => {
             if !petsc_options.is_empty() {
-                anyhow::bail!("`check` takes no PETSc options (got {})", petsc_options.join(" "));
+                anyhow::bail!(
+                    "`check` takes no PETSc options (got {})",
+                    petsc_options.join(" ")
+                );
             }
             let s = load(&scene, &set)?;
             let report = mphflow::check::check(&s);
             print!("{}", report.text);
             Ok(())
         }
-        Command::Run { scene, out, end_time, mut set, solver, pc_lag, dump_system, quiet } => {
+        Command::Run {
+            scene,
+            out,
+            end_time,
+            mut set,
+            solver,
+            pc_lag,
+            dump_system,
+            quiet,
+        } => {
             if let Some(t) = end_time {
                 set.push(format!("end_time={t}"));
             }
@@ -163,11 +188,22 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             }
             let s = load(&scene, &set)?;
             let out = out.unwrap_or_else(|| {
-                PathBuf::from("runs").join(scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into()))
+                PathBuf::from("runs").join(
+                    scene
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| "run".into()),
+                )
             });
-            let solver = mphflow::solver::solver_for_scene(&s.solver, &petsc_options).context("setting up the linear solver")?;
+            let solver = mphflow::solver::solver_for_scene(&s.solver, &petsc_options)
+                .context("setting up the linear solver")?;
             let uses_petsc = s.solver.backend == "petsc";
-            let opts = RunOptions { out, progress: !quiet && std::io::stderr().is_terminal(), verbose: !quiet, dump_steps: dump_system.clone() };
+            let opts = RunOptions {
+                out,
+                progress: !quiet && std::io::stderr().is_terminal(),
+                verbose: !quiet,
+                dump_steps: dump_system.clone(),
+            };
             let scene_path = scene.display().to_string();
             let result = if dump_system.is_empty() {
                 run(s, solver, &opts, None)

@@ -46,10 +46,16 @@ pub struct RunSummary {
 }
 
 /// A system dumper, called with (system, step, run folder); the PETSc backend provides one.
-pub type SystemDump<'a> = &'a mut dyn FnMut(&crate::system::VelocitySystem, usize, &Path) -> Result<()>;
+pub type SystemDump<'a> =
+    &'a mut dyn FnMut(&crate::system::VelocitySystem, usize, &Path) -> Result<()>;
 
 /// Runs a validated scene with a solver; dispatches on the scene's dimension.
-pub fn run(scene: Scene, solver: Box<dyn LinearSolver>, opts: &RunOptions, dump: Option<SystemDump>) -> Result<RunSummary> {
+pub fn run(
+    scene: Scene,
+    solver: Box<dyn LinearSolver>,
+    opts: &RunOptions,
+    dump: Option<SystemDump>,
+) -> Result<RunSummary> {
     match scene.dim {
         2 => run_dim::<2>(scene, solver, opts, dump),
         3 => run_dim::<3>(scene, solver, opts, dump),
@@ -74,12 +80,22 @@ impl FrameWriter {
     fn write<const D: usize>(&mut self, sim: &Simulation<D>) -> Result<()> {
         let p = &sim.particles;
         let n = p.len();
-        let points: Vec<[f64; 3]> = p.x.iter().map(|x| [x[0], x[1], if D == 3 { x[2] } else { 0.0 }]).collect();
+        let points: Vec<[f64; 3]> =
+            p.x.iter()
+                .map(|x| [x[0], x[1], if D == 3 { x[2] } else { 0.0 }])
+                .collect();
         let fields = &sim.scene.output.fields;
         let want = |f: &str| fields.iter().any(|x| x == f);
-        let velocity: Vec<f64> = p.u.iter().flat_map(|u| [u[0], u[1], if D == 3 { u[2] } else { 0.0 }]).collect();
+        let velocity: Vec<f64> =
+            p.u.iter()
+                .flat_map(|u| [u[0], u[1], if D == 3 { u[2] } else { 0.0 }])
+                .collect();
         let speed: Vec<f64> = p.u.iter().map(Vector::<D>::norm).collect();
-        let pressure = if want("pressure") { sim.pressure() } else { vec![] };
+        let pressure = if want("pressure") {
+            sim.pressure()
+        } else {
+            vec![]
+        };
         let types: Vec<i32> = p.type_id.iter().map(|t| *t as i32).collect();
         let wall: Vec<i32> = (0..n).map(|i| p.is_wall(i) as i32).collect();
         let mut out = vec![];
@@ -106,8 +122,12 @@ impl FrameWriter {
         }
         let name = format!("{}_{:06}.vtu", self.stem, sim.step);
         let path = self.dir.join(&name);
-        self.vtu.write(&path, &points, &out).with_context(|| format!("writing frame {}", path.display()))?;
-        self.pvd.add(sim.time, &name).with_context(|| format!("updating {}", self.pvd.path().display()))?;
+        self.vtu
+            .write(&path, &points, &out)
+            .with_context(|| format!("writing frame {}", path.display()))?;
+        self.pvd
+            .add(sim.time, &name)
+            .with_context(|| format!("updating {}", self.pvd.path().display()))?;
         self.frames += 1;
         Ok(())
     }
@@ -120,8 +140,10 @@ fn run_dim<const D: usize>(
     mut dump: Option<SystemDump>,
 ) -> Result<RunSummary> {
     let out = &opts.out;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create the run folder {}", out.display()))?;
-    std::fs::write(out.join("scene.resolved.toml"), scene.to_toml()).context("writing scene.resolved.toml")?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create the run folder {}", out.display()))?;
+    std::fs::write(out.join("scene.resolved.toml"), scene.to_toml())
+        .context("writing scene.resolved.toml")?;
     let mut timings = Timings::new();
     let t_setup = Instant::now();
     let n_steps = step_count(&scene);
@@ -137,7 +159,10 @@ fn run_dim<const D: usize>(
             sim.scene.dt,
             sim.solver_name()
         );
-        eprintln!("mphflow: active effects: {}", sim.effects.names().join(", "));
+        eprintln!(
+            "mphflow: active effects: {}",
+            sim.effects.names().join(", ")
+        );
     }
     let stem = "frame".to_string();
     let mut frames = FrameWriter {
@@ -150,7 +175,8 @@ fn run_dim<const D: usize>(
     let t_out = Instant::now();
     frames.write(&sim)?;
     timings.add("run/output", t_out.elapsed());
-    let mut diag = DiagnosticsWriter::create(&out.join("diagnostics.csv")).context("creating diagnostics.csv")?;
+    let mut diag = DiagnosticsWriter::create(&out.join("diagnostics.csv"))
+        .context("creating diagnostics.csv")?;
     let interval = sim.scene.output.interval;
     let dt = sim.scene.dt;
     let mut next_output = interval;
@@ -188,8 +214,11 @@ fn run_dim<const D: usize>(
                 sim.refresh_neighbors_and_densities();
                 let _ = frames.write(&sim);
                 let _ = timings.write(&out.join("timings.txt"));
-                return Err(anyhow::Error::new(e)
-                    .context(format!("run stopped; the last good state (step {}) is in {}", sim.step, out.display())));
+                return Err(anyhow::Error::new(e).context(format!(
+                    "run stopped; the last good state (step {}) is in {}",
+                    sim.step,
+                    out.display()
+                )));
             }
         };
         if opts.dump_steps.contains(&record.step) {
@@ -216,7 +245,12 @@ fn run_dim<const D: usize>(
             timings.add(&format!("run/step/{q}"), Duration::from_secs_f64(acc));
         }
         total_iterations += record.solve.iterations;
-        history.push((record.time, record.kinetic, record.elastic + record.surface + record.gravity, record.total_h));
+        history.push((
+            record.time,
+            record.kinetic,
+            record.elastic + record.surface + record.gravity,
+            record.total_h,
+        ));
         diag.write(&record).context("writing diagnostics.csv")?;
         timings.add("run/step", t_step.elapsed());
         if interval > 0.0 && sim.time + 1e-5 * dt >= next_output {
@@ -243,7 +277,9 @@ fn run_dim<const D: usize>(
         frames.write(&sim)?;
     }
     timings.add("run", wall + timings.total("run/setup"));
-    timings.write(&out.join("timings.txt")).context("writing timings.txt")?;
+    timings
+        .write(&out.join("timings.txt"))
+        .context("writing timings.txt")?;
     if history.len() >= 2 {
         let t: Vec<f64> = history.iter().map(|h| h.0).collect();
         let k: Vec<f64> = history.iter().map(|h| h.1).collect();
@@ -262,7 +298,11 @@ fn run_dim<const D: usize>(
         steps: sim.step,
         time: sim.time,
         wall,
-        mean_iterations: if sim.step > 0 { total_iterations as f64 / sim.step as f64 } else { 0.0 },
+        mean_iterations: if sim.step > 0 {
+            total_iterations as f64 / sim.step as f64
+        } else {
+            0.0
+        },
         frames: frames.frames,
         timings,
     };

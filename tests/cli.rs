@@ -42,8 +42,15 @@ backend = "native"
 "#;
 
 fn mphflow(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mphflow")).args(args).output().expect("run mphflow");
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
+        .args(args)
+        .output()
+        .expect("run mphflow");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 fn write_scene(dir: &Path, name: &str, text: &str) -> String {
@@ -57,7 +64,10 @@ fn expect_error(text: &str, needles: &[&str]) {
     let file = write_scene(dir.path(), "bad.toml", text);
     let (ok, _, err) = mphflow(&["check", &file]);
     assert!(!ok, "expected failure for:\n{text}");
-    assert!(err.contains("bad.toml"), "error does not name the file: {err}");
+    assert!(
+        err.contains("bad.toml"),
+        "error does not name the file: {err}"
+    );
     for n in needles {
         assert!(err.contains(n), "error does not mention `{n}`: {err}");
     }
@@ -65,27 +75,42 @@ fn expect_error(text: &str, needles: &[&str]) {
 
 #[test]
 fn unknown_key_is_named_with_its_line() {
-    expect_error(&GOOD.replace("dt = 1e-3", "dt = 1e-3\ntime_step = 2"), &["unknown field `time_step`", "line 4"]);
+    expect_error(
+        &GOOD.replace("dt = 1e-3", "dt = 1e-3\ntime_step = 2"),
+        &["unknown field `time_step`", "line 4"],
+    );
 }
 
 #[test]
 fn wrong_type_is_named_with_its_line() {
-    expect_error(&GOOD.replace("spacing = 0.1", "spacing = \"fine\""), &["spacing", "line 2", "invalid type"]);
+    expect_error(
+        &GOOD.replace("spacing = 0.1", "spacing = \"fine\""),
+        &["spacing", "line 2", "invalid type"],
+    );
 }
 
 #[test]
 fn negative_density_is_named() {
-    expect_error(&GOOD.replacen("density = 1000.0", "density = -1000.0", 1), &["phase[0] (water).density", "positive"]);
+    expect_error(
+        &GOOD.replacen("density = 1000.0", "density = -1000.0", 1),
+        &["phase[0] (water).density", "positive"],
+    );
 }
 
 #[test]
 fn region_outside_the_domain_is_named() {
-    expect_error(&GOOD.replace("max = [0.5, 0.6] }", "max = [0.5, 1.6] }"), &["region[0].geometry", "outside the domain"]);
+    expect_error(
+        &GOOD.replace("max = [0.5, 0.6] }", "max = [0.5, 1.6] }"),
+        &["region[0].geometry", "outside the domain"],
+    );
 }
 
 #[test]
 fn unknown_phase_in_region_is_named() {
-    expect_error(&GOOD.replace("phase = \"water\"", "phase = \"oil\""), &["region[0].phase", "oil"]);
+    expect_error(
+        &GOOD.replace("phase = \"water\"", "phase = \"oil\""),
+        &["region[0].phase", "oil"],
+    );
 }
 
 #[test]
@@ -93,7 +118,10 @@ fn bad_override_is_reported() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_scene(dir.path(), "good.toml", GOOD);
     let (ok, _, err) = mphflow(&["check", &file, "--set", "dt=-1"]);
-    assert!(!ok && err.contains("`dt`") && err.contains("positive"), "{err}");
+    assert!(
+        !ok && err.contains("`dt`") && err.contains("positive"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -102,13 +130,32 @@ fn check_reports_counts_effects_and_stability() {
     let file = write_scene(dir.path(), "good.toml", GOOD);
     let (ok, out, err) = mphflow(&["check", &file]);
     assert!(ok, "{err}");
-    assert!(out.contains("particles: ") && out.contains("(30 fluid"), "{out}");
-    assert!(out.contains("active effects: gravity, elasticity, wall_terms, viscosity"), "{out}");
-    assert!(out.contains("kappa*dt") && out.contains("CFL") && out.contains("memory estimate"), "{out}");
+    assert!(
+        out.contains("particles: ") && out.contains("(30 fluid"),
+        "{out}"
+    );
+    assert!(
+        out.contains("active effects: gravity, elasticity, wall_terms, viscosity"),
+        "{out}"
+    );
+    assert!(
+        out.contains("kappa*dt") && out.contains("CFL") && out.contains("memory estimate"),
+        "{out}"
+    );
     // a too-thin wall is flagged
-    let thin = write_scene(dir.path(), "thin.toml", &GOOD.replace("bulk_viscosity = 1.0e3\ngeometry", "bulk_viscosity = 1.0e3\nlayers = 2\ngeometry"));
+    let thin = write_scene(
+        dir.path(),
+        "thin.toml",
+        &GOOD.replace(
+            "bulk_viscosity = 1.0e3\ngeometry",
+            "bulk_viscosity = 1.0e3\nlayers = 2\ngeometry",
+        ),
+    );
     let (ok, out, _) = mphflow(&["check", &thin]);
-    assert!(ok && out.contains("warning: wall `tank` is 2.0 spacings thick"), "{out}");
+    assert!(
+        ok && out.contains("warning: wall `tank` is 2.0 spacings thick"),
+        "{out}"
+    );
 }
 
 #[test]
@@ -116,9 +163,19 @@ fn run_writes_a_complete_run_folder() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_scene(dir.path(), "good.toml", GOOD);
     let out = dir.path().join("run");
-    let (ok, _, err) = mphflow(&["run", &file, "--out", out.to_str().unwrap(), "--set", "dt=5e-4"]);
+    let (ok, _, err) = mphflow(&[
+        "run",
+        &file,
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "dt=5e-4",
+    ]);
     assert!(ok, "{err}");
-    assert!(err.contains("active effects: gravity, elasticity, wall_terms, viscosity"), "{err}");
+    assert!(
+        err.contains("active effects: gravity, elasticity, wall_terms, viscosity"),
+        "{err}"
+    );
     // 0.01 s at dt 5e-4: 20 steps, frames at 0, 0.005, 0.01
     let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 21, "header + 20 rows");
@@ -126,12 +183,25 @@ fn run_writes_a_complete_run_folder() {
     let pvd = std::fs::read_to_string(out.join("frames.pvd")).unwrap();
     assert_eq!(pvd.matches("<DataSet").count(), 3, "{pvd}");
     let frame = mphflow::output::read_vtu(&out.join("frame_000020.vtu")).unwrap();
-    assert_eq!(frame.points.len(), 30 + 152, "30 fluid and 18x14-10x10 wall particles");
+    assert_eq!(
+        frame.points.len(),
+        30 + 152,
+        "30 fluid and 18x14-10x10 wall particles"
+    );
     assert!(frame.field("pressure").is_some() && frame.field("velocity").is_some());
     let resolved = std::fs::read_to_string(out.join("scene.resolved.toml")).unwrap();
-    assert!(resolved.contains("dt = 0.0005") && resolved.contains("attraction = 3.5") && resolved.contains("rtol = ") && resolved.contains("periodic = [false, false]"), "{resolved}");
+    assert!(
+        resolved.contains("dt = 0.0005")
+            && resolved.contains("attraction = 3.5")
+            && resolved.contains("rtol = ")
+            && resolved.contains("periodic = [false, false]"),
+        "{resolved}"
+    );
     let timings = std::fs::read_to_string(out.join("timings.txt")).unwrap();
-    assert!(timings.contains("neighbour_search") && !timings.contains("surface_tension"), "{timings}");
+    assert!(
+        timings.contains("neighbour_search") && !timings.contains("surface_tension"),
+        "{timings}"
+    );
     assert!(out.join("energy.svg").exists());
 }
 
@@ -139,13 +209,30 @@ fn run_writes_a_complete_run_folder() {
 fn a_particle_leaving_the_domain_stops_with_the_step_and_keeps_earlier_output() {
     let dir = tempfile::tempdir().unwrap();
     // a fast jet towards the open top of a small box: it leaves the domain within a few steps
-    let text = GOOD.replace("max = [0.5, 0.6] }", "max = [0.5, 0.6] }\nvelocity = [0.0, 60.0]").replace("end_time = 0.01", "end_time = 0.05");
+    let text = GOOD
+        .replace(
+            "max = [0.5, 0.6] }",
+            "max = [0.5, 0.6] }\nvelocity = [0.0, 60.0]",
+        )
+        .replace("end_time = 0.01", "end_time = 0.05");
     let file = write_scene(dir.path(), "jet.toml", &text);
     let out = dir.path().join("run");
     let (ok, _, err) = mphflow(&["run", &file, "--out", out.to_str().unwrap(), "-q"]);
     assert!(!ok);
-    assert!(err.contains("left the domain") && err.contains("step "), "{err}");
+    assert!(
+        err.contains("left the domain") && err.contains("step "),
+        "{err}"
+    );
     let pvd = std::fs::read_to_string(out.join("frames.pvd")).unwrap();
-    assert!(pvd.matches("<DataSet").count() >= 2, "initial and last good frame: {pvd}");
-    assert!(std::fs::read_to_string(out.join("diagnostics.csv")).unwrap().lines().count() >= 2);
+    assert!(
+        pvd.matches("<DataSet").count() >= 2,
+        "initial and last good frame: {pvd}"
+    );
+    assert!(
+        std::fs::read_to_string(out.join("diagnostics.csv"))
+            .unwrap()
+            .lines()
+            .count()
+            >= 2
+    );
 }

@@ -43,7 +43,12 @@ geometry = { shape = "circle", center = [0.25, 0.3], radius = 0.12 }
 "#;
     let rtol = 1e-10;
     let mut sim = sim::<2>(scene(text), rtol, SimulationOptions::default());
-    assert!(!sim.effects.surface_tension && !sim.effects.elasticity && sim.effects.gravity && sim.effects.walls);
+    assert!(
+        !sim.effects.surface_tension
+            && !sim.effects.elasticity
+            && sim.effects.gravity
+            && sim.effects.walls
+    );
     let v = sim.kernels.volume;
     let dt = sim.scene.dt;
     let mut prev: Option<(f64, f64)> = None; // (H, bound for the next difference)
@@ -52,18 +57,32 @@ geometry = { shape = "circle", center = [0.25, 0.3], radius = 0.12 }
     for _ in 0..200 {
         let r = sim.step().unwrap();
         let b_norm = sim.system.rhs.iter().map(|b| b * b).sum::<f64>().sqrt();
-        let u_norm = sim.particles.u[..sim.particles.n_fluid].iter().map(|u| u.norm_squared()).sum::<f64>().sqrt();
+        let u_norm = sim.particles.u[..sim.particles.n_fluid]
+            .iter()
+            .map(|u| u.norm_squared())
+            .sum::<f64>()
+            .sqrt();
         let rounding = 1e-13 * (r.gravity.abs() + r.kinetic);
         if let Some((h_prev, bound)) = prev {
             let rise = r.total_h - h_prev;
-            assert!(rise <= bound + rounding, "step {}: H rose by {rise:e} > residual bound {bound:e}", r.step);
+            assert!(
+                rise <= bound + rounding,
+                "step {}: H rose by {rise:e} > residual bound {bound:e}",
+                r.step
+            );
             max_rise = max_rise.max(rise);
             dissipated -= rise;
         }
         prev = Some((r.total_h, dt * v * rtol * b_norm * u_norm));
     }
-    assert!(dissipated > 0.0, "a sloshing viscous fluid must dissipate energy");
-    assert!(max_rise <= 0.0 || max_rise < 1e-9 * dissipated, "largest rise {max_rise:e}");
+    assert!(
+        dissipated > 0.0,
+        "a sloshing viscous fluid must dissipate energy"
+    );
+    assert!(
+        max_rise <= 0.0 || max_rise < 1e-9 * dissipated,
+        "largest rise {max_rise:e}"
+    );
 }
 
 fn periodic_box() -> String {
@@ -100,7 +119,12 @@ light = 0.0
 #[test]
 fn periodic_box_conserves_linear_momentum() {
     let mut sim = sim::<2>(scene(&periodic_box()), 1e-13, SimulationOptions::default());
-    assert!(sim.effects.periodic_wrap && sim.effects.surface_tension && !sim.effects.walls && !sim.effects.gravity);
+    assert!(
+        sim.effects.periodic_wrap
+            && sim.effects.surface_tension
+            && !sim.effects.walls
+            && !sim.effects.gravity
+    );
     let p0 = sim.momentum();
     assert!(p0.norm() > 1.0);
     let mut worst: f64 = 0.0;

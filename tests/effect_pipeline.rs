@@ -49,20 +49,36 @@ velocity = [0.2, 0.1]
 #[test]
 fn zero_surface_tension_skips_the_stage_without_changing_the_result() {
     let mut off = sim::<2>(scene(NO_SIGMA), 1e-10, SimulationOptions::default());
-    let mut on = sim::<2>(scene(NO_SIGMA), 1e-10, SimulationOptions { force_surface_tension: true });
+    let mut on = sim::<2>(
+        scene(NO_SIGMA),
+        1e-10,
+        SimulationOptions {
+            force_surface_tension: true,
+        },
+    );
     assert!(!off.effects.surface_tension && on.effects.surface_tension);
     for _ in 0..20 {
         let a = off.step().unwrap();
         let b = on.step().unwrap();
-        assert!(!stage_names(&a).contains(&"surface_tension"), "stages: {:?}", stage_names(&a));
+        assert!(
+            !stage_names(&a).contains(&"surface_tension"),
+            "stages: {:?}",
+            stage_names(&a)
+        );
         assert!(stage_names(&b).contains(&"surface_tension"));
         assert_eq!(b.surface, 0.0);
     }
     let scale = off.max_speed().max(1e-3);
     assert!(scale > 1e-3, "the scene must move");
     for i in 0..off.particles.len() {
-        assert!((off.particles.x[i] - on.particles.x[i]).norm() <= 1e-12, "position {i} differs");
-        assert!((off.particles.u[i] - on.particles.u[i]).norm() <= 1e-12 * scale, "velocity {i} differs");
+        assert!(
+            (off.particles.x[i] - on.particles.x[i]).norm() <= 1e-12,
+            "position {i} differs"
+        );
+        assert!(
+            (off.particles.u[i] - on.particles.u[i]).norm() <= 1e-12 * scale,
+            "velocity {i} differs"
+        );
     }
 }
 
@@ -74,7 +90,10 @@ fn stages_follow_the_scene() {
     let names = stage_names(&s.step().unwrap());
     assert!(names.contains(&"gravity") && names.contains(&"assembly/viscosity"));
     assert!(!names.contains(&"wall_motion") && !names.contains(&"periodic_wrap"));
-    assert_eq!(s.effects.names(), vec!["gravity", "elasticity", "wall_terms", "viscosity"]);
+    assert_eq!(
+        s.effects.names(),
+        vec!["gravity", "elasticity", "wall_terms", "viscosity"]
+    );
 
     // no gravity, no viscosity, periodic in x, a moving wall below
     let text = NO_SIGMA
@@ -88,7 +107,16 @@ fn stages_follow_the_scene() {
         );
     let mut s = sim::<2>(scene(&text), 1e-8, SimulationOptions::default());
     let names = stage_names(&s.step().unwrap());
-    assert!(!names.contains(&"gravity") && !names.contains(&"assembly/viscosity"), "{names:?}");
-    assert!(names.contains(&"wall_motion") && names.contains(&"periodic_wrap"), "{names:?}");
-    assert_eq!(s.effects.names(), vec!["wall_motion", "periodic_wrap", "elasticity", "wall_terms"]);
+    assert!(
+        !names.contains(&"gravity") && !names.contains(&"assembly/viscosity"),
+        "{names:?}"
+    );
+    assert!(
+        names.contains(&"wall_motion") && names.contains(&"periodic_wrap"),
+        "{names:?}"
+    );
+    assert_eq!(
+        s.effects.names(),
+        vec!["wall_motion", "periodic_wrap", "elasticity", "wall_terms"]
+    );
 }

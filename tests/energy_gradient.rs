@@ -8,7 +8,13 @@ use mphflow::simulation::{Simulation, SimulationOptions};
 
 fn cluster_scene(dim: usize) -> String {
     let (g, min, max, a_box, b_box) = if dim == 2 {
-        ("[0.3, -9.8]", "[-1.0, -1.0]", "[2.0, 2.0]", "min = [0.0, 0.0], max = [0.6, 0.6]", "min = [0.3, 0.0], max = [0.6, 0.6]")
+        (
+            "[0.3, -9.8]",
+            "[-1.0, -1.0]",
+            "[2.0, 2.0]",
+            "min = [0.0, 0.0], max = [0.6, 0.6]",
+            "min = [0.3, 0.0], max = [0.6, 0.6]",
+        )
     } else {
         (
             "[0.3, 0.2, -9.8]",
@@ -69,9 +75,14 @@ fn gradient_check<const D: usize>() {
             sim.particles.x[i][k] += 0.25 * l * (2.0 * jitter[i * D + k] - 1.0);
         }
     }
-    sim.particles.x_unwrapped.copy_from_slice(&sim.particles.x[..n]);
+    sim.particles
+        .x_unwrapped
+        .copy_from_slice(&sim.particles.x[..n]);
     sim.refresh_neighbors_and_densities();
-    assert!(sim.surface_energy() > 0.0 && sim.elastic_energy() > 0.0, "both potentials must take part");
+    assert!(
+        sim.surface_energy() > 0.0 && sim.elastic_energy() > 0.0,
+        "both potentials must take part"
+    );
     let forces = sim.conservative_forces();
     let h = 1e-6 * l;
     let mut max_err: f64 = 0.0;
@@ -93,7 +104,10 @@ fn gradient_check<const D: usize>() {
         }
     }
     assert!(max_f > 1.0, "forces too small to test: {max_f}");
-    assert!(max_err <= 1e-6 * max_f, "{D}D: max |F + dU/dx| = {max_err:e} against max |F| = {max_f:e}");
+    assert!(
+        max_err <= 1e-6 * max_f,
+        "{D}D: max |F + dU/dx| = {max_err:e} against max |F| = {max_f:e}"
+    );
 }
 
 #[test]

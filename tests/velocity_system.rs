@@ -31,12 +31,30 @@ fn cholesky_ok(a: &[f64], n: usize) -> bool {
 
 fn scene_text(dim: usize, two_phase: bool, wall_velocity: Option<&str>) -> String {
     let (min, max, imin, imax, bubble) = if dim == 2 {
-        ("[-0.4, -0.4]", "[1.4, 1.4]", "[0.0, 0.0]", "[1.0, 1.0]", "center = [0.5, 0.5], radius = 0.3")
+        (
+            "[-0.4, -0.4]",
+            "[1.4, 1.4]",
+            "[0.0, 0.0]",
+            "[1.0, 1.0]",
+            "center = [0.5, 0.5], radius = 0.3",
+        )
     } else {
-        ("[-0.4, -0.4, -0.4]", "[1.2, 1.2, 1.2]", "[0.0, 0.0, 0.0]", "[0.8, 0.8, 0.8]", "center = [0.4, 0.4, 0.4], radius = 0.25")
+        (
+            "[-0.4, -0.4, -0.4]",
+            "[1.2, 1.2, 1.2]",
+            "[0.0, 0.0, 0.0]",
+            "[0.8, 0.8, 0.8]",
+            "center = [0.4, 0.4, 0.4], radius = 0.25",
+        )
     };
-    let g = if dim == 2 { "[0.0, -9.8]" } else { "[0.0, 0.0, -9.8]" };
-    let motion = wall_velocity.map(|v| format!("velocity = {v}\n")).unwrap_or_default();
+    let g = if dim == 2 {
+        "[0.0, -9.8]"
+    } else {
+        "[0.0, 0.0, -9.8]"
+    };
+    let motion = wall_velocity
+        .map(|v| format!("velocity = {v}\n"))
+        .unwrap_or_default();
     let mut s = format!(
         "dim = {dim}\nspacing = 0.1\ndt = 1e-3\nend_time = 1.0\ngravity = {g}\n[domain]\nmin = {min}\nmax = {max}\n{TWO_PHASE}\n\
          [[wall]]\nname = \"box\"\ndensity = 1000.0\nshear_viscosity = 0.1\nbulk_modulus = 1.0e5\nbulk_viscosity = 1.0e3\nlayers = 4\n{motion}\
@@ -62,10 +80,18 @@ fn check_spd<const D: usize>(text: &str) {
     let asym = a.asymmetry();
     assert!(asym < 1e-12, "{D}D relative asymmetry {asym:e}");
     let dense = a.to_dense();
-    assert!(cholesky_ok(&dense, n), "{D}D matrix is not positive definite");
+    assert!(
+        cholesky_ok(&dense, n),
+        "{D}D matrix is not positive definite"
+    );
     // the smallest diagonal entry is at least the inertia rho/dt of the lightest phase
-    let min_diag = (0..n).map(|i| dense[i * n + i]).fold(f64::INFINITY, f64::min);
-    assert!(min_diag >= 1.0 / 1e-3 * (1.0 - 1e-12), "diagonal {min_diag} below rho/dt");
+    let min_diag = (0..n)
+        .map(|i| dense[i * n + i])
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        min_diag >= 1.0 / 1e-3 * (1.0 - 1e-12),
+        "diagonal {min_diag} below rho/dt"
+    );
 }
 
 #[test]

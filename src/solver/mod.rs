@@ -88,8 +88,14 @@ pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
 /// The solver a scene's `[solver]` table asks for. `petsc_options` are PETSc options from the
 /// command line (highest precedence); the native backend rejects them. The PETSc backend
 /// initialises PETSc (once per process) with them.
-pub fn solver_for_scene(solver: &crate::scene::Solver, petsc_options: &[String]) -> Result<Box<dyn LinearSolver>, SolverError> {
-    let settings = SolverSettings { rtol: solver.rtol, max_iterations: solver.max_iterations };
+pub fn solver_for_scene(
+    solver: &crate::scene::Solver,
+    petsc_options: &[String],
+) -> Result<Box<dyn LinearSolver>, SolverError> {
+    let settings = SolverSettings {
+        rtol: solver.rtol,
+        max_iterations: solver.max_iterations,
+    };
     match solver.backend.as_str() {
         "native" => {
             if !petsc_options.is_empty() {
@@ -105,6 +111,8 @@ pub fn solver_for_scene(solver: &crate::scene::Solver, petsc_options: &[String])
             petsc::initialize(petsc_options)?;
             Ok(Box::new(petsc::PetscKsp::new(&settings, &solver.petsc)?))
         }
-        other => Err(SolverError::Backend(format!("solver backend `{other}` is not available in this build"))),
+        other => Err(SolverError::Backend(format!(
+            "solver backend `{other}` is not available in this build"
+        ))),
     }
 }

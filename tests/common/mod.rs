@@ -12,7 +12,13 @@ pub fn scene(text: &str) -> Scene {
 
 /// A simulation with the native block-Jacobi CG at the given tolerance.
 pub fn sim<const D: usize>(scene: Scene, rtol: f64, options: SimulationOptions) -> Simulation<D> {
-    let solver = NativeCg::new(SolverSettings { rtol, max_iterations: 20_000 }, Preconditioner::BlockJacobi);
+    let solver = NativeCg::new(
+        SolverSettings {
+            rtol,
+            max_iterations: 20_000,
+        },
+        Preconditioner::BlockJacobi,
+    );
     Simulation::<D>::new(scene, Box::new(solver), options)
 }
 
@@ -21,7 +27,9 @@ pub fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
     let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15).wrapping_add(1);
     (0..n)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64
         })
         .collect()

@@ -7,7 +7,9 @@
 //! environment variable, the command line. PETSc itself reads the environment and the command line
 //! at [`initialize`] (command line wins); [`PetscKsp::new`] then adds the scene options *only where
 //! no value is set yet*. The solver defaults (GMRES, hypre BoomerAMG, rtol and iteration cap from
-//! the scene) are set before `KSPSetFromOptions`, so every option source overrides them.
+//! the scene) are set before `KSPSetFromOptions`, so every option source overrides them. GMRES
+//! is preconditioned from the right unless `-ksp_pc_side` says otherwise, so its stopping test is
+//! on the true residual like the native CG's.
 //!
 //! The options database is process global: options a test sets stay until it clears them
 //! ([`set_option`], [`clear_option`]).
@@ -68,6 +70,12 @@ impl PetscKsp {
                 ffi::PetscBool::PETSC_TRUE,
             ))?;
             check(ffi::KSPSetFromOptions(ksp.0))?;
+        }
+        // GMRES preconditioned from the right monitors the true residual, so `rtol` means
+        // ||b - Ax|| / ||b|| as for the native CG; `-ksp_pc_side left` restores PETSc's default.
+        if ksp.method()? == "gmres" && !runtime::option_is_set("-ksp_pc_side")? {
+            // SAFETY: valid KSP.
+            check(unsafe { ffi::KSPSetPCSide(ksp.0, ffi::PCSide::PC_RIGHT) })?;
         }
         Ok(PetscKsp {
             ksp,

@@ -335,3 +335,14 @@ pub(crate) fn insert_with_lowest_precedence(text: &str) -> Result<(), PetscError
     }
     Ok(())
 }
+
+/// Is `name` (with its leading `-`) set in the global options database?
+pub(crate) fn option_is_set(name: &str) -> Result<bool, SolverError> {
+    let c_name = c_string(name)?;
+    let mut present = ffi::PetscBool::PETSC_FALSE;
+    // SAFETY: valid C string; NULL means the global database.
+    check(unsafe {
+        ffi::PetscOptionsHasName(ptr::null_mut(), ptr::null(), c_name.as_ptr(), &mut present)
+    })?;
+    Ok(present == ffi::PetscBool::PETSC_TRUE)
+}

@@ -1,0 +1,255 @@
+//! PETSc against the native CG on velocity systems assembled from real scenes: 2D and 3D,
+//! single-phase and the two-phase `bubble_rise` (density ratio 1000), fixed and moving walls.
+//!
+//! PETSc is initialised once per test process and every test holds one lock (petsc-notes.md §6).
+#![cfg(feature = "petsc")]
+
+use mphflow::scene::{PetscSettings, Scene};
+use mphflow::simulation::{Simulation, SimulationOptions};
+use mphflow::solver::petsc::{self, PetscKsp};
+use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::system::VelocitySystem;
+use std::path::Path;
+use std::sync::{Mutex, MutexGuard};
+
+static PETSC_LOCK: Mutex<()> = Mutex::new(());
+
+fn petsc() -> MutexGuard<'static, ()> {
+    let guard = PETSC_LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    petsc::initialize_for_tests().expect("PETSc initialises");
+    guard
+}
+
+fn native(rtol: f64) -> Box<dyn LinearSolver> {
+    Box::new(NativeCg::new(
+        SolverSettings {
+            rtol,
+            max_iterations: 50_000,
+        },
+        Preconditioner::BlockJacobi,
+    ))
+}
+
+fn petsc_solver(rtol: f64, options: &str) -> PetscKsp {
+    PetscKsp::new(
+        &SolverSettings {
+            rtol,
+            max_iterations: 50_000,
+        },
+        &PetscSettings {
+            options: options.into(),
+            pc_lag: None,
+        },
+    )
+    .unwrap()
+}
+
+fn case(name: &str, overrides: &[&str]) -> Scene {
+    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    o.push("solver.backend=\"native\"".into());
+    Scene::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("cases")
+            .join(name),
+        &o,
+    )
+    .unwrap()
+}
+
+/// The system of the third step of a scene.
+fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
+    let mut sim = Simulation::<D>::new(scene, native(1e-8), SimulationOptions::default());
+    for _ in 0..3 {
+        sim.step().unwrap();
+    }
+    sim.system.clone()
+}
+
+fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+}
+
+/// Solves `sys` with PETSc at rtol 1e-10 under `options` (set in the global database for this
+/// solver only); returns the relative 2-norm difference from `reference`.
+fn petsc_difference(label: &str, sys: &VelocitySystem, reference: &[f64], options: &str) -> f64 {
+    let set: Vec<(&str, &str)> = options
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .chunks(2)
+        .map(|c| (c[0], c[1]))
+        .collect();
+    for (k, v) in &set {
+        petsc::set_option(k, Some(v)).unwrap();
+    }
+    let ksp = petsc_solver(1e-10, "");
+    for (k, _) in &set {
+        petsc::clear_option(k).unwrap();
+    }
+    let mut ksp = ksp;
+    let mut x = vec![0.0; sys.unknowns()];
+    let rep = ksp.solve(sys, &mut x).unwrap();
+    assert!(
+        rep.converged && rep.reason == "CONVERGED_RTOL",
+        "{label} [{options}]: {rep:?}"
+    );
+    assert!(
+        rep.relative_residual <= 1.5e-10,
+        "{label} [{options}]: true relative residual {:e}",
+        rep.relative_residual
+    );
+    if options.is_empty() {
+        assert_eq!(
+            (rep.method.as_str(), rep.preconditioner.as_str()),
+            ("gmres", "hypre")
+        );
+    }
+    let d = rel_diff(&x, reference);
+    eprintln!(
+        "{label} [{options}]: {} its, true relres {:.3e}, difference {d:.3e}",
+        rep.iterations, rep.relative_residual
+    );
+    d
+}
+
+/// PETSc `cg + jacobi` and the default `gmres + hypre` at rtol 1e-10 against the native CG.
+/// `gmres_tolerance` is 1e-8 except for the two-phase system, see there.
+fn compare(label: &str, sys: &VelocitySystem, gmres_tolerance: f64) {
+    let mut reference = vec![0.0; sys.unknowns()];
+    let r = native(1e-13).solve(sys, &mut reference).unwrap();
+    assert!(
+        r.converged,
+        "{label}: native reference did not converge: {r:?}"
+    );
+    let d = petsc_difference(label, sys, &reference, "-ksp_type cg -pc_type jacobi");
+    assert!(
+        d < 1e-8,
+        "{label} [cg+jacobi]: PETSc and native differ by {d:e}"
+    );
+    let d = petsc_difference(label, sys, &reference, "");
+    assert!(
+        d < gmres_tolerance,
+        "{label} [gmres+hypre]: PETSc and native differ by {d:e}"
+    );
+}
+
+#[test]
+fn bubble_rise_two_phase_system_agrees() {
+    let _g = petsc();
+    // GMRES minimises the 2-norm residual: at density ratio 1000 the gas rows are ~1000 times
+    // weaker than the liquid rows, so a residual of 1e-10 still leaves a solution error of about
+    // 2.5e-8 (measured); CG (A-norm minimising) reaches 2e-10 at the same rtol.
+    compare(
+        "bubble_rise 2D two-phase",
+        &system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"])),
+        5e-8,
+    );
+}
+
+#[test]
+fn single_phase_2d_fixed_and_moving_walls_agree() {
+    let _g = petsc();
+    let single = ["spacing=0.04", "phase=[{name=\"liquid\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6}]", "region=[{phase=\"liquid\", geometry={shape=\"box\", min=[0.0,0.0], max=[1.0,1.2]}}]", "interaction={}"];
+    compare(
+        "2D single-phase, fixed walls",
+        &system_of::<2>(case("bubble_rise.toml", &single)),
+        1e-8,
+    );
+    let mut moving = single.to_vec();
+    let wall = "wall=[{name=\"tank\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6, velocity=[0.2, 0.0], geometry={shape=\"tank\", min=[0.0,0.0], max=[1.0,2.0]}}]";
+    moving.push(wall);
+    moving.push("gravity=[0.0, 0.0]");
+    compare(
+        "2D single-phase, moving walls",
+        &system_of::<2>(case("bubble_rise.toml", &moving)),
+        1e-8,
+    );
+}
+
+#[test]
+fn three_d_two_phase_moving_walls_system_agrees() {
+    let _g = petsc();
+    let text = r#"
+dim = 3
+spacing = 0.1
+dt = 1e-3
+end_time = 1.0
+gravity = [0.0, 0.0, -9.8]
+[domain]
+min = [-0.4, -0.4, -0.4]
+max = [1.2, 1.2, 1.2]
+[[phase]]
+name = "heavy"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+surface_tension = 0.5
+[[phase]]
+name = "light"
+density = 1.0
+shear_viscosity = 0.01
+bulk_modulus = 1.0e3
+bulk_viscosity = 10.0
+[[wall]]
+name = "box"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+velocity = [0.0, 0.1, 0.0]
+geometry = { shape = "tank", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
+[[region]]
+phase = "heavy"
+geometry = { shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
+[[region]]
+phase = "light"
+geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
+[interaction.heavy]
+light = 0.0
+"#;
+    let scene = Scene::from_toml_str(text, "3d", &[]).unwrap();
+    compare("3D two-phase, moving walls", &system_of::<3>(scene), 5e-8);
+}
+
+/// 50 steps of `bubble_rise` (spacing 0.04) with PETSc's default GMRES + BoomerAMG and with the
+/// native CG, both at rtol 1e-10: particle positions agree to 1e-6 of the spacing.
+#[test]
+fn fifty_steps_of_bubble_rise_agree_with_native() {
+    let _g = petsc();
+    let scene = case("bubble_rise.toml", &["spacing=0.04", "solver.rtol=1e-10"]);
+    let l = scene.spacing;
+    let mut a = Simulation::<2>::new(scene.clone(), native(1e-10), SimulationOptions::default());
+    let mut b = Simulation::<2>::new(
+        scene,
+        Box::new(petsc_solver(1e-10, "")),
+        SimulationOptions::default(),
+    );
+    for _ in 0..50 {
+        a.step().unwrap();
+        let r = b.step().unwrap();
+        assert_eq!(r.solve.method, "gmres");
+    }
+    let worst = a
+        .particles
+        .x
+        .iter()
+        .zip(&b.particles.x)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "50 steps: largest position difference {:.3e} spacings",
+        worst / l
+    );
+    assert!(
+        worst < 1e-6 * l,
+        "positions differ by {worst:e} m = {:e} spacings",
+        worst / l
+    );
+    assert!(a.max_speed() > 0.0);
+}
