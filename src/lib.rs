@@ -22,12 +22,14 @@
 //! * [`diagnostics`]: energy budget, momenta, per-step CSV rows.
 //! * [`output`]: VTU/PVD frames, the timing tree.
 //! * [`simulation`]: the step pipeline composed from the scene.
-//! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`.
+//! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`]:
+//!   `mphflow bench` (solver strategies compared in one process).
 //!
 //! ## Cargo features
 //! * `petsc` (default): the PETSc backend; needs Debian's `petsc-dev`, `libclang-dev`,
 //!   `pkg-config`. `--no-default-features` builds the native solver alone.
 
+pub mod bench;
 pub mod check;
 pub mod densities;
 pub mod diagnostics;

@@ -55,6 +55,24 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Step a scene with several solver strategies and print a cost table (ratios against the
+    /// first strategy, measured in the same run).
+    Bench {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Steps per strategy.
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
+        /// Override a scene key, e.g. `--set spacing=0.04`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// A strategy `NAME=PETSC OPTIONS` or `native` (repeatable; default: the README table's six).
+        #[arg(long = "strategy", value_name = "NAME=OPTIONS")]
+        strategies: Vec<String>,
+        /// Also write the table as CSV here.
+        #[arg(long, value_name = "FILE")]
+        csv: Option<PathBuf>,
+    },
 }
 
 /// Writes a step's system in PETSc binary format plus a JSON sidecar (`--dump-system`).
@@ -165,6 +183,34 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             let s = load(&scene, &set)?;
             let report = mphflow::check::check(&s);
             print!("{}", report.text);
+            Ok(())
+        }
+        Command::Bench { scene, steps, set, strategies, csv } => {
+            let s = load(&scene, &set)?;
+            let strategies = if strategies.is_empty() {
+                mphflow::bench::Strategy::defaults()
+            } else {
+                strategies.iter().map(|s| mphflow::bench::Strategy::parse(s)).collect::<Result<Vec<_>>>()?
+            };
+            eprintln!("mphflow bench: {} steps of {} per strategy, rtol {}", steps, scene.display(), s.solver.rtol);
+            let show = |r: &mphflow::bench::BenchRow| match &r.error {
+                Some(e) => eprintln!("  {:<16} failed: {e}", r.name),
+                None => eprintln!("  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step  x{:.2}", r.name, r.iterations, r.solve_seconds, r.step_seconds, r.ratio),
+            };
+            let rows = match s.dim {
+                2 => mphflow::bench::bench::<2>(&s, steps, &strategies, show),
+                _ => mphflow::bench::bench::<3>(&s, steps, &strategies, show),
+            };
+            print!("{}", mphflow::bench::markdown(&rows));
+            if let Some(path) = csv {
+                let mut w = csv::Writer::from_path(&path).with_context(|| format!("creating {}", path.display()))?;
+                w.write_record(["strategy", "ksp_pc", "iterations_per_step", "solve_seconds_per_step", "seconds_per_step", "ratio", "error"])?;
+                for r in &rows {
+                    w.write_record([r.name.clone(), r.method.clone(), r.iterations.to_string(), r.solve_seconds.to_string(), r.step_seconds.to_string(), r.ratio.to_string(), r.error.clone().unwrap_or_default()])?;
+                }
+                w.flush()?;
+            }
+            finish_petsc(cfg!(feature = "petsc") && strategies.iter().any(|s| s.options != "native"), true);
             Ok(())
         }
         Command::Run {

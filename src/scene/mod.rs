@@ -618,25 +618,8 @@ impl Scene {
         if self.solver.max_iterations == 0 {
             return Err(bad("solver.max_iterations", "must be at least 1".into()));
         }
-        let backends: &[&str] = if cfg!(feature = "petsc") {
-            &["native", "petsc"]
-        } else {
-            &["native"]
-        };
-        if !backends.contains(&self.solver.backend.as_str()) {
-            let hint = if self.solver.backend == "petsc" {
-                " (this build has no PETSc: rebuild with the default `petsc` feature, or use --solver native)"
-            } else {
-                ""
-            };
-            return Err(bad(
-                "solver.backend",
-                format!(
-                    "unknown backend `{}`; known: {}{hint}",
-                    self.solver.backend,
-                    backends.join(", ")
-                ),
-            ));
+        if !["native", "petsc"].contains(&self.solver.backend.as_str()) {
+            return Err(bad("solver.backend", format!("unknown backend `{}`; known: native, petsc", self.solver.backend)));
         }
         if self.solver.petsc.pc_lag == Some(0) {
             return Err(bad(
