@@ -21,10 +21,16 @@ impl Strategy {
     /// Parses `NAME=OPTIONS` (or `native`).
     pub fn parse(s: &str) -> Result<Strategy> {
         if s == "native" {
-            return Ok(Strategy { name: "native".into(), options: "native".into() });
+            return Ok(Strategy {
+                name: "native".into(),
+                options: "native".into(),
+            });
         }
         let (name, options) = s.split_once('=').context("write a strategy as NAME=PETSC OPTIONS, e.g. \"cg+gamg=-ksp_type cg -pc_type gamg\", or `native`")?;
-        Ok(Strategy { name: name.trim().into(), options: options.trim().into() })
+        Ok(Strategy {
+            name: name.trim().into(),
+            options: options.trim().into(),
+        })
     }
 
     /// The strategies of the README's "Choosing a solver" table.
@@ -35,10 +41,16 @@ impl Strategy {
             ("cg+hypre", "-ksp_type cg -pc_type hypre"),
             ("cg+gamg", "-ksp_type cg -pc_type gamg"),
             ("cg+jacobi", "-ksp_type cg -pc_type jacobi"),
-            ("cholesky+mumps", "-pc_type cholesky -pc_factor_mat_solver_type mumps"),
+            (
+                "cholesky+mumps",
+                "-pc_type cholesky -pc_factor_mat_solver_type mumps",
+            ),
         ]
         .iter()
-        .map(|(n, o)| Strategy { name: n.to_string(), options: o.to_string() })
+        .map(|(n, o)| Strategy {
+            name: n.to_string(),
+            options: o.to_string(),
+        })
         .collect()
     }
 }
@@ -77,7 +89,10 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
         let mut i = 0;
         while i < words.len() {
             let name = words[i];
-            let value = words.get(i + 1).filter(|v| !v.starts_with('-') || v.parse::<f64>().is_ok()).copied();
+            let value = words
+                .get(i + 1)
+                .filter(|v| !v.starts_with('-') || v.parse::<f64>().is_ok())
+                .copied();
             crate::solver::petsc::set_option(name, value)?;
             names.push(name.to_string());
             i += if value.is_some() { 2 } else { 1 };
@@ -85,7 +100,10 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
         Ok((solver_for_scene(&solver, &[])?, names))
     }
     #[cfg(not(feature = "petsc"))]
-    anyhow::bail!("strategy `{}` needs PETSc; this build has only the native solver", s.name)
+    anyhow::bail!(
+        "strategy `{}` needs PETSc; this build has only the native solver",
+        s.name
+    )
 }
 
 fn clear(names: &[String]) {
@@ -98,20 +116,39 @@ fn clear(names: &[String]) {
 }
 
 /// Steps `scene` `steps` times with each strategy (a fresh simulation each) and tabulates.
-pub fn bench<const D: usize>(scene: &Scene, steps: usize, strategies: &[Strategy], mut progress: impl FnMut(&BenchRow)) -> Vec<BenchRow> {
+pub fn bench<const D: usize>(
+    scene: &Scene,
+    steps: usize,
+    strategies: &[Strategy],
+    mut progress: impl FnMut(&BenchRow),
+) -> Vec<BenchRow> {
     let mut rows: Vec<BenchRow> = vec![];
     for s in strategies {
-        let mut row = BenchRow { name: s.name.clone(), method: String::new(), iterations: 0.0, solve_seconds: 0.0, step_seconds: 0.0, ratio: f64::NAN, error: None };
+        let mut row = BenchRow {
+            name: s.name.clone(),
+            method: String::new(),
+            iterations: 0.0,
+            solve_seconds: 0.0,
+            step_seconds: 0.0,
+            ratio: f64::NAN,
+            error: None,
+        };
         match solver_for(scene, s) {
             Err(e) => row.error = Some(format!("{e:#}")),
             Ok((solver, names)) => {
-                let mut sim = Simulation::<D>::new(scene.clone(), solver, SimulationOptions::default());
+                let mut sim =
+                    Simulation::<D>::new(scene.clone(), solver, SimulationOptions::default());
                 let t = Instant::now();
                 for _ in 0..steps {
                     match sim.step() {
                         Ok(r) => {
                             row.iterations += r.solve.iterations as f64;
-                            row.solve_seconds += r.stage_seconds.iter().filter(|s| s.0 == "solve").map(|s| s.1).sum::<f64>();
+                            row.solve_seconds += r
+                                .stage_seconds
+                                .iter()
+                                .filter(|s| s.0 == "solve")
+                                .map(|s| s.1)
+                                .sum::<f64>();
                             row.method = format!("{}+{}", r.solve.method, r.solve.preconditioner);
                         }
                         Err(e) => {
@@ -144,9 +181,18 @@ pub fn markdown(rows: &[BenchRow]) -> String {
     let mut s = String::from("| strategy | KSP+PC | iterations/step | solve s/step | total s/step | total vs first |\n|---|---|---|---|---|---|\n");
     for r in rows {
         match &r.error {
-            Some(e) => s += &format!("| {} | – | failed: {} | | | |\n", r.name, e.replace('|', "/")),
+            Some(e) => {
+                s += &format!(
+                    "| {} | – | failed: {} | | | |\n",
+                    r.name,
+                    e.replace('|', "/")
+                )
+            }
             None => {
-                s += &format!("| {} | {} | {:.1} | {:.4} | {:.4} | {:.2} |\n", r.name, r.method, r.iterations, r.solve_seconds, r.step_seconds, r.ratio)
+                s += &format!(
+                    "| {} | {} | {:.1} | {:.4} | {:.4} | {:.2} |\n",
+                    r.name, r.method, r.iterations, r.solve_seconds, r.step_seconds, r.ratio
+                )
             }
         }
     }

@@ -154,11 +154,27 @@ fn finish_petsc(used: bool, quiet: bool) {
 #[cfg(not(feature = "petsc"))]
 fn finish_petsc(_used: bool, _quiet: bool) {}
 
-fn load(scene: &PathBuf, set: &[String]) -> Result<Scene> {
+fn load(scene: &std::path::Path, set: &[String]) -> Result<Scene> {
     Ok(Scene::load(scene, set)?)
 }
 
+/// Ranks of an MPI launch (`mpirun -n N`), from the launcher's environment.
+fn mpi_launch_size() -> usize {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]
+        .iter()
+        .filter_map(|v| std::env::var(v).ok()?.parse().ok())
+        .max()
+        .unwrap_or(1)
+}
+
 fn main() -> ExitCode {
+    let ranks = mpi_launch_size();
+    if ranks > 1 {
+        eprintln!(
+            "mphflow: error: started as {ranks} MPI ranks; multi-rank runs are not supported yet (every rank would run the whole scene). Run one process: the velocity system is solved by PETSc on one rank."
+        );
+        return ExitCode::from(2);
+    }
     let args: Vec<String> = std::env::args().collect();
     let (clap_args, petsc_options) = mphflow::solver::split_petsc_args(args);
     let cli = Cli::parse_from(clap_args);
@@ -185,17 +201,34 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             print!("{}", report.text);
             Ok(())
         }
-        Command::Bench { scene, steps, set, strategies, csv } => {
+        Command::Bench {
+            scene,
+            steps,
+            set,
+            strategies,
+            csv,
+        } => {
             let s = load(&scene, &set)?;
             let strategies = if strategies.is_empty() {
                 mphflow::bench::Strategy::defaults()
             } else {
-                strategies.iter().map(|s| mphflow::bench::Strategy::parse(s)).collect::<Result<Vec<_>>>()?
+                strategies
+                    .iter()
+                    .map(|s| mphflow::bench::Strategy::parse(s))
+                    .collect::<Result<Vec<_>>>()?
             };
-            eprintln!("mphflow bench: {} steps of {} per strategy, rtol {}", steps, scene.display(), s.solver.rtol);
+            eprintln!(
+                "mphflow bench: {} steps of {} per strategy, rtol {}",
+                steps,
+                scene.display(),
+                s.solver.rtol
+            );
             let show = |r: &mphflow::bench::BenchRow| match &r.error {
                 Some(e) => eprintln!("  {:<16} failed: {e}", r.name),
-                None => eprintln!("  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step  x{:.2}", r.name, r.iterations, r.solve_seconds, r.step_seconds, r.ratio),
+                None => eprintln!(
+                    "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step  x{:.2}",
+                    r.name, r.iterations, r.solve_seconds, r.step_seconds, r.ratio
+                ),
             };
             let rows = match s.dim {
                 2 => mphflow::bench::bench::<2>(&s, steps, &strategies, show),
@@ -203,14 +236,34 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             };
             print!("{}", mphflow::bench::markdown(&rows));
             if let Some(path) = csv {
-                let mut w = csv::Writer::from_path(&path).with_context(|| format!("creating {}", path.display()))?;
-                w.write_record(["strategy", "ksp_pc", "iterations_per_step", "solve_seconds_per_step", "seconds_per_step", "ratio", "error"])?;
+                let mut w = csv::Writer::from_path(&path)
+                    .with_context(|| format!("creating {}", path.display()))?;
+                w.write_record([
+                    "strategy",
+                    "ksp_pc",
+                    "iterations_per_step",
+                    "solve_seconds_per_step",
+                    "seconds_per_step",
+                    "ratio",
+                    "error",
+                ])?;
                 for r in &rows {
-                    w.write_record([r.name.clone(), r.method.clone(), r.iterations.to_string(), r.solve_seconds.to_string(), r.step_seconds.to_string(), r.ratio.to_string(), r.error.clone().unwrap_or_default()])?;
+                    w.write_record([
+                        r.name.clone(),
+                        r.method.clone(),
+                        r.iterations.to_string(),
+                        r.solve_seconds.to_string(),
+                        r.step_seconds.to_string(),
+                        r.ratio.to_string(),
+                        r.error.clone().unwrap_or_default(),
+                    ])?;
                 }
                 w.flush()?;
             }
-            finish_petsc(cfg!(feature = "petsc") && strategies.iter().any(|s| s.options != "native"), true);
+            finish_petsc(
+                cfg!(feature = "petsc") && strategies.iter().any(|s| s.options != "native"),
+                true,
+            );
             Ok(())
         }
         Command::Run {

@@ -311,10 +311,10 @@ mod tests {
             let mut nl = NeighborLists::default();
             nl.build(&g, &x, 0.2);
             let b = brute(&g, &x, 0.2);
-            for i in 0..x.len() {
+            for (i, expected) in b.iter().enumerate() {
                 let mut got: Vec<u32> = nl.of(i).iter().map(|e| e.j).collect();
                 got.sort();
-                assert_eq!(got, b[i], "particle {i}, periodic {periodic:?}");
+                assert_eq!(&got, expected, "particle {i}, periodic {periodic:?}");
                 assert!(nl.of(i).windows(2).all(|w| w[0].r <= w[1].r));
             }
         }
@@ -334,10 +334,10 @@ mod tests {
         let mut nl = NeighborLists::default();
         nl.build(&g, &x, 0.25);
         let b = brute(&g, &x, 0.25);
-        for i in 0..x.len() {
+        for (i, expected) in b.iter().enumerate() {
             let mut got: Vec<u32> = nl.of(i).iter().map(|e| e.j).collect();
             got.sort();
-            assert_eq!(got, b[i]);
+            assert_eq!(&got, expected);
             for e in nl.of(i) {
                 assert!((e.dx.norm() - e.r).abs() < 1e-14 && e.r <= 0.25);
             }

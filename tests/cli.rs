@@ -236,3 +236,18 @@ fn a_particle_leaving_the_domain_stops_with_the_step_and_keeps_earlier_output() 
             >= 2
     );
 }
+
+#[test]
+fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
+        .args(["check", "no-such-scene.toml"])
+        .env("OMPI_COMM_WORLD_SIZE", "2")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("2 MPI ranks") && err.contains("not supported yet"),
+        "{err}"
+    );
+}

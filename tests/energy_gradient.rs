@@ -2,6 +2,8 @@
 //! tension (`F^a + F^G`, with `a_j` from the type of `j`), the elastic force `-V C (κ ε⁺)` and
 //! gravity, on a jittered two-type cluster with different σ and an asymmetric β.
 
+#![allow(clippy::needless_range_loop)] // particle and axis indices address several arrays at once
+
 mod common;
 use common::*;
 use mphflow::simulation::{Simulation, SimulationOptions};

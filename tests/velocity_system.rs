@@ -13,7 +13,7 @@ fn cholesky_ok(a: &[f64], n: usize) -> bool {
         for k in 0..j {
             d -= l[j * n + k] * l[j * n + k];
         }
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             return false;
         }
         let d = d.sqrt();

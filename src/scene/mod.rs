@@ -619,7 +619,13 @@ impl Scene {
             return Err(bad("solver.max_iterations", "must be at least 1".into()));
         }
         if !["native", "petsc"].contains(&self.solver.backend.as_str()) {
-            return Err(bad("solver.backend", format!("unknown backend `{}`; known: native, petsc", self.solver.backend)));
+            return Err(bad(
+                "solver.backend",
+                format!(
+                    "unknown backend `{}`; known: native, petsc",
+                    self.solver.backend
+                ),
+            ));
         }
         if self.solver.petsc.pc_lag == Some(0) {
             return Err(bad(
@@ -683,7 +689,7 @@ impl Scene {
             }
             Shape::Circle { center, radius } => {
                 len("center", center, d)?;
-                if !(*radius > 0.0) {
+                if radius.is_nan() || *radius <= 0.0 {
                     return Err(bad("radius", format!("must be positive, got {radius}")));
                 }
                 (
@@ -699,7 +705,7 @@ impl Scene {
                 end,
             } => {
                 len("center", center, d)?;
-                if !(*radius > 0.0) {
+                if radius.is_nan() || *radius <= 0.0 {
                     return Err(bad("radius", format!("must be positive, got {radius}")));
                 }
                 if *axis >= d {

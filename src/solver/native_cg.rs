@@ -155,7 +155,7 @@ impl LinearSolver for NativeCg {
         for it in 1..=self.settings.max_iterations {
             sys.matrix.mul_vec(p, q);
             let pq = dot(p, q);
-            if !(pq > 0.0) || !pq.is_finite() {
+            if pq.is_nan() || pq <= 0.0 || pq.is_infinite() {
                 return Ok(report(
                     it,
                     r_norm / b_norm,
