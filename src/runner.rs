@@ -211,8 +211,10 @@ fn run_dim<const D: usize>(
                 sim.particles.x_unwrapped = std::mem::take(&mut snapshot.2);
                 sim.step = sim.step.min(e_step(&e).saturating_sub(1));
                 sim.time = sim.step as f64 * dt;
-                sim.refresh_neighbors_and_densities();
-                let _ = frames.write(&sim);
+                if frames.pvd.entries().last().map(|e| e.0) != Some(sim.time) {
+                    sim.refresh_neighbors_and_densities();
+                    let _ = frames.write(&sim);
+                }
                 let _ = timings.write(&out.join("timings.txt"));
                 return Err(anyhow::Error::new(e).context(format!(
                     "run stopped; the last good state (step {}) is in {}",

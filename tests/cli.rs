@@ -251,3 +251,109 @@ fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
         "{err}"
     );
 }
+
+/// PETSc through the CLI: command-line options reach PETSc, a typo is reported as unused, a
+/// diverged solve stops the run naming step and reason after writing the last good frame, and
+/// `--dump-system` writes the PETSc binary system with its JSON sidecar.
+#[cfg(feature = "petsc")]
+mod petsc_cli {
+    use super::*;
+
+    fn petsc_scene(dir: &Path) -> String {
+        write_scene(
+            dir,
+            "p.toml",
+            &GOOD.replace("backend = \"native\"", "backend = \"petsc\""),
+        )
+    }
+
+    #[test]
+    fn options_reach_petsc_and_typos_are_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "-ksp_type",
+            "cg",
+            "-pc_type",
+            "jacobi",
+            "-ksp_tpye",
+            "cg",
+        ]);
+        assert!(ok, "{err}");
+        assert!(
+            err.contains("never used") && err.contains("-ksp_tpye cg"),
+            "{err}"
+        );
+        let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+        assert!(csv.lines().nth(1).unwrap().contains(",cg,jacobi,"), "{csv}");
+    }
+
+    #[test]
+    fn a_diverged_solve_stops_the_run_with_step_and_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            "-ksp_max_it",
+            "1",
+            "-pc_type",
+            "none",
+        ]);
+        assert!(!ok);
+        assert!(
+            err.contains("step 1")
+                && err.contains("DIVERGED_ITS")
+                && err.contains("relative residual"),
+            "{err}"
+        );
+        let pvd = std::fs::read_to_string(out.join("frames.pvd")).unwrap();
+        assert_eq!(
+            pvd.matches("<DataSet").count(),
+            1,
+            "the initial frame is the last good one: {pvd}"
+        );
+        assert!(mphflow::output::read_vtu(&out.join("frame_000000.vtu")).is_ok());
+    }
+
+    #[test]
+    fn dump_system_writes_petsc_binary_and_json() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            "--dump-system",
+            "2,3",
+        ]);
+        assert!(ok, "{err}");
+        for step in [2, 3] {
+            let json: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(out.join(format!("system_step_{step:06}.json"))).unwrap(),
+            )
+            .unwrap();
+            assert_eq!(json["step"], step);
+            assert_eq!(json["unknowns"], 60);
+            assert_eq!(json["block_size"], 2);
+            let bin = out.join(format!("system_step_{step:06}.bin"));
+            assert!(
+                std::fs::metadata(&bin).unwrap().len() > 1000,
+                "{}",
+                bin.display()
+            );
+        }
+    }
+}
