@@ -240,6 +240,11 @@ impl<const D: usize> Simulation<D> {
     pub fn refresh_neighbors_and_densities(&mut self) {
         self.neighbors
             .build(&self.geometry, &self.particles.x, self.kernels.r_max);
+        self.update_densities();
+    }
+
+    /// Volumetric strain, and `n^a`, `G` when surface tension is active (method.md §2 step 7).
+    fn update_densities(&mut self) {
         densities::volumetric_strain(&self.kernels, &self.neighbors, &mut self.strain);
         if self.surface_tension.is_some() {
             let p = &self.particles;
@@ -390,18 +395,7 @@ impl<const D: usize> Simulation<D> {
         self.neighbors
             .build(&self.geometry, &self.particles.x, self.kernels.r_max);
         lap(&mut stages, "neighbour_search");
-        densities::volumetric_strain(&self.kernels, &self.neighbors, &mut self.strain);
-        if self.surface_tension.is_some() {
-            let p = &self.particles;
-            densities::surface_densities(
-                &self.kernels,
-                &self.neighbors,
-                &p.type_id,
-                &self.materials,
-                &mut self.n_a,
-                &mut self.grad,
-            );
-        }
+        self.update_densities();
         lap(&mut stages, "densities");
         // 9.–11. explicit forces
         self.forces.clear();

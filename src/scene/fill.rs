@@ -117,27 +117,7 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
 
     let visit = |shape: &Shape, thickness: f64, f: &mut dyn FnMut([i64; D], Vector<D>)| {
         // Lattice range of the shape's bounding box, clipped to the domain.
-        let (lo, hi): (Vector<D>, Vector<D>) = match shape {
-            Shape::Box { min, max } => (to_vector(min), to_vector(max)),
-            Shape::Tank { min, max, .. } => (
-                to_vector::<D>(min).add_scalar(-thickness),
-                to_vector::<D>(max).add_scalar(thickness),
-            ),
-            Shape::Circle { center, radius } | Shape::Cylinder { center, radius, .. } => (
-                to_vector::<D>(center).add_scalar(-radius),
-                to_vector::<D>(center).add_scalar(*radius),
-            ),
-        };
-        let (mut lo, mut hi) = (lo, hi);
-        if let Shape::Cylinder {
-            axis, start, end, ..
-        } = shape
-        {
-            if D == 3 {
-                lo[*axis] = start.min(*end);
-                hi[*axis] = start.max(*end);
-            }
-        }
+        let (lo, hi) = shape.bounds(D, thickness);
         let m_lo: [i64; D] =
             std::array::from_fn(|k| (((lo[k] - dmin[k]) / l - 0.5).floor() as i64).max(0));
         let m_hi: [i64; D] = std::array::from_fn(|k| {

@@ -218,6 +218,39 @@ pub struct Wall {
     pub center: Option<Vec<f64>>,
 }
 
+impl Shape {
+    /// Axis-aligned bounding box in `dim` dimensions; a tank grows by `thickness` on every side.
+    /// Needs component counts already checked.
+    pub fn bounds(&self, dim: usize, thickness: f64) -> (Vec<f64>, Vec<f64>) {
+        match self {
+            Shape::Box { min, max } => (min.clone(), max.clone()),
+            Shape::Tank { min, max, .. } => (
+                min.iter().map(|v| v - thickness).collect(),
+                max.iter().map(|v| v + thickness).collect(),
+            ),
+            Shape::Circle { center, radius } => (
+                center.iter().map(|c| c - radius).collect(),
+                center.iter().map(|c| c + radius).collect(),
+            ),
+            Shape::Cylinder {
+                center,
+                radius,
+                axis,
+                start,
+                end,
+            } => {
+                let mut lo: Vec<f64> = center.iter().map(|c| c - radius).collect();
+                let mut hi: Vec<f64> = center.iter().map(|c| c + radius).collect();
+                if dim == 3 {
+                    lo[*axis] = start.min(*end);
+                    hi[*axis] = start.max(*end);
+                }
+                (lo, hi)
+            }
+        }
+    }
+}
+
 impl Wall {
     /// The wall's five material parameters.
     pub fn material(&self) -> Material {
@@ -664,11 +697,17 @@ impl Scene {
                 ))
             }
         };
-        let (lo, hi): (Vec<f64>, Vec<f64>) = match s {
+        let positive = |radius: f64| {
+            if radius.is_nan() || radius <= 0.0 {
+                Err(bad("radius", format!("must be positive, got {radius}")))
+            } else {
+                Ok(())
+            }
+        };
+        match s {
             Shape::Box { min, max } => {
                 len("min", min, d)?;
                 len("max", max, d)?;
-                (min.clone(), max.clone())
             }
             Shape::Tank { min, max, open } => {
                 len("min", min, d)?;
@@ -681,45 +720,25 @@ impl Scene {
                         ));
                     }
                 }
-                let t = layers as f64 * self.spacing;
-                (
-                    min.iter().map(|v| v - t).collect(),
-                    max.iter().map(|v| v + t).collect(),
-                )
             }
             Shape::Circle { center, radius } => {
                 len("center", center, d)?;
-                if radius.is_nan() || *radius <= 0.0 {
-                    return Err(bad("radius", format!("must be positive, got {radius}")));
-                }
-                (
-                    center.iter().map(|c| c - radius).collect(),
-                    center.iter().map(|c| c + radius).collect(),
-                )
+                positive(*radius)?;
             }
             Shape::Cylinder {
                 center,
                 radius,
                 axis,
-                start,
-                end,
+                ..
             } => {
                 len("center", center, d)?;
-                if radius.is_nan() || *radius <= 0.0 {
-                    return Err(bad("radius", format!("must be positive, got {radius}")));
-                }
+                positive(*radius)?;
                 if *axis >= d {
                     return Err(bad("axis", format!("must be 0..{}, got {axis}", d - 1)));
                 }
-                let mut lo: Vec<f64> = center.iter().map(|c| c - radius).collect();
-                let mut hi: Vec<f64> = center.iter().map(|c| c + radius).collect();
-                if d == 3 {
-                    lo[*axis] = start.min(*end);
-                    hi[*axis] = start.max(*end);
-                }
-                (lo, hi)
             }
-        };
+        }
+        let (lo, hi) = s.bounds(d, layers as f64 * self.spacing);
         for k in 0..d {
             if hi[k] < lo[k] {
                 return Err(bad("max", format!("is below min on axis {k}")));
