@@ -160,10 +160,15 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
             .unwrap_or_else(Vector::<D>::zeros);
         let c = shape_center::<D>(&region.geometry);
         let omega = region.angular_velocity.clone();
+        let gradient = region.velocity_gradient.clone();
         visit(&region.geometry, 0.0, &mut |m, p| {
             let mut v = v0;
             if let Some(w) = &omega {
                 v += rotation_velocity(w, &(p - c));
+            }
+            if let Some(g) = &gradient {
+                let r = p - c;
+                v += Vector::<D>::from_fn(|a, _| (0..D).map(|b| g[a][b] * r[b]).sum());
             }
             slots.insert(
                 m,

@@ -279,6 +279,10 @@ pub struct Region {
     /// Initial angular velocity about `center` of the region (rigid rotation; 2D: one number).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub angular_velocity: Option<Vec<f64>>,
+    /// Initial velocity gradient `∂u_a/∂x_b` (rows a, `dim × dim`) about the region's centre:
+    /// `u = velocity + gradient · (x - centre)`, e.g. `[[0.0, 2.0], [0.0, 0.0]]` for simple shear.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_gradient: Option<Vec<Vec<f64>>>,
 }
 
 /// `[output]`.
