@@ -204,6 +204,7 @@ mod petsc {
             "KSPSetInitialGuessNonzero",
             "KSPSetFromOptions",
             "KSPSetPCSide",
+            "KSPSetDiagonalScale",
             "KSPSetOperators",
             "KSPSetReusePreconditioner",
             "KSPSolve",

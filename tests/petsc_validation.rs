@@ -118,8 +118,7 @@ fn petsc_difference(label: &str, sys: &VelocitySystem, reference: &[f64], option
 }
 
 /// PETSc `cg + jacobi` and the default `gmres + hypre` at rtol 1e-10 against the native CG.
-/// `gmres_tolerance` is 1e-8 except for the two-phase system, see there.
-fn compare(label: &str, sys: &VelocitySystem, gmres_tolerance: f64) {
+fn compare(label: &str, sys: &VelocitySystem) {
     let mut reference = vec![0.0; sys.unknowns()];
     let r = native(1e-13).solve(sys, &mut reference).unwrap();
     assert!(
@@ -133,7 +132,7 @@ fn compare(label: &str, sys: &VelocitySystem, gmres_tolerance: f64) {
     );
     let d = petsc_difference(label, sys, &reference, "");
     assert!(
-        d < gmres_tolerance,
+        d < 1e-8,
         "{label} [gmres+hypre]: PETSc and native differ by {d:e}"
     );
 }
@@ -141,13 +140,11 @@ fn compare(label: &str, sys: &VelocitySystem, gmres_tolerance: f64) {
 #[test]
 fn bubble_rise_two_phase_system_agrees() {
     let _g = petsc();
-    // GMRES minimises the 2-norm residual: at density ratio 1000 the gas rows are ~1000 times
-    // weaker than the liquid rows, so a residual of 1e-10 still leaves a solution error of about
-    // 2.5e-8 (measured); CG (A-norm minimising) reaches 2e-10 at the same rtol.
+    // Unscaled, GMRES's residual of 1e-10 leaves an error of 2.5e-8 here (gas rows ~1000 times
+    // weaker); with the default diagonal scaling it is 7.6e-9 (measured), see solver::petsc.
     compare(
         "bubble_rise 2D two-phase",
         &system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"])),
-        5e-8,
     );
 }
 
@@ -158,7 +155,6 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
     compare(
         "2D single-phase, fixed walls",
         &system_of::<2>(case("bubble_rise.toml", &single)),
-        1e-8,
     );
     let mut moving = single.to_vec();
     let wall = "wall=[{name=\"tank\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6, velocity=[0.2, 0.0], geometry={shape=\"tank\", min=[0.0,0.0], max=[1.0,2.0]}}]";
@@ -167,7 +163,6 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
     compare(
         "2D single-phase, moving walls",
         &system_of::<2>(case("bubble_rise.toml", &moving)),
-        1e-8,
     );
 }
 
@@ -214,7 +209,7 @@ geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
 light = 0.0
 "#;
     let scene = Scene::from_toml_str(text, "3d", &[]).unwrap();
-    compare("3D two-phase, moving walls", &system_of::<3>(scene), 5e-8);
+    compare("3D two-phase, moving walls", &system_of::<3>(scene));
 }
 
 /// 50 steps of `bubble_rise` (spacing 0.04) with PETSc's default GMRES + BoomerAMG and with the

@@ -11,6 +11,15 @@
 //! is preconditioned from the right unless `-ksp_pc_side` says otherwise, so its stopping test is
 //! on the true residual like the native CG's.
 //!
+//! Decision: the system is symmetrically scaled by its diagonal before every solve
+//! (`KSPSetDiagonalScale`, PETSc's `-ksp_diagonal_scale`; `-ksp_diagonal_scale false` turns it
+//! off). At density ratio 1000 the gas rows of A = M + K + CΛCᵀ (method.md §4) are about 1000
+//! times weaker than the liquid rows, so an unscaled residual of rtol leaves gas velocities with
+//! an error of about 1000·rtol (GMRES + BoomerAMG at rtol 1e-10: 2.5e-8 from the native CG on
+//! `bubble_rise`). With D^{-1/2} A D^{-1/2} every row counts alike and the same rtol gives 7.6e-9;
+//! the stopping test is then on ||D^{-1/2}(b - Ax)|| / ||D^{-1/2} b||. The report's residual is
+//! always the true, unscaled one.
+//!
 //! The options database is process global: options a test sets stay until it clears them
 //! ([`set_option`], [`clear_option`]).
 
@@ -69,6 +78,7 @@ impl PetscKsp {
                 ksp.0,
                 ffi::PetscBool::PETSC_TRUE,
             ))?;
+            check(ffi::KSPSetDiagonalScale(ksp.0, ffi::PetscBool::PETSC_TRUE))?;
             check(ffi::KSPSetFromOptions(ksp.0))?;
         }
         // GMRES preconditioned from the right monitors the true residual, so `rtol` means
