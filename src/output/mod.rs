@@ -4,7 +4,7 @@
 //!   binary base64 data; [`read_vtu`] reads such files back.
 //! * [`pvd`]: the `.pvd` collection that indexes frames by time for ParaView.
 //! * [`timing`]: a hierarchical timing tree (`"step/assembly/viscosity"` paths) and its report.
-//! * [`plot`]: SVG line plots, e.g. energy against time.
+//! * [`plot`]: line charts and heat maps, PNG or SVG.
 //!
 //! Every file is written to a temporary file in the target's folder and renamed over the
 //! target, so a killed run never leaves a half-written file behind.
@@ -14,7 +14,7 @@ pub mod pvd;
 pub mod timing;
 pub mod vtu;
 
-pub use plot::plot_series;
+pub use plot::{plot_series, write_charts, write_heatmap, Chart, HeatMap, Series, SeriesStyle};
 pub use pvd::PvdWriter;
 pub use timing::{Stopwatch, Timings};
 pub use vtu::{
