@@ -23,7 +23,8 @@
 //! * [`output`]: VTU/PVD frames, the timing tree.
 //! * [`simulation`]: the step pipeline composed from the scene.
 //! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`]:
-//!   `mphflow bench` (solver strategies compared in one process).
+//!   `mphflow bench` (solver strategies compared in one process); [`validate`]: `mphflow validate`
+//!   (validation cases against references, with a report).
 //!
 //! ## Cargo features
 //! * `petsc` (default): the PETSc backend; needs Debian's `petsc-dev`, `libclang-dev`,
@@ -43,6 +44,7 @@ pub mod scene;
 pub mod simulation;
 pub mod solver;
 pub mod system;
+pub mod validate;
 
 /// Fixed-size vector of the scene's dimension.
 pub type Vector<const D: usize> = nalgebra::SVector<f64, D>;

@@ -73,6 +73,33 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         csv: Option<PathBuf>,
     },
+    /// Run validation cases against published and analytical references and write a report
+    /// (report.md, results.csv, one PNG per case); non-zero exit if any gated quantity fails.
+    Validate {
+        /// Cases to run (default: the quick set with --quick, every case with --all).
+        cases: Vec<String>,
+        /// Every case.
+        #[arg(long, conflicts_with = "quick")]
+        all: bool,
+        /// The CI-sized set at coarse resolutions (the default when neither is given).
+        #[arg(long)]
+        quick: bool,
+        /// Full resolutions for the named cases (implied by --all).
+        #[arg(long)]
+        full: bool,
+        /// Report folder.
+        #[arg(long, default_value = "validation-report")]
+        out: PathBuf,
+        /// Solver backend for every case (overrides the scenes' `native`).
+        #[arg(long, value_name = "native|petsc")]
+        solver: Option<String>,
+        /// Override a key in every case scene, e.g. `--set solver.rtol=1e-10`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// List the cases and exit.
+        #[arg(long)]
+        list: bool,
+    },
 }
 
 /// Writes a step's system in PETSc binary format plus a JSON sidecar (`--dump-system`).
@@ -263,6 +290,63 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             finish_petsc(
                 cfg!(feature = "petsc") && strategies.iter().any(|s| s.options != "native"),
                 true,
+            );
+            Ok(())
+        }
+        Command::Validate {
+            cases,
+            all,
+            quick,
+            full,
+            out,
+            solver,
+            set,
+            list,
+        } => {
+            use mphflow::validate;
+            if list {
+                for c in validate::cases::registry() {
+                    let q = if c.in_quick_set { "quick" } else { "full only" };
+                    println!("{:<18} {:<10} {}", c.name, q, c.title);
+                }
+                return Ok(());
+            }
+            let level = if all || (full && !quick) {
+                validate::Level::Full
+            } else {
+                validate::Level::Quick
+            };
+            let opts = validate::ValidateOptions {
+                level,
+                solver: solver.clone(),
+                overrides: set,
+                progress: std::io::stderr().is_terminal(),
+            };
+            // The commit is taken before the runs, so later commits cannot relabel the report.
+            let commit = validate::source_commit();
+            let results = validate::run_cases(&cases, &opts)?;
+            validate::write_report(&out, &results, &opts, &commit)?;
+            for r in &results {
+                eprintln!(
+                    "  {:<18} {:<5} {:>7.1} s  {}",
+                    r.name,
+                    if r.passes() { "pass" } else { "FAIL" },
+                    r.wall_seconds,
+                    r.resolution
+                );
+            }
+            finish_petsc(solver.as_deref() == Some("petsc"), true);
+            let failed = results.iter().filter(|r| !r.passes()).count();
+            anyhow::ensure!(
+                failed == 0,
+                "{failed} of {} validation cases failed; see {}",
+                results.len(),
+                out.join("report.md").display()
+            );
+            eprintln!(
+                "all {} cases pass; report in {}",
+                results.len(),
+                out.join("report.md").display()
             );
             Ok(())
         }

@@ -1,0 +1,882 @@
+//! The validation cases: one scene in `cases/validation/` and one measurement each.
+//! Check ids (E1, A3, ...) are those of validation.md's acceptance table.
+
+use super::measure::{self, couette, interpolate, layer_means, poiseuille};
+use super::{CaseOutcome, CaseRun, Level, Quantity, Tolerance, ValidateOptions};
+use crate::output::plot::{Chart, Series, SeriesStyle};
+use crate::simulation::Simulation;
+use crate::Vector;
+use anyhow::Result;
+
+/// A registered case.
+pub struct CaseSpec {
+    pub name: &'static str,
+    pub title: &'static str,
+    /// Part of `--quick` (CI).
+    pub in_quick_set: bool,
+    pub run: fn(&ValidateOptions) -> Result<CaseRunOutput>,
+}
+
+/// What a case's run function returns.
+pub struct CaseRunOutput {
+    pub resolution: String,
+    pub particles: usize,
+    pub steps: usize,
+    pub outcome: CaseOutcome,
+}
+
+/// Every case, in validation.md's suggested run order.
+pub fn registry() -> Vec<CaseSpec> {
+    vec![
+        CaseSpec {
+            name: "hydrostatic",
+            title: "E3 hydrostatic tank",
+            in_quick_set: true,
+            run: hydrostatic,
+        },
+        CaseSpec {
+            name: "poiseuille",
+            title: "E1 body-force Poiseuille start-up",
+            in_quick_set: true,
+            run: poiseuille_case,
+        },
+        CaseSpec {
+            name: "shear_wave",
+            title: "viscous shear-wave decay (effective lattice viscosity)",
+            in_quick_set: true,
+            run: shear_wave,
+        },
+        CaseSpec {
+            name: "couette",
+            title: "E2 Couette start-up",
+            in_quick_set: true,
+            run: couette_case,
+        },
+        CaseSpec {
+            name: "laplace",
+            title: "D1 static drop, Laplace pressure jump",
+            in_quick_set: true,
+            run: laplace,
+        },
+        CaseSpec {
+            name: "square_drop",
+            title: "D2 square drop relaxing to a circle",
+            in_quick_set: true,
+            run: square_drop,
+        },
+        CaseSpec {
+            name: "oscillating_drop",
+            title: "D4 2D oscillating drop, mode 2",
+            in_quick_set: false,
+            run: oscillating_drop,
+        },
+        CaseSpec {
+            name: "hysing1",
+            title: "A1–A7 Hysing et al. 2009, test case 1",
+            in_quick_set: false,
+            run: hysing1,
+        },
+        CaseSpec {
+            name: "hysing2",
+            title: "Hysing et al. 2009, test case 2 (density ratio 1000)",
+            in_quick_set: false,
+            run: hysing2,
+        },
+        CaseSpec {
+            name: "dam_break",
+            title: "E4 dam break against Martin & Moyce",
+            in_quick_set: true,
+            run: dam_break,
+        },
+    ]
+}
+
+fn pick<'a>(opts: &ValidateOptions, quick: &'a [&'a str], full: &'a [&'a str]) -> &'a [&'a str] {
+    match opts.level {
+        Level::Quick => quick,
+        Level::Full => full,
+    }
+}
+
+fn per(l: f64, length: f64, what: &str) -> String {
+    format!("l = {l:e} ({:.0} particles per {what})", length / l)
+}
+
+fn finish(run: &CaseRun, resolution: String, outcome: CaseOutcome) -> CaseRunOutput {
+    CaseRunOutput {
+        resolution,
+        particles: run.sim.particles.len(),
+        steps: run.steps,
+        outcome,
+    }
+}
+
+fn chart(title: &str, x: &str, y: &str, series: Vec<Series>) -> Chart {
+    Chart {
+        title: title.into(),
+        x_label: x.into(),
+        y_label: y.into(),
+        series,
+    }
+}
+
+fn line(name: &str, points: Vec<(f64, f64)>) -> Series {
+    Series {
+        name: name.into(),
+        points,
+        style: SeriesStyle::Line,
+    }
+}
+
+fn dashed(name: &str, points: Vec<(f64, f64)>) -> Series {
+    Series {
+        name: name.into(),
+        points,
+        style: SeriesStyle::Dashed,
+    }
+}
+
+fn markers(name: &str, points: Vec<(f64, f64)>) -> Series {
+    Series {
+        name: name.into(),
+        points,
+        style: SeriesStyle::Markers,
+    }
+}
+
+/// Samples `f(sim)` whenever the time first reaches each of `times` (within half a step).
+struct Sampler<T> {
+    times: Vec<f64>,
+    next: usize,
+    values: Vec<(f64, T)>,
+}
+
+impl<T> Sampler<T> {
+    fn new(times: Vec<f64>) -> Self {
+        Sampler {
+            times,
+            next: 0,
+            values: Vec::new(),
+        }
+    }
+
+    fn every(interval: f64, end: f64) -> Self {
+        let n = (end / interval + 1e-9).floor() as usize;
+        Self::new((0..=n).map(|k| k as f64 * interval).collect())
+    }
+
+    fn offer(&mut self, sim: &Simulation<2>, f: impl FnOnce(&Simulation<2>) -> T) {
+        if self.next < self.times.len() && sim.time >= self.times[self.next] - 0.5 * sim.scene.dt {
+            self.values.push((self.times[self.next], f(sim)));
+            while self.next < self.times.len()
+                && sim.time >= self.times[self.next] - 0.5 * sim.scene.dt
+            {
+                self.next += 1;
+            }
+        }
+    }
+}
+
+fn fluid_type(sim: &Simulation<2>, name: &str) -> Result<u16> {
+    sim.materials
+        .names
+        .iter()
+        .position(|n| n == name)
+        .map(|t| t as u16)
+        .ok_or_else(|| anyhow::anyhow!("the validation scene has no phase `{name}`"))
+}
+
+// ---------------------------------------------------------------- E3 hydrostatic tank
+
+/// E3: RMS and max of |p − ρg(H − y)|/(ρgH) over the fluid at t = 20√(H/g), and the largest
+/// max|u|/√(gH) over the last 10 % of the run. H is the measured free-surface height (top
+/// particle row + l/2), so the column's own compression (ε ≈ 1e-3) is not counted as error.
+fn hydrostatic(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "hydrostatic.toml",
+        pick(opts, &["spacing=0.05"], &["spacing=0.02"]),
+        opts,
+        "hydrostatic",
+    )?;
+    let (rho, g, depth): (f64, f64, f64) = (1000.0, 9.81, 1.0);
+    let t_end = run.sim.scene.end_time;
+    let mut late_speed: f64 = 0.0;
+    let mut speed = Vec::new();
+    run.run(|sim| {
+        if sim.time >= 0.9 * t_end {
+            late_speed = late_speed.max(sim.max_speed());
+        }
+        if sim.step % 20 == 0 {
+            speed.push((sim.time, sim.max_speed() / (g * depth).sqrt()));
+        }
+    })?;
+    let sim = &run.sim;
+    let l = run.spacing();
+    let n = sim.particles.n_fluid;
+    let top = (0..n)
+        .map(|i| sim.particles.x[i][1])
+        .fold(f64::NEG_INFINITY, f64::max)
+        + 0.5 * l;
+    let p = sim.pressure();
+    let err: Vec<f64> = (0..n)
+        .map(|i| (p[i] - rho * g * (top - sim.particles.x[i][1])).abs() / (rho * g * top))
+        .collect();
+    let rms = (err.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
+    let max = err.iter().copied().fold(0.0, f64::max);
+    let profile: Vec<(f64, f64)> = layer_means(
+        (0..n).map(|i| (sim.particles.x[i][1], p[i])),
+        0.0,
+        l,
+        (top / l).ceil() as usize,
+    );
+    let exact: Vec<(f64, f64)> = profile
+        .iter()
+        .map(|&(y, _)| (y, rho * g * (top - y)))
+        .collect();
+    let scatter: Vec<(f64, f64)> = (0..n).map(|i| (sim.particles.x[i][1], p[i])).collect();
+    let outcome = CaseOutcome {
+        quantities: vec![
+            Quantity::new("E3 rms |p − ρg(H−y)|/(ρgH)", 0.0, rms, Tolerance::AtMost(0.01)),
+            Quantity::new("E3 max |p − ρg(H−y)|/(ρgH)", 0.0, max, Tolerance::AtMost(0.03)),
+            Quantity::new("E3 max|u|/√(gH), last 10 %", 0.0, late_speed / (g * depth).sqrt(), Tolerance::AtMost(1e-3)),
+            Quantity::new("E3 surface height H (m)", depth, top, Tolerance::Report),
+        ],
+        charts: vec![
+            chart("E3 pressure against height at t = 20√(H/g)", "y (m)", "p (Pa)", vec![markers("particles", scatter), line("layer mean", profile), dashed("ρ g (H − y)", exact)]),
+            chart("E3 residual velocity", "t (s)", "max|u| / √(gH)", vec![line("max|u|/√(gH)", speed)]),
+        ],
+        notes: vec![
+            format!("Pressure P = λ D(u) + κ ε⁺ per particle (method.md §4), every fluid particle counted, walls and surface rows included. H = {top:.5} m is the measured surface (top row + l/2)."),
+            "μ = 1e4 Pa s: at water-like μ the compressed square lattice is unstable at the default R_P (see cases/hydrostatic.toml).".into(),
+        ],
+    };
+    Ok(finish(&run, per(l, depth, "depth H"), outcome))
+}
+
+// ---------------------------------------------------------------- E1/E2 channel start-up
+
+/// Layer-mean streamwise velocity profile of the fluid, `(y, u_x)`.
+fn channel_profile(sim: &Simulation<2>, l: f64, length: f64) -> Vec<(f64, f64)> {
+    let p = &sim.particles;
+    layer_means(
+        (0..p.n_fluid).map(|i| (p.x[i][1], p.u[i][0])),
+        0.0,
+        l,
+        (length / l).round() as usize,
+    )
+}
+
+fn kinematic_viscosity(sim: &Simulation<2>) -> f64 {
+    sim.materials.shear_viscosity[0] / sim.materials.density[0]
+}
+
+/// The decay rate of u_x = A sin(ky) in a periodic box over the implicit-Euler rate
+/// ln(1 + νk²Δt)/Δt: the effective viscosity ratio μ_eff/μ of the lattice (reported; it
+/// explains the E1/E2 errors that are not wall effects).
+fn shear_wave(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "shear_wave.toml",
+        pick(opts, &["spacing=0.05"], &["spacing=0.025"]),
+        opts,
+        "shear_wave",
+    )?;
+    let k =
+        2.0 * std::f64::consts::PI / (run.sim.scene.domain.max[1] - run.sim.scene.domain.min[1]);
+    let n = run.sim.particles.n_fluid;
+    for i in 0..n {
+        let y = run.sim.particles.x[i][1];
+        run.sim.particles.u[i] = Vector::<2>::new(1e-3 * (k * y).sin(), 0.0);
+    }
+    let amplitude = |s: &Simulation<2>| {
+        2.0 * (0..n)
+            .map(|i| s.particles.u[i][0] * (k * s.particles.x[i][1]).sin())
+            .sum::<f64>()
+            / n as f64
+    };
+    let mut decay = Vec::new();
+    run.run(|sim| decay.push((sim.time, amplitude(sim))))?;
+    let (a0, (t1, a1)) = (decay[0].1, *decay.last().unwrap_or(&(0.0, f64::NAN)));
+    let nu = kinematic_viscosity(&run.sim);
+    let dt = run.sim.scene.dt;
+    let expected = (1.0 + nu * k * k * dt).ln() / dt;
+    let ratio = -(a1 / a0).ln() / t1 / expected;
+    let exact: Vec<(f64, f64)> = decay
+        .iter()
+        .map(|&(t, _)| (t, a0 * (-expected * t).exp()))
+        .collect();
+    let l = run.spacing();
+    let outcome = CaseOutcome {
+        quantities: vec![Quantity::new("μ_eff/μ (decay rate over ln(1+νk²Δt)/Δt)", 1.0, ratio, Tolerance::Report)],
+        charts: vec![chart("shear-wave amplitude", "t (s)", "A (m/s)", vec![line("measured", decay), dashed("ν exact, implicit Euler", exact)])],
+        notes: vec!["Amplitude A = (2/N) Σ u_x sin(k y) over the particles. The viscous term c_ij = 2(d+2) μ (−w_v'/r) (method.md §3.1) uses the continuum-normalised kernel; on the lattice at R_V = 3.5 l its second moment is smaller, which this ratio measures.".into()],
+    };
+    Ok(finish(&run, per(l, 1.0, "wavelength"), outcome))
+}
+
+/// E2: u(L/2)/U and u(L/4)/U at τ = νt/L² against the series of validation.md §5.2, ±0.02.
+fn couette_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "couette.toml",
+        pick(opts, &["spacing=5e-5"], &["spacing=2.5e-5"]),
+        opts,
+        "couette",
+    )?;
+    let length = 1e-3;
+    let nu = kinematic_viscosity(&run.sim);
+    let top_speed = run
+        .sim
+        .scene
+        .walls
+        .iter()
+        .map(|w| w.velocity.as_ref().map_or(0.0, |v| v[0]))
+        .fold(0.0, f64::max);
+    let t_of = |tau: f64| tau * length * length / nu;
+    let taus = [0.05, 0.1, 0.2, 0.5];
+    let mut sampler = Sampler::new(taus.iter().map(|&t| t_of(t)).collect());
+    let l = run.spacing();
+    run.run(|sim| sampler.offer(sim, |s| channel_profile(s, l, length)))?;
+    anyhow::ensure!(
+        sampler.values.len() == taus.len(),
+        "the run ended before τ = 0.5; end_time must be ≥ {}",
+        t_of(0.5)
+    );
+    let mut quantities = Vec::new();
+    let mut series = Vec::new();
+    for (k, (t, profile)) in sampler.values.iter().enumerate() {
+        let tau = taus[k];
+        let at = |y: f64| interpolate(profile, y) / top_speed;
+        quantities.push(Quantity::new(
+            &format!("E2 u(L/2)/U at τ = {tau}"),
+            couette(length / 2.0, *t, length, nu),
+            at(length / 2.0),
+            Tolerance::Absolute(0.02),
+        ));
+        if tau >= 0.1 {
+            quantities.push(Quantity::new(
+                &format!("E2 u(L/4)/U at τ = {tau}"),
+                couette(length / 4.0, *t, length, nu),
+                at(length / 4.0),
+                Tolerance::Absolute(0.02),
+            ));
+        }
+        series.push(markers(
+            &format!("τ = {tau}"),
+            profile
+                .iter()
+                .map(|&(y, u)| (y / length, u / top_speed))
+                .collect(),
+        ));
+        series.push(dashed(
+            &format!("series τ = {tau}"),
+            (0..=50)
+                .map(|j| j as f64 / 50.0)
+                .map(|y| (y, couette(y * length, *t, length, nu)))
+                .collect(),
+        ));
+    }
+    let outcome = CaseOutcome {
+        quantities,
+        charts: vec![chart("E2 Couette start-up: layer means against the series", "y / L", "u / U", series)],
+        notes: vec!["u(y) is the mean of the fluid particles' u_x in layers one spacing thick, linearly interpolated to y; the wall surfaces lie half a spacing beyond the outermost fluid rows.".into()],
+    };
+    Ok(finish(&run, per(l, length, "channel width L"), outcome))
+}
+
+/// E1: max |u(y,t) − series| over the layers ≤ 2 % of u_max at τ = 0.05, 0.1, 0.2 and steady (τ = 1).
+fn poiseuille_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "poiseuille.toml",
+        pick(opts, &["spacing=5e-5"], &["spacing=2.5e-5"]),
+        opts,
+        "poiseuille",
+    )?;
+    let length = 1e-3;
+    let nu = kinematic_viscosity(&run.sim);
+    let force = run.sim.scene.gravity.as_ref().map_or(0.0, |g| g[0]);
+    let u_max = force * length * length / (8.0 * nu);
+    let t_of = |tau: f64| tau * length * length / nu;
+    let taus = [0.05, 0.1, 0.2, 1.0];
+    let mut sampler = Sampler::new(taus.iter().map(|&t| t_of(t)).collect());
+    let l = run.spacing();
+    run.run(|sim| sampler.offer(sim, |s| channel_profile(s, l, length)))?;
+    anyhow::ensure!(
+        sampler.values.len() == taus.len(),
+        "the run ended before τ = 1; end_time must be ≥ {}",
+        t_of(1.0)
+    );
+    let mut quantities = Vec::new();
+    let mut series = Vec::new();
+    for (k, (t, profile)) in sampler.values.iter().enumerate() {
+        let tau = taus[k];
+        let err = profile
+            .iter()
+            .map(|&(y, u)| (u - poiseuille(y, *t, length, nu, force)).abs())
+            .fold(0.0, f64::max)
+            / u_max;
+        let label = if tau >= 1.0 {
+            "steady (τ = 1)".to_string()
+        } else {
+            format!("τ = {tau}")
+        };
+        quantities.push(Quantity::new(
+            &format!("E1 max|u − series|/u_max, {label}"),
+            0.0,
+            err,
+            Tolerance::AtMost(0.02),
+        ));
+        series.push(markers(
+            &label,
+            profile
+                .iter()
+                .map(|&(y, u)| (y / length, u / u_max))
+                .collect(),
+        ));
+        series.push(dashed(
+            &format!("series {label}"),
+            (0..=50)
+                .map(|j| j as f64 / 50.0)
+                .map(|y| (y, poiseuille(y * length, *t, length, nu, force) / u_max))
+                .collect(),
+        ));
+    }
+    let outcome = CaseOutcome {
+        quantities,
+        charts: vec![chart(
+            "E1 Poiseuille start-up: layer means against the series",
+            "y / L",
+            "u / u_max",
+            series,
+        )],
+        notes: vec!["Body force F along x as gravity; u(y) as for E2. u_max = F L²/(8ν).".into()],
+    };
+    Ok(finish(&run, per(l, length, "channel width L"), outcome))
+}
+
+// ---------------------------------------------------------------- D1, D2: drops
+
+/// Δp = ⟨p⟩ over r < R/2 minus ⟨p⟩ over r > 1.5 R (fluid particles), about the drop's centroid.
+fn pressure_jump(sim: &Simulation<2>, drop: u16, radius: f64) -> f64 {
+    let p = sim.pressure();
+    let parts = &sim.particles;
+    let idx = measure::of_type(&parts.type_id, parts.n_fluid, drop);
+    let c = measure::mean_of(&idx, |i| parts.x[i]);
+    let (mut inner, mut outer) = ((0.0, 0usize), (0.0, 0usize));
+    for (x, &pi) in parts.x[..parts.n_fluid].iter().zip(&p) {
+        let r = (x - c).norm();
+        if r < 0.5 * radius {
+            inner = (inner.0 + pi, inner.1 + 1);
+        } else if r > 1.5 * radius {
+            outer = (outer.0 + pi, outer.1 + 1);
+        }
+    }
+    inner.0 / inner.1.max(1) as f64 - outer.0 / outer.1.max(1) as f64
+}
+
+fn drop_circularity(sim: &Simulation<2>, drop: u16, grid: f64) -> f64 {
+    let parts = &sim.particles;
+    let l = sim.scene.spacing;
+    let pts = &parts.x[..parts.n_fluid];
+    let inside: Vec<bool> = parts.type_id[..parts.n_fluid]
+        .iter()
+        .map(|&t| t == drop)
+        .collect();
+    let area = inside.iter().filter(|&&a| a).count() as f64 * l * l;
+    measure::circularity(pts, &inside, area, l, grid)
+}
+
+/// D1: static circular drop (σ = 1, R = 0.2, equal densities) in a periodic box: the mean Δp
+/// over the last half of the run against σ/R, ±5 %.
+fn laplace(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "laplace.toml",
+        pick(opts, &["spacing=0.02"], &["spacing=0.01"]),
+        opts,
+        "laplace",
+    )?;
+    let drop = fluid_type(&run.sim, "drop")?;
+    let (radius, sigma) = (0.2, run.sim.materials.surface_tension[drop as usize]);
+    let t_end = run.sim.scene.end_time;
+    let mut samples = Sampler::every(t_end / 50.0, t_end);
+    run.run(|sim| samples.offer(sim, |s| pressure_jump(s, drop, radius)))?;
+    let late: Vec<f64> = samples
+        .values
+        .iter()
+        .filter(|(t, _)| *t >= 0.5 * t_end)
+        .map(|v| v.1)
+        .collect();
+    let dp = late.iter().sum::<f64>() / late.len().max(1) as f64;
+    let l = run.spacing();
+    let outcome = CaseOutcome {
+        quantities: vec![
+            Quantity::new("D1 Δp (Pa), mean over t ≥ T/2", sigma / radius, dp, Tolerance::Relative(0.05)),
+            Quantity::new("D1 max|u| at the end (m/s)", f64::NAN, run.sim.max_speed(), Tolerance::Report),
+        ],
+        charts: vec![chart("D1 Laplace jump", "t (s)", "Δp (Pa)", vec![line("Δp measured", samples.values.clone()), dashed("σ/R", vec![(0.0, sigma / radius), (t_end, sigma / radius)])])],
+        notes: vec!["Δp = ⟨P⟩ over r < R/2 minus ⟨P⟩ over r > 1.5 R about the drop's centroid; P = λD + κε⁺. Only the drop carries σ (β_drop,outer = 0, method.md §5 'liquid only').".into()],
+    };
+    Ok(finish(&run, per(l, 2.0 * radius, "drop diameter"), outcome))
+}
+
+/// D2: PySPH square drop (side 0.3, σ = 1, ρ = 1000, μ = 1, periodic 1×1): final Δp against
+/// σ/R_eq = 5.908 (±5 %), R_eq = √(A/π) from the drop's area, and the circularity reached.
+fn square_drop(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "square_drop.toml",
+        pick(opts, &["spacing=0.025"], &["spacing=0.0125"]),
+        opts,
+        "square_drop",
+    )?;
+    let drop = fluid_type(&run.sim, "drop")?;
+    let sigma = run.sim.materials.surface_tension[drop as usize];
+    let l = run.spacing();
+    let area0 = measure::of_type(&run.sim.particles.type_id, run.sim.particles.n_fluid, drop).len()
+        as f64
+        * l
+        * l;
+    let r_eq = (area0 / std::f64::consts::PI).sqrt();
+    let t_end = run.sim.scene.end_time;
+    let mut samples = Sampler::every(t_end / 40.0, t_end);
+    run.run(|sim| {
+        samples.offer(sim, |s| {
+            (pressure_jump(s, drop, r_eq), drop_circularity(s, drop, l))
+        })
+    })?;
+    let late: Vec<f64> = samples
+        .values
+        .iter()
+        .filter(|(t, _)| *t >= 0.8 * t_end)
+        .map(|v| v.1 .0)
+        .collect();
+    let dp = late.iter().sum::<f64>() / late.len().max(1) as f64;
+    let c_end = samples.values.last().map_or(f64::NAN, |v| v.1 .1);
+    let outcome = CaseOutcome {
+        quantities: vec![
+            Quantity::new("D2 Δp (Pa), mean over t ≥ 0.8 T", 5.908, dp, Tolerance::Relative(0.05)),
+            Quantity::new("D2 R_eq = √(A/π)", 0.16926, r_eq, Tolerance::Relative(0.005)),
+            Quantity::new("D2 circularity at the end", 1.0, c_end, Tolerance::Report),
+        ],
+        charts: vec![
+            chart("D2 pressure jump", "t (s)", "Δp (Pa)", vec![line("Δp", samples.values.iter().map(|(t, v)| (*t, v.0)).collect()), dashed("σ/R_eq", vec![(0.0, sigma / r_eq), (t_end, sigma / r_eq)])]),
+            chart("D2 circularity", "t (s)", "c", vec![line("c", samples.values.iter().map(|(t, v)| (*t, v.1)).collect())]),
+        ],
+        notes: vec!["The drop's area is its particle count × l² and particles never change phase, so R_eq and the area are conserved exactly; the check shows the lattice fill matches the square.".into()],
+    };
+    Ok(finish(&run, per(l, 0.3, "square side"), outcome))
+}
+
+/// D4: drop R = 0.1, σ = 1, ρ_in = 1, ρ_out = 1e-3, started with the mode-2 potential flow
+/// u = a (x, −y) inside (a = ε ω, ε = 5 %), period of I_xx − I_yy against 2π/ω, ±5 %.
+fn oscillating_drop(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "oscillating_drop.toml",
+        pick(opts, &["spacing=0.01"], &["spacing=0.005"]),
+        opts,
+        "oscillating_drop",
+    )?;
+    let drop = fluid_type(&run.sim, "drop")?;
+    let m = &run.sim.materials;
+    let outer = if drop == 0 { 1 } else { 0 };
+    let radius = 0.1;
+    let period = measure::drop_period_2d(
+        2,
+        m.surface_tension[drop as usize],
+        m.density[drop as usize],
+        m.density[outer],
+        radius,
+    );
+    let mut signal = Vec::new();
+    run.run(|sim| {
+        let p = &sim.particles;
+        let idx = measure::of_type(&p.type_id, p.n_fluid, drop);
+        let c = measure::mean_of(&idx, |i| p.x[i]);
+        let d: f64 = idx
+            .iter()
+            .map(|&i| (p.x[i][0] - c[0]).powi(2) - (p.x[i][1] - c[1]).powi(2))
+            .sum::<f64>()
+            / idx.len() as f64;
+        signal.push((sim.time, d));
+    })?;
+    let crossings = zero_crossings(&signal);
+    let measured = if crossings.len() >= 3 {
+        2.0 * (crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64
+    } else {
+        f64::NAN
+    };
+    let l = run.spacing();
+    let outcome = CaseOutcome {
+        quantities: vec![
+            Quantity::new("D4 period (s)", period, measured, Tolerance::Relative(0.05)),
+            Quantity::new("D4 zero crossings seen", f64::NAN, crossings.len() as f64, Tolerance::Report),
+        ],
+        charts: vec![chart("D4 drop deformation", "t (s)", "⟨(x−x_c)² − (y−y_c)²⟩ (m²)", vec![line("I_xx − I_yy", signal)])],
+        notes: vec![format!("Period from the zero crossings of I_xx − I_yy (each half a period apart); the 2D Lamb period is {period:.5} s.")],
+    };
+    Ok(finish(&run, per(l, 2.0 * radius, "drop diameter"), outcome))
+}
+
+/// Times where the sampled signal changes sign (linear interpolation).
+fn zero_crossings(signal: &[(f64, f64)]) -> Vec<f64> {
+    signal
+        .windows(2)
+        .filter(|w| w[0].1 != 0.0 && (w[0].1 < 0.0) != (w[1].1 < 0.0))
+        .map(|w| w[0].0 + (w[1].0 - w[0].0) * w[0].1 / (w[0].1 - w[1].1))
+        .collect()
+}
+
+// ---------------------------------------------------------------- Hysing rising bubble
+
+/// Per-sample bubble figures: (t, y_c, v_c, circularity, area).
+fn bubble_series(run: &mut CaseRun, interval: f64) -> Result<Vec<(f64, [f64; 4])>> {
+    let gas = fluid_type(&run.sim, "gas")?;
+    let t_end = run.sim.scene.end_time;
+    let mut s = Sampler::every(interval, t_end);
+    run.run(|sim| {
+        s.offer(sim, |sim| {
+            let p = &sim.particles;
+            let l = sim.scene.spacing;
+            let idx = measure::of_type(&p.type_id, p.n_fluid, gas);
+            let c: Vector<2> = measure::mean_of(&idx, |i| p.x[i]);
+            let v: Vector<2> = measure::mean_of(&idx, |i| p.u[i]);
+            let area = idx.len() as f64 * l * l;
+            [c[1], v[1], drop_circularity(sim, gas, l), area]
+        })
+    })?;
+    Ok(s.values)
+}
+
+fn bubble_charts(samples: &[(f64, [f64; 4])], reference: bool) -> Vec<Chart> {
+    let col = |k: usize| samples.iter().map(|(t, v)| (*t, v[k])).collect::<Vec<_>>();
+    let refs = |k: usize| {
+        HYSING1_CHECKPOINTS
+            .iter()
+            .map(|r| (r[0], r[k]))
+            .collect::<Vec<_>>()
+    };
+    let with_ref = |name: &str, k: usize, rk: usize| {
+        let mut s = vec![line(name, col(k))];
+        if reference {
+            s.push(markers("TP2D (Hysing et al.)", refs(rk)));
+        }
+        s
+    };
+    vec![
+        chart("rise velocity v_c", "t", "v_c", with_ref("v_c", 1, 3)),
+        chart("centre of mass y_c", "t", "y_c", with_ref("y_c", 0, 2)),
+        chart("circularity", "t", "c", with_ref("c", 2, 1)),
+    ]
+}
+
+/// validation.md §1.6, TP2D: (t, c, y_c, v_c).
+const HYSING1_CHECKPOINTS: [[f64; 4]; 7] = [
+    [0.25, 1.0000, 0.5150, 0.1145],
+    [0.50, 0.9994, 0.5546, 0.1963],
+    [1.00, 0.9700, 0.6695, 0.2409],
+    [1.50, 0.9160, 0.7848, 0.2186],
+    [2.00, 0.9019, 0.8884, 0.1980],
+    [2.50, 0.9150, 0.9851, 0.1916],
+    [3.00, 0.9206, 1.0813, 0.1938],
+];
+
+const BUBBLE_NOTE: &str = "y_c and v_c are the means of the gas particles' y and u_y (equal volumes); circularity c = π d_a/P_b with d_a from the gas area (count × l²) and P_b the 0.5 contour of a colour field Σ_gas w / Σ_all w (w = (1 − r/2l)²) on a grid of spacing l, traced by marching squares.";
+
+fn argmax(samples: &[(f64, [f64; 4])], k: usize, sign: f64) -> (f64, f64) {
+    samples
+        .iter()
+        .filter(|(_, v)| v[k].is_finite())
+        .map(|(t, v)| (*t, v[k]))
+        .fold((f64::NAN, f64::NEG_INFINITY), |best, (t, v)| {
+            if sign * v > best.1 {
+                (t, sign * v)
+            } else {
+                best
+            }
+        })
+}
+
+/// A1–A7 on Hysing test case 1.
+fn hysing1(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "hysing_case1.toml",
+        pick(opts, &["spacing=0.04"], &["spacing=0.02"]),
+        opts,
+        "hysing1",
+    )?;
+    let samples = bubble_series(&mut run, 0.01)?;
+    let l = run.spacing();
+    let (t_vmax, vmax) = argmax(&samples, 1, 1.0);
+    let (t_cmin, neg_cmin) = argmax(&samples, 2, -1.0);
+    let at = |t: f64, k: usize| {
+        interpolate(
+            &samples.iter().map(|(s, v)| (*s, v[k])).collect::<Vec<_>>(),
+            t,
+        )
+    };
+    let area0 = samples.first().map_or(f64::NAN, |v| v.1[3]);
+    let area_end = samples.last().map_or(f64::NAN, |v| v.1[3]);
+    let mut quantities = vec![
+        Quantity::new("A1 v_c,max", 0.2417, vmax, Tolerance::Relative(0.03)),
+        Quantity::new("A2 t at v_c,max", 0.9213, t_vmax, Tolerance::Absolute(0.08)),
+        Quantity::new(
+            "A3 y_c(t = 3)",
+            1.0813,
+            at(3.0, 0),
+            Tolerance::Absolute(0.015),
+        ),
+        Quantity::new("A4 c_min", 0.9012, -neg_cmin, Tolerance::Absolute(0.010)),
+        Quantity::new("A5 t at c_min", 1.9041, t_cmin, Tolerance::Absolute(0.20)),
+    ];
+    for r in &HYSING1_CHECKPOINTS[1..6] {
+        quantities.push(Quantity::new(
+            &format!("A6 y_c(t = {})", r[0]),
+            r[2],
+            at(r[0], 0),
+            Tolerance::Absolute(0.01),
+        ));
+        quantities.push(Quantity::new(
+            &format!("A6 v_c(t = {})", r[0]),
+            r[3],
+            at(r[0], 1),
+            Tolerance::Relative(0.04),
+        ));
+    }
+    quantities.push(Quantity::new(
+        "A7 gas area drift",
+        0.0,
+        (area_end - area0).abs() / area0,
+        Tolerance::AtMost(0.005),
+    ));
+    // Circularity's sensitivity to the contour grid.
+    let c_fine = drop_circularity(&run.sim, fluid_type(&run.sim, "gas")?, 0.5 * l);
+    let c_coarse = drop_circularity(&run.sim, fluid_type(&run.sim, "gas")?, l);
+    let outcome = CaseOutcome {
+        quantities,
+        charts: bubble_charts(&samples, true),
+        notes: vec![
+            BUBBLE_NOTE.into(),
+            format!("Contour grid sensitivity at t = 3: c = {c_coarse:.4} on a grid of l, {c_fine:.4} on l/2."),
+            "The gas area is exact by construction (particles never change phase); A7 checks it.".into(),
+        ],
+    };
+    Ok(finish(&run, per(l, 0.5, "bubble diameter"), outcome))
+}
+
+/// Hysing test case 2: no reference numbers (validation.md); it must reach t = 3 with every
+/// particle inside the domain. Reported: v_c, y_c, circularity curves and the energy figure.
+fn hysing2(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "hysing_case2.toml",
+        pick(opts, &["spacing=0.05", "end_time=1.0"], &["spacing=0.04"]),
+        opts,
+        "hysing2",
+    )?;
+    let samples = bubble_series(&mut run, 0.01)?;
+    let l = run.spacing();
+    let (t_vmax, vmax) = argmax(&samples, 1, 1.0);
+    let (_, neg_cmin) = argmax(&samples, 2, -1.0);
+    let end = run.sim.time;
+    let outcome = CaseOutcome {
+        quantities: vec![
+            Quantity::new("reached end time (s)", run.sim.scene.end_time, end, Tolerance::Absolute(0.5 * run.sim.scene.dt)),
+            Quantity::new("v_c,max", f64::NAN, vmax, Tolerance::Report),
+            Quantity::new("t at v_c,max", f64::NAN, t_vmax, Tolerance::Report),
+            Quantity::new("y_c at the end", f64::NAN, samples.last().map_or(f64::NAN, |v| v.1[0]), Tolerance::Report),
+            Quantity::new("c_min", f64::NAN, -neg_cmin, Tolerance::Report),
+            Quantity::new("max particle speed at the end / v_c,max", f64::NAN, run.sim.max_speed() / vmax, Tolerance::Report),
+        ],
+        charts: bubble_charts(&samples, false),
+        notes: vec![BUBBLE_NOTE.into(), "No published numbers are used here on purpose (validation.md); the gate is that the run completes with every particle inside the domain.".into()],
+    };
+    Ok(finish(&run, per(l, 0.5, "bubble diameter"), outcome))
+}
+
+// ---------------------------------------------------------------- E4 dam break
+
+/// Martin & Moyce 1952, a = 2.25 in (validation.md §5.4): (T, Z).
+const MARTIN_MOYCE: [(f64, f64); 15] = [
+    (0.832, 1.217),
+    (1.219, 1.474),
+    (1.997, 2.292),
+    (2.547, 2.995),
+    (3.345, 4.134),
+    (4.034, 4.944),
+    (4.418, 5.881),
+    (5.091, 6.980),
+    (5.685, 7.945),
+    (6.306, 8.966),
+    (6.822, 9.986),
+    (7.439, 10.963),
+    (8.031, 11.977),
+    (8.633, 13.005),
+    (9.237, 13.970),
+];
+
+/// E4: front Z = x_front/a against T = t√(2g/a); each Martin & Moyce point with 1 ≤ T ≤ 3
+/// within ±8 %. The front is the largest x of the fluid particles on the floor (y < 2 l) + l/2.
+fn dam_break(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let a: f64 = 0.146;
+    let g: f64 = 9.81;
+    let t_of = |big_t: f64| big_t / (2.0 * g / a).sqrt();
+    let end = format!("end_time={}", t_of(3.4));
+    let mut run = CaseRun::start(
+        "dam_break.toml",
+        pick(opts, &["spacing=0.01168", &end], &["spacing=0.00584", &end]),
+        opts,
+        "dam_break",
+    )?;
+    let l = run.spacing();
+    let mut front = Vec::new();
+    run.run(|sim| {
+        if sim.step % 5 == 0 {
+            let p = &sim.particles;
+            let x = (0..p.n_fluid)
+                .filter(|&i| p.x[i][1] < 2.0 * l)
+                .map(|i| p.x[i][0])
+                .fold(f64::NEG_INFINITY, f64::max)
+                + 0.5 * l;
+            front.push((sim.time * (2.0 * g / a).sqrt(), x / a));
+        }
+    })?;
+    let quantities = MARTIN_MOYCE
+        .iter()
+        .filter(|(t, _)| (1.0..=3.0).contains(t))
+        .map(|&(t, z)| {
+            Quantity::new(
+                &format!("E4 Z at T = {t}"),
+                z,
+                interpolate(&front, t),
+                Tolerance::Relative(0.08),
+            )
+        })
+        .collect();
+    let outcome = CaseOutcome {
+        quantities,
+        charts: vec![chart("E4 dam-break front", "T = t √(2g/a)", "Z = z / a", vec![line("mphflow", front), markers("Martin & Moyce, a = 2.25 in", MARTIN_MOYCE.iter().copied().filter(|p| p.0 <= 3.5).collect())])],
+        notes: vec!["Geometry of Koshizuka & Oka (a = 0.146 m, column 2a high, tank 4a wide); front = largest x of the fluid within 2 l of the floor, + l/2.".into()],
+    };
+    Ok(finish(&run, per(l, a, "column width a"), outcome))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_crossings_of_a_sine() {
+        let s: Vec<(f64, f64)> = (0..1000)
+            .map(|k| k as f64 * 1e-3)
+            .map(|t| (t, (2.0 * std::f64::consts::PI * t / 0.2).sin()))
+            .collect();
+        let z = zero_crossings(&s[1..]);
+        assert_eq!(z.len(), 9);
+        assert!((z[1] - z[0] - 0.1).abs() < 1e-6);
+    }
+
+    #[test]
+    fn registry_names_are_unique() {
+        let r = registry();
+        let mut names: Vec<_> = r.iter().map(|c| c.name).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), r.len());
+    }
+}

@@ -1,0 +1,296 @@
+//! What the validation cases measure on particles (2D), and the analytical references.
+//!
+//! * Phase area: particle count × l² (every particle stands for the volume V = l², method.md §0).
+//! * Centre of mass and mean velocity of a phase: plain means over its particles (all particles
+//!   have the same volume, so this is the volume-weighted mean of validation.md §1.3).
+//! * Circularity (validation.md §1.3): c = π d_a / P_b, with d_a the diameter of the circle of
+//!   the phase's area and P_b the perimeter of the 0.5 contour of a colour field
+//!   c(x) = Σ_phase w(|x − x_j|) / Σ_all w(|x − x_j|), w(r) = (1 − r/h)², h = 2 l, sampled on a
+//!   grid of spacing `grid` and traced with marching squares.
+
+use crate::Vector;
+
+/// Indices of the fluid particles of type `t`.
+pub fn of_type(types: &[u16], n_fluid: usize, t: u16) -> Vec<usize> {
+    (0..n_fluid).filter(|&i| types[i] == t).collect()
+}
+
+/// Mean of `f` over `idx` (NaN for no index).
+pub fn mean_of<const D: usize>(idx: &[usize], f: impl Fn(usize) -> Vector<D>) -> Vector<D> {
+    if idx.is_empty() {
+        return Vector::<D>::repeat(f64::NAN);
+    }
+    idx.iter().map(|&i| f(i)).sum::<Vector<D>>() / idx.len() as f64
+}
+
+/// Colour-field circularity of the particles `inside` among all `points` (see module doc).
+/// `area` is the phase's area; `l` the spacing; `grid` the sampling spacing.
+pub fn circularity(points: &[Vector<2>], inside: &[bool], area: f64, l: f64, grid: f64) -> f64 {
+    let perimeter = contour_length(points, inside, l, grid);
+    if perimeter <= 0.0 {
+        return f64::NAN;
+    }
+    let d_a = 2.0 * (area / std::f64::consts::PI).sqrt();
+    std::f64::consts::PI * d_a / perimeter
+}
+
+/// Length of the 0.5 contour of the colour field of `inside` (marching squares).
+pub fn contour_length(points: &[Vector<2>], inside: &[bool], l: f64, grid: f64) -> f64 {
+    let h = 2.0 * l;
+    let (mut lo, mut hi) = (
+        Vector::<2>::repeat(f64::INFINITY),
+        Vector::<2>::repeat(f64::NEG_INFINITY),
+    );
+    for (p, _) in points.iter().zip(inside).filter(|(_, &a)| a) {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
+    }
+    if !lo[0].is_finite() {
+        return 0.0;
+    }
+    lo -= Vector::<2>::repeat(2.0 * h);
+    hi += Vector::<2>::repeat(2.0 * h);
+    // Bucket the particles near the box into cells of size h.
+    let nx = ((hi[0] - lo[0]) / h).ceil() as usize + 1;
+    let ny = ((hi[1] - lo[1]) / h).ceil() as usize + 1;
+    let mut buckets: Vec<Vec<usize>> = vec![Vec::new(); nx * ny];
+    for (j, p) in points.iter().enumerate() {
+        if p[0] >= lo[0] - h && p[0] <= hi[0] + h && p[1] >= lo[1] - h && p[1] <= hi[1] + h {
+            let cx = (((p[0] - lo[0]) / h).floor().max(0.0) as usize).min(nx - 1);
+            let cy = (((p[1] - lo[1]) / h).floor().max(0.0) as usize).min(ny - 1);
+            buckets[cy * nx + cx].push(j);
+        }
+    }
+    let gx = ((hi[0] - lo[0]) / grid).ceil() as usize + 1;
+    let gy = ((hi[1] - lo[1]) / grid).ceil() as usize + 1;
+    let colour = |x: Vector<2>| {
+        let cx = ((x[0] - lo[0]) / h).floor() as isize;
+        let cy = ((x[1] - lo[1]) / h).floor() as isize;
+        let (mut num, mut den) = (0.0, 0.0);
+        for by in (cy - 1).max(0)..=(cy + 1).min(ny as isize - 1) {
+            for bx in (cx - 1).max(0)..=(cx + 1).min(nx as isize - 1) {
+                for &j in &buckets[by as usize * nx + bx as usize] {
+                    let r = (points[j] - x).norm();
+                    if r < h {
+                        let w = (1.0 - r / h).powi(2);
+                        den += w;
+                        if inside[j] {
+                            num += w;
+                        }
+                    }
+                }
+            }
+        }
+        if den > 0.0 {
+            num / den
+        } else {
+            0.0
+        }
+    };
+    let field: Vec<f64> = (0..gy)
+        .flat_map(|j| (0..gx).map(move |i| (i, j)))
+        .map(|(i, j)| colour(lo + Vector::<2>::new(i as f64 * grid, j as f64 * grid)))
+        .collect();
+    marching_squares_length(&field, gx, gy, grid, 0.5)
+}
+
+/// Total length of the `level` contour of a field on a regular `gx × gy` grid of spacing `grid`.
+pub fn marching_squares_length(field: &[f64], gx: usize, gy: usize, grid: f64, level: f64) -> f64 {
+    let at = |i: usize, j: usize| field[j * gx + i] - level;
+    let mut total = 0.0;
+    for j in 0..gy.saturating_sub(1) {
+        for i in 0..gx.saturating_sub(1) {
+            // Corners counter-clockwise: (0,0), (1,0), (1,1), (0,1).
+            let c = [at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)];
+            let pos = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)];
+            let mut crossings: Vec<(f64, f64)> = Vec::with_capacity(4);
+            for e in 0..4 {
+                let (a, b) = (c[e], c[(e + 1) % 4]);
+                if (a < 0.0) != (b < 0.0) {
+                    let t = a / (a - b);
+                    let (pa, pb) = (pos[e], pos[(e + 1) % 4]);
+                    crossings.push((pa.0 + t * (pb.0 - pa.0), pa.1 + t * (pb.1 - pa.1)));
+                }
+            }
+            // Two crossings: one segment; four (saddle): two segments, paired along the edges.
+            for pair in crossings.chunks(2) {
+                if let [p, q] = pair {
+                    total += grid * ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt();
+                }
+            }
+        }
+    }
+    total
+}
+
+/// Averages of `value` over horizontal layers of width `l` centred at `y0 + (k + ½) l`,
+/// k = 0..layers. Returns (layer centre, mean) for the non-empty layers.
+pub fn layer_means(
+    ys: impl Iterator<Item = (f64, f64)>,
+    y0: f64,
+    l: f64,
+    layers: usize,
+) -> Vec<(f64, f64)> {
+    let mut sum = vec![(0.0, 0usize); layers];
+    for (y, v) in ys {
+        let k = ((y - y0) / l).floor();
+        if k >= 0.0 && (k as usize) < layers {
+            sum[k as usize].0 += v;
+            sum[k as usize].1 += 1;
+        }
+    }
+    sum.iter()
+        .enumerate()
+        .filter(|(_, s)| s.1 > 0)
+        .map(|(k, s)| (y0 + (k as f64 + 0.5) * l, s.0 / s.1 as f64))
+        .collect()
+}
+
+/// Couette start-up (validation.md §5.2): u(y, t)/U for a plate at y = L moving at U from
+/// t = 0 over one at rest, ν the kinematic viscosity.
+pub fn couette(y: f64, t: f64, length: f64, nu: f64) -> f64 {
+    let mut u = y / length;
+    for n in 1..2000 {
+        let nf = n as f64;
+        let decay = (-(nf * std::f64::consts::PI).powi(2) * nu * t / length.powi(2)).exp();
+        if decay < 1e-17 && n > 5 {
+            break;
+        }
+        let sign = if n % 2 == 0 { 1.0 } else { -1.0 };
+        u += 2.0 / (nf * std::f64::consts::PI)
+            * sign
+            * (nf * std::f64::consts::PI * y / length).sin()
+            * decay;
+    }
+    u
+}
+
+/// Body-force Poiseuille start-up (validation.md §5.1, Morris et al. 1997): u(y, t) between
+/// plates at 0 and L, force per mass `f`, kinematic viscosity ν.
+pub fn poiseuille(y: f64, t: f64, length: f64, nu: f64, f: f64) -> f64 {
+    let pi = std::f64::consts::PI;
+    let mut u = f / (2.0 * nu) * y * (length - y);
+    for n in 0..2000 {
+        let m = (2 * n + 1) as f64;
+        let decay = (-(m * pi).powi(2) * nu * t / length.powi(2)).exp();
+        if decay < 1e-17 && n > 5 {
+            break;
+        }
+        u -= 4.0 * f * length.powi(2) / (nu * pi.powi(3) * m.powi(3))
+            * (m * pi * y / length).sin()
+            * decay;
+    }
+    u
+}
+
+/// 2D inviscid mode-n period of a drop (validation.md §4.2): ω² = (n³ − n) σ / ((ρ_in + ρ_out) R³).
+pub fn drop_period_2d(n: u32, sigma: f64, rho_in: f64, rho_out: f64, radius: f64) -> f64 {
+    let n = n as f64;
+    let omega = ((n.powi(3) - n) * sigma / ((rho_in + rho_out) * radius.powi(3))).sqrt();
+    2.0 * std::f64::consts::PI / omega
+}
+
+/// Linear interpolation of `(t, v)` samples at `t` (NaN outside their range).
+pub fn interpolate(samples: &[(f64, f64)], t: f64) -> f64 {
+    for w in samples.windows(2) {
+        let ((t0, v0), (t1, v1)) = (w[0], w[1]);
+        if t >= t0 && t <= t1 {
+            return if t1 > t0 {
+                v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+            } else {
+                v0
+            };
+        }
+    }
+    f64::NAN
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The series reproduce validation.md's tabulated values (§5.1, §5.2, §4.2).
+    #[test]
+    fn analytical_references_match_validation_md() {
+        let (l, nu) = (1e-3, 1e-6);
+        let tau = |t: f64| t * l * l / nu;
+        for (t, v) in [(0.05, 0.1138), (0.1, 0.2628), (0.2, 0.4116), (0.5, 0.4954)] {
+            assert!((couette(l / 2.0, tau(t), l, nu) - v).abs() < 6e-4, "τ {t}");
+        }
+        for (t, v) in [(0.1, 0.0883), (0.2, 0.1876), (0.5, 0.2468)] {
+            assert!((couette(l / 4.0, tau(t), l, nu) - v).abs() < 6e-4, "τ {t}");
+        }
+        let f = 2e-4;
+        let umax = f * l * l / (8.0 * nu);
+        for (t, v) in [
+            (0.01, 0.0800),
+            (0.02, 0.1592),
+            (0.05, 0.3704),
+            (0.1, 0.6154),
+            (0.2, 0.8566),
+            (0.5, 0.9926),
+        ] {
+            assert!(
+                (poiseuille(l / 2.0, tau(t), l, nu, f) / umax - v).abs() < 6e-4,
+                "τ {t}"
+            );
+        }
+        assert!(couette(0.3 * l, 0.0, l, nu).abs() < 1e-3);
+        assert!((drop_period_2d(2, 1.0, 1.0, 1e-3, 0.1) - 0.08116).abs() < 1e-4);
+        assert!((drop_period_2d(2, 1.0, 1.0, 1.0, 0.2) - 0.3245).abs() < 1e-4);
+    }
+
+    #[test]
+    fn marching_squares_measures_a_circle() {
+        // Signed-distance-like field of a circle of radius 1 on a fine grid.
+        let (gx, grid) = (201, 0.015);
+        let field: Vec<f64> = (0..gx * gx)
+            .map(|k| {
+                let (i, j) = (k % gx, k / gx);
+                let (x, y) = (i as f64 * grid - 1.5, j as f64 * grid - 1.5);
+                1.0 - (x * x + y * y).sqrt()
+            })
+            .collect();
+        let p = marching_squares_length(&field, gx, gx, grid, 0.0);
+        assert!((p - 2.0 * std::f64::consts::PI).abs() < 1e-3, "{p}");
+    }
+
+    #[test]
+    fn particle_circle_has_circularity_near_one() {
+        let l = 0.02;
+        let mut pts = Vec::new();
+        let mut inside = Vec::new();
+        for i in 0..60 {
+            for j in 0..60 {
+                let p = Vector::<2>::new((i as f64 + 0.5) * l, (j as f64 + 0.5) * l);
+                pts.push(p);
+                inside.push((p - Vector::<2>::new(0.6, 0.6)).norm() < 0.3);
+            }
+        }
+        let area = inside.iter().filter(|&&a| a).count() as f64 * l * l;
+        let c = circularity(&pts, &inside, area, l, l);
+        assert!((c - 1.0).abs() < 0.03, "{c}");
+        // A 2:1 ellipse of the same area is clearly less circular.
+        let ell: Vec<bool> = pts
+            .iter()
+            .map(|p| ((p[0] - 0.6) / 0.42).powi(2) + ((p[1] - 0.6) / 0.21).powi(2) < 1.0)
+            .collect();
+        let a2 = ell.iter().filter(|&&a| a).count() as f64 * l * l;
+        let c2 = circularity(&pts, &ell, a2, l, l);
+        assert!(c2 < 0.95 && c2 > 0.85, "{c2}");
+    }
+
+    #[test]
+    fn layers_and_interpolation() {
+        let m = layer_means(
+            [(0.05, 1.0), (0.07, 3.0), (0.25, 5.0)].into_iter(),
+            0.0,
+            0.1,
+            3,
+        );
+        assert_eq!(m, vec![(0.05, 2.0), (0.25, 5.0)]);
+        let s = [(0.0, 0.0), (1.0, 2.0)];
+        assert_eq!(interpolate(&s, 0.5), 1.0);
+        assert!(interpolate(&s, 2.0).is_nan());
+    }
+}

@@ -1,0 +1,87 @@
+//! `mphflow validate`: the report folder, the gate and its physics on the cases CI can afford.
+
+use std::path::Path;
+use std::process::Command;
+
+fn mphflow(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_mphflow"))
+        .args(args)
+        .output()
+        .expect("mphflow runs")
+}
+
+fn png_ok(path: &Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| b.len() > 10_000 && b.starts_with(b"\x89PNG\r\n\x1a\n"))
+}
+
+/// Shear wave (reported only) and the dam break (E4, gated at ±8 % against Martin & Moyce,
+/// validation.md §5.4) at quick resolution: exit 0, a table row per quantity, a CSV, PNGs.
+#[test]
+fn quick_dam_break_passes_and_writes_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let o = mphflow(&[
+        "validate",
+        "shear_wave",
+        "dam_break",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains(
+        "| case | quantity | expected | measured | tolerance | result | resolution | wall time |"
+    ));
+    for t in ["1.219", "1.997", "2.547"] {
+        assert!(
+            md.contains(&format!("| dam_break | E4 Z at T = {t} |")),
+            "{md}"
+        );
+    }
+    assert!(md.contains("μ_eff/μ"));
+    let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
+    let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 4);
+    for r in rows.iter().filter(|r| &r[0] == "dam_break") {
+        let (expected, measured): (f64, f64) = (r[2].parse().unwrap(), r[3].parse().unwrap());
+        assert!((measured - expected).abs() <= 0.08 * expected, "{r:?}");
+        assert_eq!(&r[5], "true");
+    }
+    // The lattice viscosity of the continuum-normalised kernel is a few per cent low.
+    let ratio: f64 = rows[0][3].parse().unwrap();
+    assert!((0.85..1.0).contains(&ratio), "μ_eff/μ = {ratio}");
+    assert!(png_ok(&out.join("dam_break.png")) && png_ok(&out.join("shear_wave.png")));
+}
+
+#[test]
+fn unknown_case_is_named_with_the_known_ones() {
+    let o = mphflow(&["validate", "nope", "--out", "/nonexistent/x"]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("unknown validation case `nope`") && e.contains("hysing1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn list_names_every_case() {
+    let o = mphflow(&["validate", "--list"]);
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    for c in [
+        "hydrostatic",
+        "poiseuille",
+        "couette",
+        "laplace",
+        "square_drop",
+        "oscillating_drop",
+        "hysing1",
+        "hysing2",
+        "dam_break",
+        "shear_wave",
+    ] {
+        assert!(s.contains(c), "{c} missing from\n{s}");
+    }
+}
