@@ -234,6 +234,9 @@ pub fn run_cases(names: &[String], opts: &ValidateOptions) -> Result<Vec<CaseRes
     };
     let mut results = Vec::new();
     for case in chosen {
+        if !opts.progress {
+            eprintln!("validate: {} ({})", case.name, case.title);
+        }
         let start = Instant::now();
         let run = (case.run)(opts);
         let wall_seconds = start.elapsed().as_secs_f64();
