@@ -765,6 +765,9 @@ impl Scene {
 }
 
 /// Applies `a.b.c=value` to a TOML table; `value` is parsed as TOML, falling back to a string.
+///
+/// A key part after an array of tables (`[[phase]]`, `[[wall]]`, `[[region]]`) picks one
+/// element, by its `name` or by its 0-based index: `phase.gas.density=1.0`, `region.1.phase=gas`.
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError> {
     let (key, raw) = spec.split_once('=').ok_or_else(|| {
         SceneError::Override(format!("`{spec}`: write key=value, e.g. --set dt=5e-5"))
@@ -777,7 +780,9 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
     };
     let parts: Vec<&str> = key.split('.').collect();
     let mut cur = table;
-    for (n, part) in parts.iter().enumerate() {
+    let mut n = 0;
+    while n < parts.len() {
+        let part = parts[n];
         if n + 1 == parts.len() {
             cur.insert(part.to_string(), value);
             return Ok(());
@@ -787,12 +792,81 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
             .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match entry {
             toml::Value::Table(t) => t,
+            toml::Value::Array(items) if n + 2 < parts.len() => {
+                n += 1;
+                array_element(items, parts[n]).ok_or_else(|| {
+                    SceneError::Override(format!(
+                        "`{spec}`: `{part}` has no element named `{}` (give a name or a 0-based index)",
+                        parts[n]
+                    ))
+                })?
+            }
             _ => {
                 return Err(SceneError::Override(format!(
                     "`{spec}`: `{part}` is not a table"
                 )))
             }
         };
+        n += 1;
     }
     Err(SceneError::Override(format!("`{spec}`: empty key")))
+}
+
+/// The table in an array of tables whose `name` is `selector`, else the one at index `selector`.
+fn array_element<'a>(items: &'a mut [toml::Value], selector: &str) -> Option<&'a mut toml::Table> {
+    let by_name = items.iter().position(|v| {
+        v.get("name")
+            .and_then(toml::Value::as_str)
+            .is_some_and(|name| name == selector)
+    });
+    let index = by_name.or_else(|| selector.parse::<usize>().ok())?;
+    items.get_mut(index)?.as_table_mut()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_PHASES: &str = r#"
+dim = 2
+spacing = 0.1
+dt = 1e-3
+end_time = 0.1
+[domain]
+min = [0.0, 0.0]
+max = [1.0, 1.0]
+[[phase]]
+name = "liquid"
+density = 1000.0
+[[phase]]
+name = "gas"
+density = 1.0
+[[region]]
+phase = "liquid"
+geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
+"#;
+
+    #[test]
+    fn override_picks_array_element_by_name_or_index() {
+        let s = Scene::from_toml_str(
+            TWO_PHASES,
+            "t",
+            &[
+                "phase.gas.density=0.1".into(),
+                "phase.0.shear_viscosity=2.5".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(s.phases[1].density, 0.1);
+        assert_eq!(s.phases[0].shear_viscosity, 2.5);
+        assert_eq!(s.phases[0].density, 1000.0);
+    }
+
+    #[test]
+    fn override_of_missing_array_element_is_an_error() {
+        let e = Scene::from_toml_str(TWO_PHASES, "t", &["phase.steam.density=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no element named `steam`"), "{e}");
+    }
 }
