@@ -42,6 +42,7 @@ pub mod runner;
 pub mod scene;
 pub mod simulation;
 pub mod solver;
+pub mod stability;
 pub mod system;
 
 /// Fixed-size vector of the scene's dimension.

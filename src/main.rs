@@ -73,6 +73,40 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         csv: Option<PathBuf>,
     },
+    /// Step a rising bubble over density ratios 1..10000 x viscosity ratios 1..100 (and both
+    /// solver backends) and report, per cell, completion, speeds, energy rise, lost particles and
+    /// solver iterations (stability.md, .csv, .png). Fails if any cell fails its criterion.
+    Stability {
+        /// The CI-sized matrix: spacing 0.04 and 40 steps per cell.
+        #[arg(long)]
+        quick: bool,
+        /// Report folder.
+        #[arg(long, value_name = "DIR", default_value = "runs/stability")]
+        out: PathBuf,
+        /// Steps per cell (default 200, or 40 with --quick).
+        #[arg(long, value_name = "N")]
+        steps: Option<usize>,
+        /// Base scene (default: cases/validation/stability_bubble.toml of this crate).
+        #[arg(long, value_name = "FILE")]
+        scene: Option<PathBuf>,
+        /// Override a base-scene key for every cell, e.g. `--set spacing=0.04`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Solver backend(s) to run every cell with.
+        #[arg(long, value_enum, default_value_t = BackendChoice::Both)]
+        backend: BackendChoice,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+}
+
+/// `--backend` of `stability`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum BackendChoice {
+    Native,
+    Petsc,
+    Both,
 }
 
 /// Writes a step's system in PETSc binary format plus a JSON sidecar (`--dump-system`).
@@ -153,6 +187,60 @@ fn finish_petsc(used: bool, quiet: bool) {
 
 #[cfg(not(feature = "petsc"))]
 fn finish_petsc(_used: bool, _quiet: bool) {}
+
+/// `mphflow stability`: runs the matrix, writes the report, fails if a cell fails.
+fn stability(
+    opts: &mphflow::stability::StabilityOptions,
+    out: &std::path::Path,
+    quiet: bool,
+) -> Result<()> {
+    if !quiet {
+        eprintln!(
+            "mphflow stability: {} with {} steps per cell, backends {}",
+            opts.scene.display(),
+            opts.steps,
+            opts.backends.join(", ")
+        );
+    }
+    let report = mphflow::stability::run_matrix(opts, |c| {
+        if !quiet {
+            eprintln!(
+                "  {:<26} {:>9} max|u|/v_ref {:>7.3}  dH+/KE {:>10.3e}  lost {} non-finite {}  its {:.1}/{}  {:.1} s",
+                c.label(),
+                if c.passes() { "pass" } else { "FAIL" },
+                c.speed_ratio(),
+                c.energy_rise_ratio(),
+                c.lost,
+                c.non_finite,
+                c.iterations_mean,
+                c.iterations_max,
+                c.wall.as_secs_f64()
+            );
+        }
+    })?;
+    let files = mphflow::stability::write_report(&report, out)?;
+    print!("{}", mphflow::stability::markdown(&report));
+    if !quiet {
+        for f in &files {
+            eprintln!("mphflow stability: wrote {}", f.display());
+        }
+    }
+    let failed = report.failed();
+    if !failed.is_empty() {
+        anyhow::bail!(
+            "{} of {} cells fail their criterion: {} (see {})",
+            failed.len(),
+            report.cells.len(),
+            failed
+                .iter()
+                .map(|c| c.label())
+                .collect::<Vec<_>>()
+                .join(", "),
+            out.join("stability.md").display()
+        );
+    }
+    Ok(())
+}
 
 fn load(scene: &std::path::Path, set: &[String]) -> Result<Scene> {
     Ok(Scene::load(scene, set)?)
@@ -265,6 +353,37 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 true,
             );
             Ok(())
+        }
+        Command::Stability {
+            quick,
+            out,
+            steps,
+            scene,
+            set,
+            backend,
+            quiet,
+        } => {
+            let scene = scene.unwrap_or_else(mphflow::stability::default_scene_path);
+            let mut opts = if quick {
+                mphflow::stability::StabilityOptions::quick(scene)
+            } else {
+                mphflow::stability::StabilityOptions::full(scene)
+            };
+            opts.overrides.extend(set);
+            if let Some(n) = steps {
+                opts.steps = n;
+            }
+            opts.backends = match backend {
+                BackendChoice::Native => vec!["native".into()],
+                BackendChoice::Petsc => vec!["petsc".into()],
+                BackendChoice::Both => vec!["native".into(), "petsc".into()],
+            };
+            opts.petsc_options = petsc_options;
+            opts.progress = !quiet && std::io::stderr().is_terminal();
+            let uses_petsc = opts.backends.iter().any(|b| b == "petsc");
+            let result = stability(&opts, &out, quiet);
+            finish_petsc(cfg!(feature = "petsc") && uses_petsc, true);
+            result
         }
         Command::Run {
             scene,
