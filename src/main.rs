@@ -83,7 +83,7 @@ enum Command {
         /// Report folder.
         #[arg(long, value_name = "DIR", default_value = "runs/stability")]
         out: PathBuf,
-        /// Steps per cell (default 200, or 40 with --quick).
+        /// Steps per cell (default 800, or 40 with --quick).
         #[arg(long, value_name = "N")]
         steps: Option<usize>,
         /// Base scene (default: cases/validation/stability_bubble.toml of this crate).

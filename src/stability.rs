@@ -17,6 +17,10 @@
 //!   method.md §7 (`StepRecord::total_h`, `n = 0 … steps − 1`) and the peak fluid kinetic energy
 //!   after any step. With fixed walls `H` should not grow (method.md §7), so this is the energy
 //!   the scheme creates, relative to the energy of the flow;
+//! * **energy regained** (reported, not judged): `max_n (H^n − min_{m≤n} H^m) / max_n E_kin`. The
+//!   settling of the column under gravity lowers `H` well below `H^0` in the first steps, so a
+//!   growing instability can run for a long time before `H` climbs back over `H^0`; this figure
+//!   sees it as soon as `H` starts to grow;
 //! * **lost / non-finite**: fluid particles outside the domain or more than one spacing outside
 //!   the bounding box of the initial fluid (through a wall), and particles with a non-finite
 //!   position or velocity, counted in the final state (at the failing step for a failed cell);
@@ -26,6 +30,7 @@
 //! ratios up to [`ENERGY_CRITERION_MAX_DENSITY_RATIO`], its energy rise is below
 //! [`ENERGY_RISE_LIMIT`]. Beyond that ratio the energy rise is reported, not judged.
 
+use crate::output::plot::{write_heatmap, HeatMap};
 use crate::scene::Scene;
 use crate::simulation::{Simulation, SimulationOptions, StepError};
 use crate::solver::solver_for_scene;
@@ -43,8 +48,9 @@ pub const VISCOSITY_RATIOS: [f64; 3] = [1.0, 10.0, 100.0];
 pub const ENERGY_RISE_LIMIT: f64 = 0.01;
 /// The energy criterion applies to density ratios up to this one.
 pub const ENERGY_CRITERION_MAX_DENSITY_RATIO: f64 = 1000.0;
-/// Steps per cell of the full matrix (0.05 s at dt = 2.5e-4).
-pub const FULL_STEPS: usize = 200;
+/// Steps per cell of the full matrix (0.2 s at dt = 2.5e-4: long enough for the gas-lattice
+/// instability at density ratio 10000 to show; hysing_case2.toml saw H grow by t = 0.2).
+pub const FULL_STEPS: usize = 800;
 /// Steps per cell of the quick (CI) matrix.
 pub const QUICK_STEPS: usize = 40;
 /// Spacing override of the quick matrix (4 times fewer particles than the base scene's 0.02).
@@ -139,6 +145,8 @@ pub struct CellResult {
     pub energy_rise: f64,
     /// Largest fluid kinetic energy after any step.
     pub peak_kinetic: f64,
+    /// `max_n (H^n − min_{m≤n} H^m)`, ≥ 0.
+    pub energy_regained: f64,
     /// Fluid particles lost (outside the domain, or through a wall).
     pub lost: usize,
     /// Particles with a non-finite position or velocity.
@@ -166,6 +174,15 @@ impl CellResult {
     pub fn energy_rise_ratio(&self) -> f64 {
         if self.peak_kinetic > 0.0 {
             self.energy_rise / self.peak_kinetic
+        } else {
+            f64::NAN
+        }
+    }
+
+    /// `max(H − running min of H) / max E_kin` (NaN when nothing moved or no step ran).
+    pub fn energy_regained_ratio(&self) -> f64 {
+        if self.peak_kinetic > 0.0 {
+            self.energy_regained / self.peak_kinetic
         } else {
             f64::NAN
         }
@@ -272,11 +289,17 @@ fn ratio(r: f64) -> String {
     format!("{r}")
 }
 
+/// `x` as a percentage with 3 significant digits ("0 %" for 0, "–" for NaN).
 fn percent(x: f64) -> String {
-    if x.is_finite() {
-        format!("{:.3} %", 100.0 * x)
-    } else {
+    let p = 100.0 * x;
+    if !p.is_finite() {
         "–".into()
+    } else if p == 0.0 {
+        "0 %".into()
+    } else if p.abs() < 0.01 {
+        format!("{p:.2e} %")
+    } else {
+        format!("{p:.3} %")
     }
 }
 
@@ -401,6 +424,7 @@ fn run_cell<const D: usize>(
         max_speed: 0.0,
         energy_rise: 0.0,
         peak_kinetic: 0.0,
+        energy_regained: 0.0,
         lost: 0,
         non_finite: 0,
         iterations_mean: 0.0,
@@ -437,6 +461,7 @@ fn run_cell<const D: usize>(
     lo.add_scalar_mut(-spacing);
     hi.add_scalar_mut(spacing);
     let mut h0 = None;
+    let mut h_min = f64::INFINITY;
     let mut iterations = 0usize;
     let mut started = 0;
     for _ in 0..opts.steps {
@@ -446,6 +471,8 @@ fn run_cell<const D: usize>(
             Ok(r) => {
                 let h0 = *h0.get_or_insert(r.total_h);
                 cell.energy_rise = cell.energy_rise.max(r.total_h - h0);
+                h_min = h_min.min(r.total_h);
+                cell.energy_regained = cell.energy_regained.max(r.total_h - h_min);
                 cell.peak_kinetic = cell.peak_kinetic.max(r.kinetic);
                 cell.max_speed = cell.max_speed.max(r.max_speed);
                 iterations += r.solve.iterations;
@@ -504,17 +531,22 @@ fn equivalent_diameter<const D: usize>(sim: &Simulation<D>, gas: u16, spacing: f
 /// How each figure is defined (the report's preamble).
 const DEFINITIONS: &str = "\
 * **completed**: every step ran; otherwise the error of the step that stopped the cell.
-* **max|u|/v_ref**: largest fluid speed over all steps over `v_ref = sqrt(g D)` (Hysing's velocity \
+* **max speed / v_ref**: largest fluid speed over all steps over `v_ref = sqrt(g D)` (Hysing's velocity \
 scale, validation.md §1.2), `D` the diameter of the circle with the gas's initial area. Hysing \
 case 1 peaks at a bubble speed of 0.35 v_ref.
 * **dH+/KE**: `max_n (H^n - H^0) / max_n E_kin`: the largest rise of the staggered energy `H` \
 (method.md §7, `total_h` of diagnostics.csv, n = 0 .. steps-1) over the peak fluid kinetic \
 energy. With fixed walls `H` should not grow.
+* **regained**: `max_n (H^n - min_{m<=n} H^m) / max_n E_kin`, reported, not judged: the column's \
+settling under gravity lowers `H` far below `H^0` first, so an instability shows here long \
+before `H` is back above `H^0`.
 * **lost**: fluid particles outside the domain, or more than one spacing outside the bounding \
 box of the initial fluid (through a wall). **non-finite**: particles with a NaN or infinite \
 position or velocity. Both counted in the final state (at the failing step for a cell that \
 stopped).
 * **its mean / max**: linear-solver iterations per step.
+* **stability.png**: dH+/KE in % per cell, the worst over backends; stability_BACKEND.png: per \
+backend.
 * **pass**: completed, no lost and no non-finite particle, and, for density ratios up to 1000, \
 dH+/KE below 1 %. Above 1000 the energy rise is reported, not judged.
 ";
@@ -580,11 +612,11 @@ pub fn markdown(r: &StabilityReport) -> String {
             s += "\n";
         }
     }
-    s += "\n## All cells\n\n| backend | rho ratio | mu ratio | completed | max|u|/v_ref | dH+/KE | lost | non-finite | its mean | its max | pass |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "\n## All cells\n\n| backend | rho ratio | mu ratio | completed | max speed / v_ref | dH+/KE | regained | lost | non-finite | its mean | its max | pass |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     for c in &r.cells {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.3} | {} | {} | {} | {:.1} | {} | {} |",
+            "| {} | {} | {} | {} | {:.3} | {} | {} | {} | {} | {:.1} | {} | {} |",
             c.backend,
             ratio(c.density_ratio),
             ratio(c.viscosity_ratio),
@@ -598,6 +630,7 @@ pub fn markdown(r: &StabilityReport) -> String {
             },
             c.speed_ratio(),
             percent(c.energy_rise_ratio()),
+            percent(c.energy_regained_ratio()),
             c.lost,
             c.non_finite,
             c.iterations_mean,
@@ -635,6 +668,8 @@ pub fn write_csv(r: &StabilityReport, path: &Path) -> Result<()> {
         "energy_rise",
         "peak_kinetic",
         "energy_rise_over_peak_kinetic",
+        "energy_regained",
+        "energy_regained_over_peak_kinetic",
         "lost",
         "non_finite",
         "iterations_mean",
@@ -660,6 +695,8 @@ pub fn write_csv(r: &StabilityReport, path: &Path) -> Result<()> {
             c.energy_rise.to_string(),
             c.peak_kinetic.to_string(),
             c.energy_rise_ratio().to_string(),
+            c.energy_regained.to_string(),
+            c.energy_regained_ratio().to_string(),
             c.lost.to_string(),
             c.non_finite.to_string(),
             c.iterations_mean.to_string(),
@@ -681,5 +718,73 @@ pub fn write_report(r: &StabilityReport, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::write(&md, markdown(r)).with_context(|| format!("writing {}", md.display()))?;
     let csv = dir.join("stability.csv");
     write_csv(r, &csv)?;
-    Ok(vec![md, csv])
+    let mut files = vec![md, csv];
+    let png = dir.join("stability.png");
+    write_heatmap(&png, &heat_map(r, None)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    files.push(png);
+    if r.backends.len() > 1 {
+        for b in &r.backends {
+            let png = dir.join(format!("stability_{b}.png"));
+            write_heatmap(&png, &heat_map(r, Some(b))).map_err(|e| anyhow::anyhow!("{e}"))?;
+            files.push(png);
+        }
+    }
+    Ok(files)
+}
+
+/// Heat map of dH+/KE in % over density ratio (x) × viscosity ratio (y), for one backend or the
+/// worst over all backends (`None`). A cell that stopped has no value and says so.
+pub fn heat_map(r: &StabilityReport, backend: Option<&str>) -> HeatMap {
+    let cells_at = |d: f64, v: f64| -> Vec<&CellResult> {
+        r.cells
+            .iter()
+            .filter(|c| c.density_ratio == d && c.viscosity_ratio == v)
+            .filter(|c| backend.is_none_or(|b| c.backend == b))
+            .collect()
+    };
+    let (mut values, mut text) = (vec![], vec![]);
+    for &v in &r.viscosity_ratios {
+        let (mut row, mut row_text) = (vec![], vec![]);
+        for &d in &r.density_ratios {
+            let cells = cells_at(d, v);
+            let stopped = cells.iter().find(|c| !c.completed());
+            let worst = cells
+                .iter()
+                .map(|c| c.energy_rise_ratio())
+                .fold(f64::NAN, f64::max);
+            let failed = cells.iter().any(|c| !c.passes());
+            match stopped {
+                Some(c) => {
+                    row.push(f64::NAN);
+                    row_text.push(format!("{} stopped at {}", c.backend, c.steps_done + 1));
+                }
+                None => {
+                    row.push(100.0 * worst);
+                    row_text.push(format!(
+                        "{}{}",
+                        percent(worst),
+                        if failed { " FAIL" } else { "" }
+                    ));
+                }
+            }
+        }
+        values.push(row);
+        text.push(row_text);
+    }
+    HeatMap {
+        title: format!(
+            "max(H - H0) / peak KE, {}, {} steps of {} s, l = {} m",
+            backend.unwrap_or("worst backend"),
+            r.steps,
+            r.dt,
+            r.spacing
+        ),
+        x_label: "density ratio rho_liquid / rho_gas".into(),
+        y_label: "viscosity ratio mu_liquid / mu_gas".into(),
+        x_ticks: r.density_ratios.iter().map(|d| ratio(*d)).collect(),
+        y_ticks: r.viscosity_ratios.iter().map(|v| ratio(*v)).collect(),
+        values,
+        cell_text: text,
+        colour_label: "energy rise [% of peak kinetic energy]".into(),
+    }
 }
