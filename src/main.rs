@@ -92,9 +92,9 @@ enum Command {
         /// Override a base-scene key for every cell, e.g. `--set spacing=0.04`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// Solver backend(s) to run every cell with.
-        #[arg(long, value_enum, default_value_t = BackendChoice::Both)]
-        backend: BackendChoice,
+        /// Solver backend(s) to run every cell with (default: every backend this build has).
+        #[arg(long, value_enum)]
+        backend: Option<BackendChoice>,
         /// No progress bar.
         #[arg(long, short)]
         quiet: bool,
@@ -205,11 +205,12 @@ fn stability(
     let report = mphflow::stability::run_matrix(opts, |c| {
         if !quiet {
             eprintln!(
-                "  {:<26} {:>9} max|u|/v_ref {:>7.3}  dH+/KE {:>10.3e}  lost {} non-finite {}  its {:.1}/{}  {:.1} s",
+                "  {:<26} {:>4} max|u|/v_ref {:>7.3}  dH+/KE {:>9.3e}  regained {:>9.3e}  lost {} non-finite {}  its {:.1}/{}  {:.1} s",
                 c.label(),
                 if c.passes() { "pass" } else { "FAIL" },
                 c.speed_ratio(),
                 c.energy_rise_ratio(),
+                c.energy_regained_ratio(),
                 c.lost,
                 c.non_finite,
                 c.iterations_mean,
@@ -374,9 +375,10 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 opts.steps = n;
             }
             opts.backends = match backend {
-                BackendChoice::Native => vec!["native".into()],
-                BackendChoice::Petsc => vec!["petsc".into()],
-                BackendChoice::Both => vec!["native".into(), "petsc".into()],
+                None => mphflow::stability::available_backends(),
+                Some(BackendChoice::Native) => vec!["native".into()],
+                Some(BackendChoice::Petsc) => vec!["petsc".into()],
+                Some(BackendChoice::Both) => vec!["native".into(), "petsc".into()],
             };
             opts.petsc_options = petsc_options;
             opts.progress = !quiet && std::io::stderr().is_terminal();

@@ -211,7 +211,7 @@ impl CellResult {
             f.push(format!("{} particles non-finite", self.non_finite));
         }
         let e = self.energy_rise_ratio();
-        if self.energy_judged() && !(e < ENERGY_RISE_LIMIT) {
+        if self.energy_judged() && (e.is_nan() || e >= ENERGY_RISE_LIMIT) {
             f.push(format!(
                 "energy rise {} is not below {:.0} % of the peak kinetic energy",
                 percent(e),
