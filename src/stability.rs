@@ -29,6 +29,16 @@
 //! A cell **passes** when it completed, lost no particle, has no non-finite value and, for density
 //! ratios up to [`ENERGY_CRITERION_MAX_DENSITY_RATIO`], its energy rise is below
 //! [`ENERGY_RISE_LIMIT`]. Beyond that ratio the energy rise is reported, not judged.
+//!
+//! Findings (800 steps = 0.2 s per cell at spacing 0.04, `--set spacing=0.04`, both backends):
+//! every cell completes, loses no particle and stays finite, and `H` never rises above `H^0`
+//! (dH+/KE = 0 everywhere: the settling transient keeps `H` below `H^0`). `H` is non-increasing
+//! in every cell except density ratio 10000 with viscosity ratio 100 (ρ_g = 0.1, μ_g = 0.1): there it
+//! regains 43 % (native) / 38 % (PETSc) of the peak kinetic energy after settling, and single gas
+//! particles reach 17–21 v_ref. That cell is unstable at dt = 2.5e-4: the gas-lattice (geometric
+//! stiffness) instability of hysing_case2.toml, which κ dt ≤ 2λ does not cover; more gas viscosity
+//! (ratio 10, μ_g = 1) suppresses it. Speeds of 2–6 v_ref at ratios ≥ 100 with
+//! μ ratio ≥ 10 are single gas particles churning while `H` still falls (hysing_case2.toml).
 
 use crate::output::plot::{write_heatmap, HeatMap};
 use crate::scene::Scene;
