@@ -43,6 +43,7 @@ pub mod runner;
 pub mod scene;
 pub mod simulation;
 pub mod solver;
+pub mod stability;
 pub mod system;
 pub mod validate;
 
