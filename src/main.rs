@@ -413,8 +413,9 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             };
             // The commit is taken before the runs, so later commits cannot relabel the report.
             let commit = validate::source_commit();
-            let results = validate::run_cases(&cases, &opts)?;
-            validate::write_report(&out, &results, &opts, &commit)?;
+            let results = validate::run_cases(&cases, &opts, |done| {
+                validate::write_report(&out, done, &opts, &commit)
+            })?;
             for r in &results {
                 eprintln!(
                     "  {:<18} {:<5} {:>7.1} s  {}",

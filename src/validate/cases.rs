@@ -25,7 +25,7 @@ pub struct CaseRunOutput {
     pub outcome: CaseOutcome,
 }
 
-/// Every case, in validation.md's suggested run order.
+/// Every case, in validation.md's suggested run order, the costliest (D4 at R/l = 20) last.
 pub fn registry() -> Vec<CaseSpec> {
     vec![
         CaseSpec {
@@ -65,10 +65,10 @@ pub fn registry() -> Vec<CaseSpec> {
             run: square_drop,
         },
         CaseSpec {
-            name: "oscillating_drop",
-            title: "D4 2D oscillating drop, mode 2",
-            in_quick_set: false,
-            run: oscillating_drop,
+            name: "dam_break",
+            title: "E4 dam break against Martin & Moyce",
+            in_quick_set: true,
+            run: dam_break,
         },
         CaseSpec {
             name: "hysing1",
@@ -83,10 +83,10 @@ pub fn registry() -> Vec<CaseSpec> {
             run: hysing2,
         },
         CaseSpec {
-            name: "dam_break",
-            title: "E4 dam break against Martin & Moyce",
-            in_quick_set: true,
-            run: dam_break,
+            name: "oscillating_drop",
+            title: "D4 2D oscillating drop, mode 2",
+            in_quick_set: false,
+            run: oscillating_drop,
         },
     ]
 }

@@ -208,7 +208,13 @@ impl CaseRun {
 }
 
 /// Runs the named cases (all registered cases for an empty list) and returns their results.
-pub fn run_cases(names: &[String], opts: &ValidateOptions) -> Result<Vec<CaseResult>> {
+/// `after_each` sees the results so far after every case (e.g. to rewrite the report, so a
+/// long run that is stopped keeps what it finished).
+pub fn run_cases(
+    names: &[String],
+    opts: &ValidateOptions,
+    mut after_each: impl FnMut(&[CaseResult]) -> Result<()>,
+) -> Result<Vec<CaseResult>> {
     let registry = cases::registry();
     let chosen: Vec<&cases::CaseSpec> = if names.is_empty() {
         registry
@@ -253,6 +259,7 @@ pub fn run_cases(names: &[String], opts: &ValidateOptions) -> Result<Vec<CaseRes
             wall_seconds,
             outcome,
         });
+        after_each(&results)?;
     }
     Ok(results)
 }
