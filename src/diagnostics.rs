@@ -2,6 +2,7 @@
 //! times, written one row per step to `diagnostics.csv`.
 
 use crate::solver::SolveReport;
+use crate::system::EnergyFlows;
 
 /// One row of `diagnostics.csv` (one time step).
 ///
@@ -10,6 +11,11 @@ use crate::solver::SolveReport;
 /// staggered `H^n = E_kin(u^n) + U(X^n)`, which is non-increasing for κ = σ = 0 and stationary
 /// walls. Angular momentum is `Σ m X × u^{n+1}` (exactly conserved by central and
 /// rotation-invariant forces under this update).
+///
+/// `flows` are the energy flows of [`EnergyFlows`] summed over the steps *before* this one, so
+/// they pair with `total_h = H^n`: [`StepRecord::energy_budget`] `= H^n + Σ (dissipation +
+/// damping - wall work)` stays constant up to `flows.residual_work` and 𝓡 (method.md §7; 𝓡 = 0
+/// for κ = σ = 0). This step's own flows are `step_flows`; they enter the next row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepRecord {
     /// Step number (1-based: the first step after the initial state is 1).
@@ -26,6 +32,10 @@ pub struct StepRecord {
     pub gravity: f64,
     /// Staggered total `H^n`.
     pub total_h: f64,
+    /// Energy flows summed over steps `1..step` (exclusive), pairing with `total_h`.
+    pub flows: EnergyFlows,
+    /// This step's energy flows (`H^{n+1} - H^n = -step_flows.net_loss() - residual + 𝓡`).
+    pub step_flows: EnergyFlows,
     /// Linear momentum of the fluid, `dim` components.
     pub momentum: Vec<f64>,
     /// Angular momentum about the origin (1 component in 2D, 3 in 3D).
@@ -38,7 +48,26 @@ pub struct StepRecord {
     pub stage_seconds: Vec<(&'static str, f64)>,
 }
 
+impl StepRecord {
+    /// `H^n + viscous + bulk + damping - wall_work` (summed flows): constant for κ = σ = 0 up
+    /// to the summed residual term (method.md §7).
+    pub fn energy_budget(&self) -> f64 {
+        self.total_h + self.flows.net_loss()
+    }
+}
+
 /// Writes `diagnostics.csv` row by row, flushing each row so a killed run leaves a readable file.
+///
+/// Columns, in order: `step`, `time`; energies `kinetic`, `elastic`, `surface`,
+/// `gravity_potential`, `total_h` (staggered `H^n`, method.md §7); the energy budget, summed over
+/// the steps before this row so that it pairs with `total_h` ([`StepRecord::flows`]):
+/// `dissipated_viscous` (Δt 2𝒟 of the μ term), `dissipated_bulk` (Δt 2𝒟 of the λ term),
+/// `damping_numerical` (`½ Σ m |u^{n+1} - u^n|²`), `wall_work` (work done by moving walls),
+/// `residual_work` (`Δt V r·U`, solver error) and `energy_budget` (`total_h + dissipated_viscous
+/// + dissipated_bulk + damping_numerical - wall_work`, constant for κ = σ = 0 up to
+/// `residual_work`); then `momentum_x`.., `angular_momentum_z` (or `_x`, `_y`, `_z` in 3D),
+/// `max_speed`, `solver_iterations`, `solver_relative_residual`, `solver_reason`, `ksp_type`,
+/// `pc_type`, and `seconds_<stage>` per active stage.
 pub struct DiagnosticsWriter {
     csv: csv::Writer<std::fs::File>,
     header_written: bool,
@@ -65,6 +94,12 @@ impl DiagnosticsWriter {
                 "surface",
                 "gravity_potential",
                 "total_h",
+                "dissipated_viscous",
+                "dissipated_bulk",
+                "damping_numerical",
+                "wall_work",
+                "residual_work",
+                "energy_budget",
             ]
             .iter()
             .map(|s| s.to_string())
@@ -102,6 +137,19 @@ impl DiagnosticsWriter {
             ]
             .iter()
             .map(|v| format!("{v:.12e}")),
+        );
+        // shortest round-trip form, so the budget's closure can be checked from the file
+        row.extend(
+            [
+                r.flows.viscous,
+                r.flows.bulk,
+                r.flows.damping,
+                r.flows.wall_work,
+                r.flows.residual_work,
+                r.energy_budget(),
+            ]
+            .iter()
+            .map(|v| format!("{v:e}")),
         );
         row.extend(
             r.momentum

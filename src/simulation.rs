@@ -14,7 +14,7 @@ use crate::particles::{MaterialTable, Particles};
 use crate::scene::fill::{fill, to_vector};
 use crate::scene::Scene;
 use crate::solver::{LinearSolver, SolveReport, SolverError};
-use crate::system::{VelocityAssembler, VelocitySystem};
+use crate::system::{step_energy_flows, EnergyFlows, VelocityAssembler, VelocitySystem};
 use crate::Vector;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -167,6 +167,8 @@ pub struct Simulation<const D: usize> {
     pub time: f64,
     /// Steps taken.
     pub step: usize,
+    /// Energy flows summed over the steps taken (method.md §7).
+    pub energy_flows: EnergyFlows,
     surface_tension: Option<SurfaceTension>,
     gravity: Option<Gravity<D>>,
     wall_motion: Option<WallMotion<D>>,
@@ -177,6 +179,8 @@ pub struct Simulation<const D: usize> {
     forces: Vec<Vector<D>>,
     u_star: Vec<Vector<D>>,
     solution: Vec<f64>,
+    /// `A U` scratch of the energy flows.
+    product: Vec<f64>,
 }
 
 impl<const D: usize> Simulation<D> {
@@ -219,12 +223,14 @@ impl<const D: usize> Simulation<D> {
             system: VelocitySystem::default(),
             time: 0.0,
             step: 0,
+            energy_flows: EnergyFlows::default(),
             assembler: VelocityAssembler::default(),
             solver,
             masses,
             forces: vec![],
             u_star: vec![],
             solution: vec![],
+            product: vec![],
         };
         sim.refresh_neighbors_and_densities();
         sim
@@ -473,9 +479,25 @@ impl<const D: usize> Simulation<D> {
                 what: format!("velocity of fluid particle {}", i / D),
             });
         }
+        // method.md §7 balance terms, while p.u still holds u^n
+        let step_flows = step_energy_flows(
+            &self.kernels,
+            &self.neighbors,
+            &self.particles,
+            &self.materials,
+            &self.masses,
+            &self.system,
+            &self.solution,
+            dt,
+            self.effects.viscosity,
+            &mut self.product,
+        );
+        lap(&mut stages, "energy_flows");
         for (i, u) in self.particles.u[..nf].iter_mut().enumerate() {
             *u = Vector::<D>::from_fn(|r, _| self.solution[i * D + r]);
         }
+        let flows = self.energy_flows;
+        self.energy_flows.accumulate(&step_flows);
         self.step = step;
         self.time = step as f64 * dt;
         let record = StepRecord {
@@ -486,6 +508,8 @@ impl<const D: usize> Simulation<D> {
             surface: self.surface_energy(),
             gravity: self.gravity_energy(),
             total_h,
+            flows,
+            step_flows,
             momentum: self.momentum().iter().copied().collect(),
             angular_momentum: self.angular_momentum(),
             max_speed: self.max_speed(),
