@@ -489,7 +489,7 @@ impl<const D: usize> Simulation<D> {
             &self.system,
             &self.solution,
             dt,
-            self.effects.viscosity,
+            self.wall_motion.is_some(),
             &mut self.product,
         );
         lap(&mut stages, "energy_flows");

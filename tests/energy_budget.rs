@@ -7,6 +7,7 @@ mod common;
 use common::*;
 use mphflow::diagnostics::StepRecord;
 use mphflow::simulation::SimulationOptions;
+use mphflow::system::{pairwise_energy_flows, EnergyFlows};
 
 /// Tight solver tolerance, so the residual term is far below the dissipation.
 const RTOL: f64 = 1e-12;
@@ -41,6 +42,9 @@ struct Closure {
     dissipated: f64,
     /// Wall work over the run.
     wall_work: f64,
+    /// Largest difference between a step's flows and their pair-sum evaluation (relative, see
+    /// [`mismatch`]).
+    pairwise_mismatch: f64,
 }
 
 /// Runs `steps` steps and checks, at every row, `|budget(t) - budget(0)| <= Σ|residual term| +
@@ -51,7 +55,38 @@ fn closure<const D: usize>(text: &str, steps: usize) -> Closure {
         !sim.effects.surface_tension && !sim.effects.elasticity,
         "needs κ = σ = 0"
     );
-    let records: Vec<StepRecord> = (0..steps).map(|_| sim.step().unwrap()).collect();
+    let mut pairwise_mismatch: f64 = 0.0;
+    let records: Vec<StepRecord> = (0..steps)
+        .map(|_| {
+            let u_old = sim.particles.u.clone();
+            let r = sim.step().unwrap();
+            // the flows again, from the pair sums of 𝒟 with this step's system and velocities
+            let nf = sim.particles.n_fluid;
+            let u_new: Vec<f64> = sim.particles.u[..nf]
+                .iter()
+                .flat_map(|u| u.iter().copied())
+                .collect();
+            let mut before = sim.particles.clone();
+            before.u[..nf].copy_from_slice(&u_old[..nf]);
+            let pairwise = pairwise_energy_flows(
+                &sim.kernels,
+                &sim.neighbors,
+                &before,
+                &sim.materials,
+                sim.masses(),
+                &sim.system,
+                &u_new,
+                sim.scene.dt,
+            );
+            let floor = rounding_floor(
+                &sim.system.matrix,
+                &u_new,
+                sim.scene.dt * sim.kernels.volume,
+            );
+            pairwise_mismatch = pairwise_mismatch.max(mismatch(&r.step_flows, &pairwise, floor));
+            r
+        })
+        .collect();
     let first = &records[0];
     assert_eq!(first.flows, Default::default(), "row 1 pairs with H^0");
     let scale = records
@@ -73,6 +108,7 @@ fn closure<const D: usize>(text: &str, steps: usize) -> Closure {
         scale,
         dissipated: 0.0,
         wall_work: 0.0,
+        pairwise_mismatch,
     };
     for (prev, r) in records.iter().zip(&records[1..]) {
         // the previous step's flows are the ones this row's budget adds
@@ -99,6 +135,43 @@ fn closure<const D: usize>(text: &str, steps: usize) -> Closure {
     c
 }
 
+/// `Δt V Σ |U_r| |A_rc| |U_c|`: the rounding of the assembled entries of `A` moves `Δt V UᵀAU`
+/// by about `ε` times this. The λ blocks are large and cancel for smooth `U`, so this can be
+/// far above the dissipation itself.
+fn rounding_floor(a: &mphflow::system::BlockCsr, u: &[f64], dtv: f64) -> f64 {
+    let bs = a.bs;
+    let mut sum = 0.0;
+    for i in 0..a.block_rows() {
+        for p in a.row_ptr[i]..a.row_ptr[i + 1] {
+            let j = a.col_idx[p] as usize;
+            for r in 0..bs {
+                for c in 0..bs {
+                    sum +=
+                        (a.values[p * bs * bs + r * bs + c] * u[i * bs + r] * u[j * bs + c]).abs();
+                }
+            }
+        }
+    }
+    dtv * sum
+}
+
+/// Largest component difference of two flows, relative to their dissipation and wall work plus
+/// the [`rounding_floor`] of the assembled matrix (the flows use the matrix the solver saw; the
+/// pair sums of 𝒟 use exact coefficients).
+fn mismatch(a: &EnergyFlows, b: &EnergyFlows, floor: f64) -> f64 {
+    let scale = b.viscous + b.bulk + b.damping + b.wall_work.abs() + floor;
+    [
+        a.viscous - b.viscous,
+        a.bulk - b.bulk,
+        a.damping - b.damping,
+        a.wall_work - b.wall_work,
+        a.residual_work - b.residual_work,
+    ]
+    .iter()
+    .map(|d| d.abs() / scale)
+    .fold(0.0, f64::max)
+}
+
 /// The common closure assertions: tight, and much tighter than the dissipated energy.
 fn assert_closes(c: &Closure) {
     assert!(
@@ -111,6 +184,8 @@ fn assert_closes(c: &Closure) {
         c.drift,
         c.dissipated
     );
+    // the flows from the assembled matrix are the dissipation function's (method.md §7)
+    assert!(c.pairwise_mismatch <= 1e-11, "{c:?}");
     // once the residual term is counted too, only rounding is left (method.md §7 is exact)
     assert!(c.drift_after_residual <= 1e-12 * c.scale, "{c:?}");
 }
@@ -239,7 +314,8 @@ fn budget_closes_with_a_rotating_tank() {
     }
 }
 
-/// The 3D code path: a periodic Couette box with a lid translating obliquely, and gravity.
+/// The 3D code path: a periodic Couette box with a lid translating obliquely, and gravity. The
+/// periodic width (8 l) exceeds 2 R_max, so every pair has one minimum image.
 #[test]
 fn budget_closes_in_3d_with_a_translating_wall_and_gravity() {
     let text = format!(
@@ -251,7 +327,7 @@ end_time = 1.0
 gravity = [0.0, -9.8, 0.0]
 [domain]
 min = [0.0, -0.5, 0.0]
-max = [0.6, 1.0, 0.6]
+max = [0.8, 1.0, 0.8]
 periodic = [true, false, true]
 {MATERIALS}
 [[wall]]
@@ -259,23 +335,23 @@ name = "floor"
 density = 1000.0
 shear_viscosity = 0.5
 bulk_viscosity = 2.0e4
-geometry = {{ shape = "box", min = [0.0, -0.4, 0.0], max = [0.6, 0.0, 0.6] }}
+geometry = {{ shape = "box", min = [0.0, -0.4, 0.0], max = [0.8, 0.0, 0.8] }}
 [[wall]]
 name = "lid"
 density = 1000.0
 shear_viscosity = 0.5
 bulk_viscosity = 2.0e4
-geometry = {{ shape = "box", min = [0.0, 0.5, 0.0], max = [0.6, 0.9, 0.6] }}
+geometry = {{ shape = "box", min = [0.0, 0.5, 0.0], max = [0.8, 0.9, 0.8] }}
 velocity = [1.0, 0.0, 0.5]
 [[region]]
 phase = "heavy"
-geometry = {{ shape = "box", min = [0.0, 0.0, 0.0], max = [0.6, 0.5, 0.6] }}
+geometry = {{ shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.5, 0.8] }}
 [[region]]
 phase = "light"
-geometry = {{ shape = "box", min = [0.0, 0.3, 0.0], max = [0.6, 0.5, 0.6] }}
+geometry = {{ shape = "box", min = [0.0, 0.3, 0.0], max = [0.8, 0.5, 0.8] }}
 "#
     );
-    let c = closure::<3>(&text, 60);
+    let c = closure::<3>(&text, 50);
     assert_closes(&c);
     assert!(c.wall_work > 0.0, "{c:?}");
     assert!(

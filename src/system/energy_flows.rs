@@ -57,12 +57,94 @@ impl EnergyFlows {
     }
 }
 
+/// `g_kj / r_kj = -w_p'(r)/r` for `r < R_P`, with the kernel constant hoisted (same values as
+/// `-Kernels::dw_q(r, R_P) / r`).
+struct PressureWeight {
+    coef: f64,
+    r_p: f64,
+}
+
+impl PressureWeight {
+    fn new(k: &Kernels) -> Self {
+        PressureWeight {
+            coef: -k.dw_q(0.0, k.r_p),
+            r_p: k.r_p,
+        }
+    }
+
+    #[inline]
+    fn g_over_r(&self, r: f64) -> f64 {
+        self.coef * (1.0 - r / self.r_p) / r
+    }
+}
+
+/// The bulk part from one pass over the `R_P` lists: `(Σ λ D², Σ λ D d^w, Σ λ (CᵀU)²)` with
+/// `D_k = Σ_j g_kj e_kj·(u_k - u_j)` over all particles (method.md §3.1), `d^w_k` its
+/// wall-velocity part and `(CᵀU)_k = D_k - d^w_k` its fluid part (method.md §3.2). Wall
+/// particles without a fluid neighbour take no part (they exchange no energy with the fluid).
+fn bulk_terms<const D: usize>(
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    u_new: &[f64],
+    walls_move: bool,
+) -> (f64, f64, f64) {
+    let nf = p.n_fluid;
+    let weight = PressureWeight::new(k);
+    let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
+    (0..p.len())
+        .into_par_iter()
+        .map(|kk| {
+            let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
+            if lam == 0.0 {
+                return (0.0, 0.0, 0.0);
+            }
+            let is_wall = kk >= nf;
+            let (uk_fluid, uk_wall) = if is_wall {
+                (Vector::<D>::zeros(), p.u[kk])
+            } else {
+                (fluid_new(kk), Vector::<D>::zeros())
+            };
+            let (mut d_fluid, mut d_wall, mut touches_fluid) = (0.0, 0.0, !is_wall);
+            for e in nl.within(kk, k.r_p) {
+                let j = e.j as usize;
+                // a wall–wall pair of stationary walls adds nothing
+                if e.r == 0.0 || (is_wall && j >= nf && !walls_move) {
+                    continue;
+                }
+                let g = weight.g_over_r(e.r);
+                if j < nf {
+                    touches_fluid = true;
+                    d_fluid += g * e.dx.dot(&(uk_fluid - fluid_new(j)));
+                    if walls_move && is_wall {
+                        d_wall += g * e.dx.dot(&uk_wall);
+                    }
+                } else {
+                    d_fluid += g * e.dx.dot(&uk_fluid);
+                    if walls_move {
+                        d_wall += g * e.dx.dot(&(uk_wall - p.u[j]));
+                    }
+                }
+            }
+            if !touches_fluid {
+                return (0.0, 0.0, 0.0);
+            }
+            let d = d_fluid + d_wall;
+            (lam * d * d, lam * d * d_wall, lam * d_fluid * d_fluid)
+        })
+        .reduce(|| (0.0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2))
+}
+
 /// Computes one step's [`EnergyFlows`] from the solved system.
 ///
 /// `p.u` holds `u^n` for fluid and this step's velocities for walls; `u_new` is the solution
 /// `U` (component `r` of fluid particle `i` at `D i + r`); `sys` the system just solved;
-/// `masses` the fluid masses; `scratch` is reused for `A U`. Costs one product with `A` and one
-/// pass over the `R_V` and `R_P` neighbour lists; reads only, so the trajectory is unchanged.
+/// `masses` the fluid masses; `scratch` is reused for `A U`. The matrix is the one the solver
+/// used: `Uᵀ(K + CΛCᵀ)U = UᵀAU - UᵀMU`; `Σ λ (CᵀU)²` from one pass over the `R_P` lists splits
+/// off the bulk part; with moving walls a pass over the fluid–wall pairs within `R_V` adds the
+/// wall-velocity terms of `𝒟`. Cost: one product with `A` and about one more; reads only, so
+/// the trajectory is unchanged. [`pairwise_energy_flows`] evaluates the same from the pair sums.
 #[allow(clippy::too_many_arguments)]
 pub fn step_energy_flows<const D: usize>(
     k: &Kernels,
@@ -73,94 +155,149 @@ pub fn step_energy_flows<const D: usize>(
     sys: &VelocitySystem,
     u_new: &[f64],
     dt: f64,
-    viscosity: bool,
+    walls_move: bool,
     scratch: &mut Vec<f64>,
 ) -> EnergyFlows {
     let nf = p.n_fluid;
     let dtv = dt * k.volume;
     let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
-    // u^{n+1} for fluid, the prescribed velocity for walls
-    let velocity = |i: usize| if i < nf { fluid_new(i) } else { p.u[i] };
 
-    let damping: f64 = (0..nf)
+    // ½ Σ m |U - u^n|² and Uᵀ M U with M = diag(ρ/Δt) as assembled (method.md §3.2)
+    let (damping, u_m_u) = (0..nf)
         .into_par_iter()
-        .map(|i| 0.5 * masses[i] * (fluid_new(i) - p.u[i]).norm_squared())
-        .sum();
+        .map(|i| {
+            let rho = mats.density[p.type_id[i] as usize];
+            let ui = fluid_new(i);
+            (
+                0.5 * masses[i] * (ui - p.u[i]).norm_squared(),
+                rho / dt * ui.norm_squared(),
+            )
+        })
+        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
 
-    // method.md §7: residual term Δt V r·U with r = b - A U
+    // U·AU and the residual term Δt V r·U, r = b - A U (method.md §7)
     scratch.clear();
     scratch.resize(u_new.len(), 0.0);
     sys.matrix.mul_vec(u_new, scratch);
-    let r_dot_u: f64 = (scratch.par_iter().zip(&sys.rhs).zip(u_new))
-        .map(|((au, b), u)| (b - au) * u)
-        .sum();
+    let (u_a_u, u_b) = (scratch.par_iter().zip(&sys.rhs).zip(u_new))
+        .map(|((au, b), u)| (au * u, b * u))
+        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
 
-    // Shear term: 2𝒟_μ = Σ_fluid pairs c (e·u_ij)² + Σ_fluid-wall c (e·u_ij)² (method.md §3.3,
-    // with wall velocities); wall power c (e·u_ij)(e·W_j) for each fluid-wall pair.
-    let (viscous, wall_viscous) = if viscosity {
+    let (bulk, wall_bulk, u_cc_u) = bulk_terms(k, nl, p, mats, u_new, walls_move);
+    // Uᵀ K U of the assembled matrix
+    let u_k_u = u_a_u - u_m_u - u_cc_u;
+
+    // Wall-velocity terms of the shear part: Σ_fw c (e·W)² and U·K_fw W (method.md §3.2 rhs)
+    let (w_k_w, u_k_w) = if walls_move {
         let factor = 2.0 * (D as f64 + 2.0);
         (0..nf)
             .into_par_iter()
             .map(|i| {
                 let (ui, ti) = (fluid_new(i), p.type_id[i]);
-                let (mut dissipated, mut wall) = (0.0, 0.0);
+                let (mut ww, mut uw) = (0.0, 0.0);
                 for e in nl.within(i, k.r_v) {
                     let j = e.j as usize;
-                    let mu = mats.mu_pair(ti, p.type_id[j]);
-                    if e.r == 0.0 || mu == 0.0 {
+                    if j < nf || e.r == 0.0 {
                         continue;
                     }
+                    let mu = mats.mu_pair(ti, p.type_id[j]);
                     // c_ij (e·a)(e·b) = c_ij/r² (x·a)(x·b), as the assembler builds K
                     let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r);
-                    let uj = velocity(j);
-                    let x_du = e.dx.dot(&(uj - ui));
-                    if j < nf {
-                        dissipated += 0.5 * c * x_du * x_du; // each pair is seen from both ends
-                    } else {
-                        dissipated += c * x_du * x_du;
-                        wall += c * x_du * e.dx.dot(&uj);
-                    }
+                    let x_w = e.dx.dot(&p.u[j]);
+                    ww += c * x_w * x_w;
+                    uw += c * x_w * e.dx.dot(&ui);
                 }
-                (dissipated, wall)
+                (ww, uw)
             })
             .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
     } else {
         (0.0, 0.0)
     };
 
-    // Bulk term: 2𝒟_λ = Σ_k λ_k D_k², D_k = Σ_j g_kj e_kj·(u_k - u_j) over all particles
-    // (method.md §3.1); wall power λ_k D_k d^w_k with d^w_k the wall-velocity part of D_k.
-    let (bulk, wall_bulk) = (0..p.len())
-        .into_par_iter()
-        .map(|kk| {
-            let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
-            if lam == 0.0 {
-                return (0.0, 0.0);
-            }
-            let uk = velocity(kk);
-            let uk_wall = if kk < nf { Vector::<D>::zeros() } else { uk };
-            let (mut d, mut d_wall) = (0.0, 0.0);
-            for e in nl.within(kk, k.r_p) {
-                if e.r == 0.0 {
-                    continue;
-                }
-                let j = e.j as usize;
-                let g_over_r = -k.dw_q(e.r, k.r_p) / e.r;
-                d += g_over_r * e.dx.dot(&(uk - velocity(j)));
-                if kk >= nf || j >= nf {
-                    let uj_wall = if j < nf { Vector::<D>::zeros() } else { p.u[j] };
-                    d_wall += g_over_r * e.dx.dot(&(uk_wall - uj_wall));
-                }
-            }
-            (lam * d * d, lam * d * d_wall)
-        })
-        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    EnergyFlows {
+        // 2𝒟_μ = Σ c (e·(u_j - u_i))² = UᵀKU - 2 U·K_fw W + Σ_fw c (e·W)²
+        viscous: dtv * (u_k_u - 2.0 * u_k_w + w_k_w),
+        bulk: dtv * bulk,
+        damping,
+        // W·∂_W 𝒟: shear Σ_fw c (e·(W - U))(e·W), bulk Σ λ D d^w
+        wall_work: dtv * (w_k_w - u_k_w + wall_bulk),
+        residual_work: dtv * (u_b - u_a_u),
+    }
+}
 
+/// The same flows as [`step_energy_flows`], with the dissipation evaluated from the pair sums of
+/// `𝒟` (method.md §7) instead of the assembled matrix: an independent check that the matrix the
+/// solver used is the dissipation function's (tests; about three times the cost).
+#[allow(clippy::too_many_arguments)]
+pub fn pairwise_energy_flows<const D: usize>(
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    masses: &[f64],
+    sys: &VelocitySystem,
+    u_new: &[f64],
+    dt: f64,
+) -> EnergyFlows {
+    let nf = p.n_fluid;
+    let dtv = dt * k.volume;
+    let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
+    // u^{n+1} for fluid, the prescribed velocity for walls
+    let velocity = |i: usize| if i < nf { fluid_new(i) } else { p.u[i] };
+    let damping: f64 = (0..nf)
+        .map(|i| 0.5 * masses[i] * (fluid_new(i) - p.u[i]).norm_squared())
+        .sum();
+    let mut au = vec![0.0; u_new.len()];
+    sys.matrix.mul_vec(u_new, &mut au);
+    let r_dot_u: f64 = (au.iter().zip(&sys.rhs).zip(u_new))
+        .map(|((au, b), u)| (b - au) * u)
+        .sum();
+    // shear: Σ_fluid pairs c (e·u_ij)² + Σ_fluid-wall c (e·u_ij)²; wall power c (e·u_ij)(e·W_j)
+    let factor = 2.0 * (D as f64 + 2.0);
+    let (mut viscous, mut wall_work) = (0.0, 0.0);
+    for i in 0..nf {
+        let (ui, ti) = (fluid_new(i), p.type_id[i]);
+        for e in nl.within(i, k.r_v) {
+            let j = e.j as usize;
+            let mu = mats.mu_pair(ti, p.type_id[j]);
+            if e.r == 0.0 || mu == 0.0 {
+                continue;
+            }
+            let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r);
+            let uj = velocity(j);
+            let x_du = e.dx.dot(&(uj - ui));
+            if j < nf {
+                viscous += 0.5 * c * x_du * x_du; // each pair is seen from both ends
+            } else {
+                viscous += c * x_du * x_du;
+                wall_work += c * x_du * e.dx.dot(&uj);
+            }
+        }
+    }
+    // bulk: Σ_k λ_k D_k², wall power λ_k D_k d^w_k, over particles touching fluid
+    let mut bulk = 0.0;
+    for kk in 0..p.len() {
+        let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
+        let list = nl.within(kk, k.r_p);
+        if lam == 0.0 || (kk >= nf && list.iter().all(|e| e.j as usize >= nf)) {
+            continue;
+        }
+        let wall_only = |i: usize| if i < nf { Vector::<D>::zeros() } else { p.u[i] };
+        let (mut d, mut d_wall) = (0.0, 0.0);
+        for e in list.iter().filter(|e| e.r > 0.0) {
+            let g_over_r = -k.dw_q(e.r, k.r_p) / e.r;
+            let j = e.j as usize;
+            d += g_over_r * e.dx.dot(&(velocity(kk) - velocity(j)));
+            d_wall += g_over_r * e.dx.dot(&(wall_only(kk) - wall_only(j)));
+        }
+        bulk += lam * d * d;
+        wall_work += lam * d * d_wall;
+    }
     EnergyFlows {
         viscous: dtv * viscous,
         bulk: dtv * bulk,
         damping,
-        wall_work: dtv * (wall_viscous + wall_bulk),
+        wall_work: dtv * wall_work,
         residual_work: dtv * r_dot_u,
     }
 }
@@ -231,17 +368,26 @@ geometry = { shape = "box", min = [0.0, 0.6], max = [1.0, 1.0] }
         Simulation::<2>::new(scene, Box::new(solver), SimulationOptions::default())
     }
 
-    #[test]
-    fn dissipation_equals_the_assembled_quadratic_form_and_residual_is_b_minus_au() {
-        let sim = simulation();
+    struct Case {
+        sim: Simulation<2>,
+        sys: VelocitySystem,
+        u: Vec<f64>,
+    }
+
+    /// Random fluid velocities `U`, and random wall velocities if `moving_walls`, with the
+    /// system assembled for them (u* = 0, ε = 0, so `b` holds only the wall terms).
+    fn case(moving_walls: bool) -> Case {
+        let mut sim = simulation();
+        let (nf, n) = (sim.particles.n_fluid, sim.particles.len());
+        assert!(nf > 50 && n - nf > 50);
+        if moving_walls {
+            let w = pseudo_random(2 * n);
+            for i in nf..n {
+                sim.particles.u[i] = Vector::<2>::new(w[2 * i], w[2 * i + 1]);
+            }
+        }
+        let u = pseudo_random(2 * nf + 7)[7..].to_vec();
         let k = scene_kernels(&sim.scene);
-        let p = &sim.particles;
-        let nf = p.n_fluid;
-        assert!(nf > 50 && p.n_wall() > 50);
-        let u = pseudo_random(2 * nf);
-        let u_star = vec![Vector::<2>::zeros(); nf];
-        let strain = vec![0.0; p.len()];
-        let dt = sim.scene.dt;
         let terms = SystemTerms {
             viscosity: true,
             walls: true,
@@ -249,115 +395,105 @@ geometry = { shape = "box", min = [0.0, 0.6], max = [1.0, 1.0] }
         let sys = assemble_velocity_system(
             &k,
             &sim.neighbors,
-            p,
+            &sim.particles,
             &sim.materials,
-            &strain,
-            &u_star,
-            dt,
+            &vec![0.0; n],
+            &vec![Vector::<2>::zeros(); nf],
+            sim.scene.dt,
             terms,
         );
-        let flows = step_energy_flows(
-            &k,
-            &sim.neighbors,
-            p,
-            &sim.materials,
-            sim.masses(),
-            &sys,
-            &u,
-            dt,
-            true,
-            &mut vec![],
-        );
-        // Uᵀ A U, and Uᵀ M U from the diagonal density term
-        let mut au = vec![0.0; u.len()];
-        sys.matrix.mul_vec(&u, &mut au);
-        let uau: f64 = au.iter().zip(&u).map(|(a, b)| a * b).sum();
-        let umu: f64 = (0..nf)
+        Case { sim, sys, u }
+    }
+
+    fn flows(c: &Case, walls_move: bool) -> (EnergyFlows, EnergyFlows) {
+        let s = &c.sim;
+        let k = scene_kernels(&s.scene);
+        let (nl, p, m, dt) = (&s.neighbors, &s.particles, &s.materials, s.scene.dt);
+        (
+            step_energy_flows(
+                &k,
+                nl,
+                p,
+                m,
+                s.masses(),
+                &c.sys,
+                &c.u,
+                dt,
+                walls_move,
+                &mut vec![],
+            ),
+            pairwise_energy_flows(&k, nl, p, m, s.masses(), &c.sys, &c.u, dt),
+        )
+    }
+
+    /// `U·AU` and `UᵀMU` of the assembled system.
+    fn quadratic_forms(c: &Case) -> (f64, f64) {
+        let (p, dt) = (&c.sim.particles, c.sim.scene.dt);
+        let mut au = vec![0.0; c.u.len()];
+        c.sys.matrix.mul_vec(&c.u, &mut au);
+        let uau = au.iter().zip(&c.u).map(|(a, b)| a * b).sum();
+        let umu = (0..p.n_fluid)
             .map(|i| {
-                let rho = sim.materials.density[p.type_id[i] as usize];
-                rho / dt * (u[2 * i].powi(2) + u[2 * i + 1].powi(2))
+                let rho = c.sim.materials.density[p.type_id[i] as usize];
+                rho / dt * (c.u[2 * i].powi(2) + c.u[2 * i + 1].powi(2))
             })
             .sum();
-        let dtv = dt * k.volume;
+        (uau, umu)
+    }
+
+    fn assert_same(a: &EnergyFlows, b: &EnergyFlows, scale: f64) {
+        for (name, x, y) in [
+            ("viscous", a.viscous, b.viscous),
+            ("bulk", a.bulk, b.bulk),
+            ("damping", a.damping, b.damping),
+            ("wall_work", a.wall_work, b.wall_work),
+            ("residual_work", a.residual_work, b.residual_work),
+        ] {
+            assert!(
+                (x - y).abs() <= 1e-10 * scale,
+                "{name}: from the matrix {x:e}, from the pair sums {y:e}"
+            );
+        }
+    }
+
+    #[test]
+    fn pairwise_dissipation_is_the_assembled_quadratic_form_for_walls_at_rest() {
+        let c = case(false);
+        let (cheap, pairwise) = flows(&c, false);
+        let (uau, umu) = quadratic_forms(&c);
+        let dtv = c.sim.scene.dt * c.sim.kernels.volume;
+        // method.md §7: 2𝒟 Δt = Δt V Uᵀ(K + CΛCᵀ)U, with K, CΛCᵀ as the solver saw them
         let expected = dtv * (uau - umu);
-        let got = flows.viscous + flows.bulk;
-        assert!(flows.viscous > 0.0 && flows.bulk > 0.0);
+        let got = pairwise.viscous + pairwise.bulk;
+        assert!(pairwise.viscous > 0.1 * got && pairwise.bulk > 0.1 * got);
         assert!(
-            (got - expected).abs() <= 1e-9 * expected,
+            (got - expected).abs() <= 1e-10 * expected,
             "2𝒟 Δt = {got:e}, Δt V Uᵀ(K + CΛCᵀ)U = {expected:e}"
         );
-        assert_eq!(flows.wall_work, 0.0, "walls at rest do no work");
-        // b = 0 here, so Δt V r·U = -Δt V UᵀAU
-        assert!((flows.residual_work + dtv * uau).abs() <= 1e-12 * dtv * uau);
-        // damping against u^n = 0
-        let half_mu2: f64 = (0..nf)
-            .map(|i| 0.5 * sim.masses()[i] * (u[2 * i].powi(2) + u[2 * i + 1].powi(2)))
-            .sum();
-        assert!((flows.damping - half_mu2).abs() <= 1e-12 * half_mu2);
+        assert_eq!(pairwise.wall_work, 0.0, "walls at rest do no work");
+        // b = 0 here, so Δt V r·U = -Δt V UᵀAU; damping against u^n = 0 is ½ Σ m U²
+        assert!((pairwise.residual_work + dtv * uau).abs() <= 1e-12 * dtv * uau);
+        assert!((pairwise.damping - 0.5 * dtv * umu).abs() <= 1e-12 * dtv * umu);
+        assert_same(&cheap, &pairwise, dtv * uau);
     }
 
     #[test]
     fn wall_work_is_the_power_of_the_wall_terms_of_the_right_hand_side() {
-        // With wall velocities W and U = 0 the assembled rhs holds K_fw W - C Λ d^w; the flows
-        // must satisfy U·∂_U 𝒟 = 2𝒟 - W·∂_W 𝒟 for any U, i.e. (module doc)
-        // Δt V U·(rhs_wall - (K + CΛCᵀ)U) = wall_work - viscous - bulk.
-        let mut sim = simulation();
-        let k = scene_kernels(&sim.scene);
-        let nf = sim.particles.n_fluid;
-        let n = sim.particles.len();
-        let w = pseudo_random(2 * n);
-        for i in nf..n {
-            sim.particles.u[i] = Vector::<2>::new(w[2 * i], w[2 * i + 1]);
-        }
-        let p = &sim.particles;
-        let u = pseudo_random(2 * nf + 7)[7..].to_vec();
-        let strain = vec![0.0; n];
-        let dt = sim.scene.dt;
-        let terms = SystemTerms {
-            viscosity: true,
-            walls: true,
-        };
-        let u_star = vec![Vector::<2>::zeros(); nf];
-        let sys = assemble_velocity_system(
-            &k,
-            &sim.neighbors,
-            p,
-            &sim.materials,
-            &strain,
-            &u_star,
-            dt,
-            terms,
-        );
-        let flows = step_energy_flows(
-            &k,
-            &sim.neighbors,
-            p,
-            &sim.materials,
-            sim.masses(),
-            &sys,
-            &u,
-            dt,
-            true,
-            &mut vec![],
-        );
-        let mut au = vec![0.0; u.len()];
-        sys.matrix.mul_vec(&u, &mut au);
-        let umu: f64 = (0..nf)
-            .map(|i| {
-                let rho = sim.materials.density[p.type_id[i] as usize];
-                rho / dt * (u[2 * i].powi(2) + u[2 * i + 1].powi(2))
-            })
-            .sum();
-        let u_rhs: f64 = sys.rhs.iter().zip(&u).map(|(b, x)| b * x).sum();
-        let uau: f64 = au.iter().zip(&u).map(|(a, b)| a * b).sum();
-        let dtv = dt * k.volume;
-        let lhs = dtv * (u_rhs - (uau - umu));
-        let rhs = flows.wall_work - flows.viscous - flows.bulk;
-        let scale = flows.wall_work.abs() + flows.viscous + flows.bulk;
-        assert!(flows.wall_work.abs() > 1e-3 * scale);
+        // With U = 0 in b, b = K_fw W - C Λ d^w; Euler's identity U·∂_U 𝒟 = 2𝒟 - W·∂_W 𝒟 gives
+        // Δt V U·(b - (K + CΛCᵀ)U) = wall_work - viscous - bulk for any U (module doc).
+        let c = case(true);
+        let (cheap, pairwise) = flows(&c, true);
+        let (uau, umu) = quadratic_forms(&c);
+        let u_b: f64 = c.sys.rhs.iter().zip(&c.u).map(|(b, x)| b * x).sum();
+        let dtv = c.sim.scene.dt * c.sim.kernels.volume;
+        let lhs = dtv * (u_b - (uau - umu));
+        let rhs = pairwise.wall_work - pairwise.viscous - pairwise.bulk;
+        let scale = pairwise.wall_work.abs() + pairwise.viscous + pairwise.bulk;
+        assert!(pairwise.wall_work.abs() > 1e-3 * scale);
         assert!(
-            (lhs - rhs).abs() <= 1e-9 * scale,
+            (lhs - rhs).abs() <= 1e-10 * scale,
             "Δt V U·(b_wall - (K + CΛCᵀ)U) = {lhs:e}, wall_work - 2𝒟Δt = {rhs:e}"
         );
+        assert_same(&cheap, &pairwise, dtv * uau);
     }
 }

@@ -7,7 +7,7 @@ pub mod energy_flows;
 pub use assembly::{assemble_velocity_system, SystemTerms, VelocityAssembler};
 
 pub use block_csr::BlockCsr;
-pub use energy_flows::{step_energy_flows, EnergyFlows};
+pub use energy_flows::{pairwise_energy_flows, step_energy_flows, EnergyFlows};
 
 /// The assembled system `A U = b` of one time step (method.md §3.2).
 ///
