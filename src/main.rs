@@ -55,6 +55,14 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Plot a run folder's diagnostics.csv: energies and budget, momentum, solver iterations.
+    Plot {
+        /// Run folder written by `mphflow run`.
+        run_dir: PathBuf,
+        /// Figure to write (`.png` or `.svg`; default RUN_DIR/summary.png).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
     /// Step a scene with several solver strategies and print a cost table (ratios against the
     /// first strategy, measured in the same run).
     Bench {
@@ -189,6 +197,17 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
     match cli.command {
+        Command::Plot { run_dir, out } => {
+            if !petsc_options.is_empty() {
+                anyhow::bail!(
+                    "`plot` takes no PETSc options (got {})",
+                    petsc_options.join(" ")
+                );
+            }
+            let written = mphflow::output::plot_run(&run_dir, out.as_deref())?;
+            println!("{}", written.display());
+            Ok(())
+        }
         Command::Check { scene, set } => {
             if !petsc_options.is_empty() {
                 anyhow::bail!(

@@ -46,6 +46,7 @@ fn mphflow(args: &[&str]) -> (bool, String, String) {
         .args(args)
         .output()
         .expect("run mphflow");
+    assert_ne!(out.status.code(), Some(101), "mphflow panicked: {args:?}");
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -203,6 +204,131 @@ fn run_writes_a_complete_run_folder() {
         "{timings}"
     );
     assert!(out.join("energy.svg").exists());
+}
+
+#[test]
+fn diagnostics_have_the_energy_budget_columns_after_the_energies() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_scene(dir.path(), "good.toml", GOOD);
+    let out = dir.path().join("run");
+    let (ok, _, err) = mphflow(&["run", &file, "--out", out.to_str().unwrap(), "-q"]);
+    assert!(ok, "{err}");
+    let mut csv = csv::Reader::from_path(out.join("diagnostics.csv")).unwrap();
+    let header: Vec<String> = csv.headers().unwrap().iter().map(String::from).collect();
+    let at = header.iter().position(|h| h == "total_h").unwrap();
+    assert_eq!(
+        header[at + 1..at + 8],
+        [
+            "dissipated_viscous",
+            "dissipated_bulk",
+            "damping_numerical",
+            "wall_work",
+            "residual_work",
+            "energy_budget",
+            "momentum_x"
+        ]
+    );
+    let col = |r: &csv::StringRecord, name: &str| -> f64 {
+        r[header.iter().position(|h| h == name).unwrap()]
+            .parse()
+            .unwrap()
+    };
+    let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 10);
+    assert_eq!(
+        col(&rows[0], "dissipated_viscous"),
+        0.0,
+        "row 1 pairs with H^0"
+    );
+    let last = rows.last().unwrap();
+    assert!(col(last, "dissipated_viscous") > 0.0 && col(last, "dissipated_bulk") > 0.0);
+    assert_eq!(col(last, "wall_work"), 0.0, "the tank is at rest");
+    let budget = col(last, "total_h")
+        + col(last, "dissipated_viscous")
+        + col(last, "dissipated_bulk")
+        + col(last, "damping_numerical")
+        - col(last, "wall_work");
+    assert!((col(last, "energy_budget") - budget).abs() <= 1e-12 * budget.abs());
+}
+
+#[test]
+fn plot_draws_a_png_summary_of_a_run_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_scene(dir.path(), "good.toml", GOOD);
+    let out = dir.path().join("run");
+    let (ok, _, err) = mphflow(&["run", &file, "--out", out.to_str().unwrap(), "-q"]);
+    assert!(ok, "{err}");
+    let (ok, stdout, err) = mphflow(&["plot", out.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let png = out.join("summary.png");
+    assert_eq!(stdout.trim(), png.display().to_string());
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(bytes[..8], *b"\x89PNG\r\n\x1a\n", "PNG signature");
+    // three 960 x 540 panels of lines and text: tens of kB, far below the raw 4.7 MB
+    assert!(
+        (10_000..3_000_000).contains(&bytes.len()),
+        "{} bytes",
+        bytes.len()
+    );
+    // --out picks the file and its format
+    let svg = dir.path().join("elsewhere.svg");
+    let (ok, _, err) = mphflow(&[
+        "plot",
+        out.to_str().unwrap(),
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.starts_with("<svg") || text.starts_with("<?xml"),
+        "{}",
+        &text[..50]
+    );
+    assert!(
+        text.contains("Solver iterations per step")
+            && text.contains("budget (H + dissipated - wall work)"),
+        "the SVG names its panels and series"
+    );
+}
+
+#[test]
+fn plot_errors_name_the_folder_or_file_and_never_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    // a folder without diagnostics.csv
+    let (ok, _, err) = mphflow(&["plot", dir.path().to_str().unwrap()]);
+    assert!(!ok);
+    let csv = dir.path().join("diagnostics.csv");
+    assert!(
+        err.contains(&csv.display().to_string()) && err.contains("not found"),
+        "{err}"
+    );
+    // a folder that does not exist
+    let missing = dir.path().join("no-such-run");
+    let (ok, _, err) = mphflow(&["plot", missing.to_str().unwrap()]);
+    assert!(
+        !ok && err.contains("no-such-run") && err.contains("does not exist"),
+        "{err}"
+    );
+    // a CSV without the needed columns, and one with a bad number
+    std::fs::write(&csv, "step,time\n1,0.001\n").unwrap();
+    let (ok, _, err) = mphflow(&["plot", dir.path().to_str().unwrap()]);
+    assert!(
+        !ok && err.contains("diagnostics.csv") && err.contains("no column `kinetic`"),
+        "{err}"
+    );
+    let header =
+        "time,kinetic,elastic,surface,gravity_potential,total_h,momentum_x,solver_iterations";
+    std::fs::write(
+        &csv,
+        format!("{header}\n0.001,1,0,0,0,1,0,3\n0.002,x,0,0,0,1,0,3\n"),
+    )
+    .unwrap();
+    let (ok, _, err) = mphflow(&["plot", dir.path().to_str().unwrap()]);
+    assert!(
+        !ok && err.contains("line 3") && err.contains("`kinetic`") && err.contains("`x`"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -5,17 +5,20 @@
 //! * [`pvd`]: the `.pvd` collection that indexes frames by time for ParaView.
 //! * [`timing`]: a hierarchical timing tree (`"step/assembly/viscosity"` paths) and its report.
 //! * [`plot`]: line charts and heat maps, PNG or SVG.
+//! * [`run_plot`]: the summary figure of a run folder (`mphflow plot`).
 //!
 //! Every file is written to a temporary file in the target's folder and renamed over the
 //! target, so a killed run never leaves a half-written file behind.
 
 pub mod plot;
 pub mod pvd;
+pub mod run_plot;
 pub mod timing;
 pub mod vtu;
 
 pub use plot::{plot_series, write_charts, write_heatmap, Chart, HeatMap, Series, SeriesStyle};
 pub use pvd::PvdWriter;
+pub use run_plot::{plot_run, RunPlotError};
 pub use timing::{Stopwatch, Timings};
 pub use vtu::{
     read_vtu, write_vtu, FieldData, FieldValues, PointField, VtuData, VtuField, VtuWriter,
