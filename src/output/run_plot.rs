@@ -128,6 +128,20 @@ fn charts(t: &Table) -> Vec<Chart> {
             SeriesStyle::Line,
         ),
     ];
+    if let (Some(v), Some(b), Some(d), Some(w)) = (
+        t.get("dissipated_viscous"),
+        t.get("dissipated_bulk"),
+        t.get("damping_numerical"),
+        t.get("wall_work"),
+    ) {
+        let dissipated: Vec<f64> = (0..v.len()).map(|i| v[i] + b[i] + d[i]).collect();
+        energy.push(series(
+            "dissipated (viscous + bulk + damping)",
+            &dissipated,
+            SeriesStyle::Dashed,
+        ));
+        energy.push(series("wall work", w, SeriesStyle::Dashed));
+    }
     if let Some(budget) = t.get("energy_budget") {
         energy.push(series(
             "budget (H + dissipated - wall work) - first H",
@@ -165,6 +179,15 @@ fn charts(t: &Table) -> Vec<Chart> {
     ]
 }
 
+/// Budget columns (absent in runs written before they existed).
+const BUDGET: [&str; 5] = [
+    "dissipated_viscous",
+    "dissipated_bulk",
+    "damping_numerical",
+    "wall_work",
+    "energy_budget",
+];
+
 const MOMENTUM: [&str; 6] = [
     "momentum_x",
     "momentum_y",
@@ -185,7 +208,7 @@ pub fn plot_run(run_dir: &Path, out: Option<&Path>) -> Result<PathBuf, RunPlotEr
         return Err(RunPlotError::NoDiagnostics(csv));
     }
     let mut wanted: Vec<String> = vec![];
-    for name in REQUIRED.iter().chain(&["energy_budget"]).chain(&MOMENTUM) {
+    for name in REQUIRED.iter().chain(&BUDGET).chain(&MOMENTUM) {
         if !wanted.iter().any(|w| w == name) {
             wanted.push(name.to_string());
         }
