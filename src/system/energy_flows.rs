@@ -140,7 +140,8 @@ fn bulk_terms<const D: usize>(
 ///
 /// `p.u` holds `u^n` for fluid and this step's velocities for walls; `u_new` is the solution
 /// `U` (component `r` of fluid particle `i` at `D i + r`); `sys` the system just solved;
-/// `masses` the fluid masses; `scratch` is reused for `A U`. The matrix is the one the solver
+/// `masses` the fluid masses; `walls_move`: some wall has a velocity (else its terms are
+/// skipped); `scratch` is reused for `A U`. The matrix is the one the solver
 /// used: `Uᵀ(K + CΛCᵀ)U = UᵀAU - UᵀMU`; `Σ λ (CᵀU)²` from one pass over the `R_P` lists splits
 /// off the bulk part; with moving walls a pass over the fluid–wall pairs within `R_V` adds the
 /// wall-velocity terms of `𝒟`. Cost: one product with `A` and about one more; reads only, so
