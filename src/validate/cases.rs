@@ -71,6 +71,18 @@ pub fn registry() -> Vec<CaseSpec> {
             run: dam_break,
         },
         CaseSpec {
+            name: "shear_drop",
+            title: "C1 2D drop in simple shear: D against Ca (viscosity ratio 1)",
+            in_quick_set: false,
+            run: shear_drop,
+        },
+        CaseSpec {
+            name: "shear_drop_ratio",
+            title: "C2 2D drop in simple shear: D/Ca at viscosity ratios 0.1 and 10",
+            in_quick_set: false,
+            run: shear_drop_ratio,
+        },
+        CaseSpec {
             name: "hysing1",
             title: "A1–A7 Hysing et al. 2009, test case 1",
             in_quick_set: false,
@@ -621,6 +633,157 @@ fn zero_crossings(signal: &[(f64, f64)]) -> Vec<f64> {
         .filter(|w| w[0].1 != 0.0 && (w[0].1 < 0.0) != (w[1].1 < 0.0))
         .map(|w| w[0].0 + (w[1].0 - w[0].0) * w[0].1 / (w[0].1 - w[1].1))
         .collect()
+}
+
+// ---------------------------------------------------------------- C1/C2 drop in shear
+
+/// Taylor deformation D = (L − B)/(L + B) with L/B = √(I_max/I_min) from the drop particles'
+/// second moments, and the major axis's angle to the flow (degrees).
+fn deformation(sim: &Simulation<2>, drop: u16) -> (f64, f64) {
+    let p = &sim.particles;
+    let idx = measure::of_type(&p.type_id, p.n_fluid, drop);
+    let c = measure::mean_of(&idx, |i| p.x[i]);
+    let (mut xx, mut yy, mut xy) = (0.0, 0.0, 0.0);
+    for &i in &idx {
+        let d = p.x[i] - c;
+        xx += d[0] * d[0];
+        yy += d[1] * d[1];
+        xy += d[0] * d[1];
+    }
+    let (mean, half) = (0.5 * (xx + yy), (0.25 * (xx - yy).powi(2) + xy * xy).sqrt());
+    let ratio = ((mean + half) / (mean - half)).sqrt();
+    let angle = 0.5 * (2.0 * xy).atan2(xx - yy);
+    ((ratio - 1.0) / (ratio + 1.0), angle.to_degrees())
+}
+
+/// Runs the shear-drop scene at capillary number `ca` and drop/matrix viscosity ratio
+/// `ratio`; returns (steady D, angle, D(t) samples, particles, steps, spacing). "Steady" is the
+/// mean over the last quarter of the run.
+fn shear_drop_run(
+    opts: &ValidateOptions,
+    ca: f64,
+    ratio: f64,
+) -> Result<(f64, f64, Vec<(f64, f64)>, usize, usize, f64)> {
+    let (mu_c, g, radius) = (1.0, 1.0, 0.1);
+    let sigma = mu_c * g * radius / ca;
+    let mut o = vec![
+        format!("phase.drop.surface_tension={sigma}"),
+        format!("phase.drop.shear_viscosity={}", ratio * mu_c),
+    ];
+    o.push(match opts.level {
+        Level::Quick => "spacing=0.0125".into(),
+        Level::Full => "spacing=0.005".into(),
+    });
+    let o: Vec<&str> = o.iter().map(String::as_str).collect();
+    let mut run = CaseRun::start(
+        "shear_drop.toml",
+        &o,
+        opts,
+        &format!("shear Ca {ca} λ {ratio}"),
+    )?;
+    let drop = fluid_type(&run.sim, "drop")?;
+    let t_end = run.sim.scene.end_time;
+    let mut s = Sampler::every(t_end / 80.0, t_end);
+    run.run(|sim| s.offer(sim, |sim| deformation(sim, drop)))?;
+    let late: Vec<(f64, f64)> = s
+        .values
+        .iter()
+        .filter(|(t, _)| *t >= 0.75 * t_end)
+        .map(|v| v.1)
+        .collect();
+    let n = late.len().max(1) as f64;
+    let d = late.iter().map(|v| v.0).sum::<f64>() / n;
+    let angle = late.iter().map(|v| v.1).sum::<f64>() / n;
+    let series = s.values.iter().map(|(t, v)| (*t, v.0)).collect();
+    Ok((
+        d,
+        angle,
+        series,
+        run.sim.particles.len(),
+        run.steps,
+        run.spacing(),
+    ))
+}
+
+const SHEAR_NOTE: &str = "D from the drop particles' second moments (L/B = √(I_max/I_min)), averaged over the last quarter of t ∈ [0, 4/G]; the 2D reference D = Ca holds for any viscosity ratio (validation.md §3); the 3D Taylor line would be 1.094 Ca at λ = 1. Confinement 2R/H = 0.25, periodic length 8R, Re = 0.01.";
+
+/// C1: D = Ca ± 10 % of Ca at Ca = 0.05, 0.1, 0.2 (viscosity ratio 1); angle 45° ± 5° at Ca = 0.05.
+fn shear_drop(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut quantities = Vec::new();
+    let mut series = Vec::new();
+    let (mut particles, mut steps, mut l) = (0, 0, 0.0);
+    for ca in [0.05, 0.1, 0.2] {
+        let (d, angle, s, n, k, sp) = shear_drop_run(opts, ca, 1.0)?;
+        (particles, steps, l) = (n, steps + k, sp);
+        quantities.push(Quantity::new(
+            &format!("C1 D at Ca = {ca}"),
+            ca,
+            d,
+            Tolerance::Absolute(0.1 * ca),
+        ));
+        if ca == 0.05 {
+            quantities.push(Quantity::new(
+                "C1 angle at Ca = 0.05 (°)",
+                45.0,
+                angle,
+                Tolerance::Absolute(5.0),
+            ));
+        }
+        series.push(line(&format!("Ca = {ca}"), s));
+        series.push(dashed(&format!("D = {ca}"), vec![(0.0, ca), (4.0, ca)]));
+    }
+    let outcome = CaseOutcome {
+        quantities,
+        charts: vec![chart(
+            "C1 drop deformation in shear (λ = 1)",
+            "t G",
+            "D",
+            series,
+        )],
+        notes: vec![SHEAR_NOTE.into()],
+    };
+    Ok(CaseRunOutput {
+        resolution: per(l, 0.2, "drop diameter"),
+        particles,
+        steps,
+        outcome,
+    })
+}
+
+/// C2: D/Ca = 1 ± 12 % at viscosity ratios 0.1 and 10 (Ca = 0.1).
+fn shear_drop_ratio(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let ca = 0.1;
+    let mut quantities = Vec::new();
+    let mut series = Vec::new();
+    let (mut particles, mut steps, mut l) = (0, 0, 0.0);
+    for ratio in [0.1, 10.0] {
+        let (d, _, s, n, k, sp) = shear_drop_run(opts, ca, ratio)?;
+        (particles, steps, l) = (n, steps + k, sp);
+        quantities.push(Quantity::new(
+            &format!("C2 D/Ca at λ = {ratio}"),
+            1.0,
+            d / ca,
+            Tolerance::Absolute(0.12),
+        ));
+        series.push(line(&format!("λ = {ratio}"), s));
+    }
+    series.push(dashed("D = Ca", vec![(0.0, ca), (4.0, ca)]));
+    let outcome = CaseOutcome {
+        quantities,
+        charts: vec![chart(
+            "C2 drop deformation in shear (Ca = 0.1)",
+            "t G",
+            "D",
+            series,
+        )],
+        notes: vec![SHEAR_NOTE.into()],
+    };
+    Ok(CaseRunOutput {
+        resolution: per(l, 0.2, "drop diameter"),
+        particles,
+        steps,
+        outcome,
+    })
 }
 
 // ---------------------------------------------------------------- Hysing rising bubble
