@@ -656,14 +656,13 @@ fn deformation(sim: &Simulation<2>, drop: u16) -> (f64, f64) {
     ((ratio - 1.0) / (ratio + 1.0), angle.to_degrees())
 }
 
+/// (steady D, angle in degrees, D(t), particles, steps, spacing).
+type ShearDropRun = (f64, f64, Vec<(f64, f64)>, usize, usize, f64);
+
 /// Runs the shear-drop scene at capillary number `ca` and drop/matrix viscosity ratio
 /// `ratio`; returns (steady D, angle, D(t) samples, particles, steps, spacing). "Steady" is the
 /// mean over the last quarter of the run.
-fn shear_drop_run(
-    opts: &ValidateOptions,
-    ca: f64,
-    ratio: f64,
-) -> Result<(f64, f64, Vec<(f64, f64)>, usize, usize, f64)> {
+fn shear_drop_run(opts: &ValidateOptions, ca: f64, ratio: f64) -> Result<ShearDropRun> {
     let (mu_c, g, radius) = (1.0, 1.0, 0.1);
     let sigma = mu_c * g * radius / ca;
     let mut o = vec![
