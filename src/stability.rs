@@ -556,7 +556,7 @@ position or velocity. Both counted in the final state (at the failing step for a
 stopped).
 * **its mean / max**: linear-solver iterations per step.
 * **stability.png**: dH+/KE in % per cell, the worst over backends; stability_BACKEND.png: per \
-backend.
+backend; stability_regained.png: the regained figure, worst over backends.
 * **pass**: completed, no lost and no non-finite particle, and, for density ratios up to 1000, \
 dH+/KE below 1 %. Above 1000 the energy rise is reported, not judged.
 ";
@@ -730,21 +730,34 @@ pub fn write_report(r: &StabilityReport, dir: &Path) -> Result<Vec<PathBuf>> {
     write_csv(r, &csv)?;
     let mut files = vec![md, csv];
     let png = dir.join("stability.png");
-    write_heatmap(&png, &heat_map(r, None)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    write_heatmap(&png, &heat_map(r, None, false)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    files.push(png);
+    // The regained figure sees growth after the settling transient, which max(H − H⁰) hides.
+    let png = dir.join("stability_regained.png");
+    write_heatmap(&png, &heat_map(r, None, true)).map_err(|e| anyhow::anyhow!("{e}"))?;
     files.push(png);
     if r.backends.len() > 1 {
         for b in &r.backends {
             let png = dir.join(format!("stability_{b}.png"));
-            write_heatmap(&png, &heat_map(r, Some(b))).map_err(|e| anyhow::anyhow!("{e}"))?;
+            write_heatmap(&png, &heat_map(r, Some(b), false))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             files.push(png);
         }
     }
     Ok(files)
 }
 
-/// Heat map of dH+/KE in % over density ratio (x) × viscosity ratio (y), for one backend or the
-/// worst over all backends (`None`). A cell that stopped has no value and says so.
-pub fn heat_map(r: &StabilityReport, backend: Option<&str>) -> HeatMap {
+/// Heat map of dH+/KE in % (or, with `regained`, max(H − running min H)/KE) over density ratio
+/// (x) × viscosity ratio (y), for one backend or the worst over all backends (`None`). A cell
+/// that stopped has no value and says so.
+pub fn heat_map(r: &StabilityReport, backend: Option<&str>, regained: bool) -> HeatMap {
+    let figure = |c: &CellResult| {
+        if regained {
+            c.energy_regained_ratio()
+        } else {
+            c.energy_rise_ratio()
+        }
+    };
     let cells_at = |d: f64, v: f64| -> Vec<&CellResult> {
         r.cells
             .iter()
@@ -758,10 +771,7 @@ pub fn heat_map(r: &StabilityReport, backend: Option<&str>) -> HeatMap {
         for &d in &r.density_ratios {
             let cells = cells_at(d, v);
             let stopped = cells.iter().find(|c| !c.completed());
-            let worst = cells
-                .iter()
-                .map(|c| c.energy_rise_ratio())
-                .fold(f64::NAN, f64::max);
+            let worst = cells.iter().map(|c| figure(c)).fold(f64::NAN, f64::max);
             let failed = cells.iter().any(|c| !c.passes());
             match stopped {
                 Some(c) => {
@@ -783,7 +793,12 @@ pub fn heat_map(r: &StabilityReport, backend: Option<&str>) -> HeatMap {
     }
     HeatMap {
         title: format!(
-            "max(H - H0) / peak KE, {}, {} steps of {} s, l = {} m",
+            "{} / peak KE, {}, {} steps of {} s, l = {} m",
+            if regained {
+                "max(H - running min H)"
+            } else {
+                "max(H - H0)"
+            },
             backend.unwrap_or("worst backend"),
             r.steps,
             r.dt,
@@ -795,6 +810,10 @@ pub fn heat_map(r: &StabilityReport, backend: Option<&str>) -> HeatMap {
         y_ticks: r.viscosity_ratios.iter().map(|v| ratio(*v)).collect(),
         values,
         cell_text: text,
-        colour_label: "energy rise [% of peak kinetic energy]".into(),
+        colour_label: if regained {
+            "energy regained [% of peak kinetic energy]".into()
+        } else {
+            "energy rise [% of peak kinetic energy]".into()
+        },
     }
 }
