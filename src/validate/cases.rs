@@ -325,16 +325,46 @@ fn shear_wave(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     Ok(finish(&run, per(l, 1.0, "wavelength"), outcome))
 }
 
-/// E2: u(L/2)/U and u(L/4)/U at τ = νt/L² against the series of validation.md §5.2, ±0.02.
-fn couette_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+/// The channel width L of E1/E2 (m).
+const CHANNEL_WIDTH: f64 = 1e-3;
+
+/// A sampled channel profile: time and `(y, u_x)` layer means.
+type ProfileSample = (f64, Vec<(f64, f64)>);
+
+/// Runs a channel scene (E1/E2) and samples its layer profile at each τ = νt/L² of `taus`.
+/// Returns the run, ν and the `(t, profile)` samples.
+fn channel_start_up(
+    opts: &ValidateOptions,
+    file: &str,
+    label: &str,
+    taus: &[f64],
+) -> Result<(CaseRun, f64, Vec<ProfileSample>)> {
     let mut run = CaseRun::start(
-        "couette.toml",
+        file,
         pick(opts, &["spacing=5e-5"], &["spacing=2.5e-5"]),
         opts,
-        "couette",
+        label,
     )?;
-    let length = 1e-3;
+    let length = CHANNEL_WIDTH;
     let nu = kinematic_viscosity(&run.sim);
+    let t_of = |tau: f64| tau * length * length / nu;
+    let mut sampler = Sampler::new(taus.iter().map(|&t| t_of(t)).collect());
+    let l = run.spacing();
+    run.run(|sim| sampler.offer(sim, |s| channel_profile(s, l, length)))?;
+    let last = taus.last().copied().unwrap_or(0.0);
+    anyhow::ensure!(
+        sampler.values.len() == taus.len(),
+        "the run ended before τ = {last}; end_time must be ≥ {}",
+        t_of(last)
+    );
+    Ok((run, nu, sampler.values))
+}
+
+/// E2: u(L/2)/U and u(L/4)/U at τ = νt/L² against the series of validation.md §5.2, ±0.02.
+fn couette_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let length = CHANNEL_WIDTH;
+    let taus = [0.05, 0.1, 0.2, 0.5];
+    let (run, nu, samples) = channel_start_up(opts, "couette.toml", "couette", &taus)?;
     let top_speed = run
         .sim
         .scene
@@ -342,19 +372,10 @@ fn couette_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
         .iter()
         .map(|w| w.velocity.as_ref().map_or(0.0, |v| v[0]))
         .fold(0.0, f64::max);
-    let t_of = |tau: f64| tau * length * length / nu;
-    let taus = [0.05, 0.1, 0.2, 0.5];
-    let mut sampler = Sampler::new(taus.iter().map(|&t| t_of(t)).collect());
     let l = run.spacing();
-    run.run(|sim| sampler.offer(sim, |s| channel_profile(s, l, length)))?;
-    anyhow::ensure!(
-        sampler.values.len() == taus.len(),
-        "the run ended before τ = 0.5; end_time must be ≥ {}",
-        t_of(0.5)
-    );
     let mut quantities = Vec::new();
     let mut series = Vec::new();
-    for (k, (t, profile)) in sampler.values.iter().enumerate() {
+    for (k, (t, profile)) in samples.iter().enumerate() {
         let tau = taus[k];
         let at = |y: f64| interpolate(profile, y) / top_speed;
         quantities.push(Quantity::new(
@@ -396,29 +417,15 @@ fn couette_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
 
 /// E1: max |u(y,t) − series| over the layers ≤ 2 % of u_max at τ = 0.05, 0.1, 0.2 and steady (τ = 1).
 fn poiseuille_case(opts: &ValidateOptions) -> Result<CaseRunOutput> {
-    let mut run = CaseRun::start(
-        "poiseuille.toml",
-        pick(opts, &["spacing=5e-5"], &["spacing=2.5e-5"]),
-        opts,
-        "poiseuille",
-    )?;
-    let length = 1e-3;
-    let nu = kinematic_viscosity(&run.sim);
+    let length = CHANNEL_WIDTH;
+    let taus = [0.05, 0.1, 0.2, 1.0];
+    let (run, nu, samples) = channel_start_up(opts, "poiseuille.toml", "poiseuille", &taus)?;
     let force = run.sim.scene.gravity.as_ref().map_or(0.0, |g| g[0]);
     let u_max = force * length * length / (8.0 * nu);
-    let t_of = |tau: f64| tau * length * length / nu;
-    let taus = [0.05, 0.1, 0.2, 1.0];
-    let mut sampler = Sampler::new(taus.iter().map(|&t| t_of(t)).collect());
     let l = run.spacing();
-    run.run(|sim| sampler.offer(sim, |s| channel_profile(s, l, length)))?;
-    anyhow::ensure!(
-        sampler.values.len() == taus.len(),
-        "the run ended before τ = 1; end_time must be ≥ {}",
-        t_of(1.0)
-    );
     let mut quantities = Vec::new();
     let mut series = Vec::new();
-    for (k, (t, profile)) in sampler.values.iter().enumerate() {
+    for (k, (t, profile)) in samples.iter().enumerate() {
         let tau = taus[k];
         let err = profile
             .iter()
