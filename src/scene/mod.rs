@@ -218,6 +218,50 @@ pub struct Wall {
     pub center: Option<Vec<f64>>,
 }
 
+/// Appends "did you mean `k`?" to serde's "unknown field `x`, expected one of `a`, `b`, ..."
+/// when one expected key is within edit distance 2 of `x` (or a case-insensitive match).
+fn with_suggestion(message: String) -> String {
+    let Some(rest) = message.split("unknown field `").nth(1) else {
+        return message;
+    };
+    let Some((unknown, rest)) = rest.split_once('`') else {
+        return message;
+    };
+    let Some(list) = rest
+        .split("expected one of ")
+        .nth(1)
+        .or_else(|| rest.split("expected ").nth(1))
+    else {
+        return message;
+    };
+    let candidates = list.split('`').skip(1).step_by(2);
+    let best = candidates
+        .map(|c| (edit_distance(&unknown.to_lowercase(), &c.to_lowercase()), c))
+        .min_by_key(|(d, _)| *d);
+    match best {
+        Some((d, c)) if d <= 2 && d < unknown.len() => {
+            format!("{}; did you mean `{c}`?", message.trim_end())
+        }
+        _ => message,
+    }
+}
+
+/// Levenshtein distance (for key suggestions).
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut prev = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let cur = row[j + 1];
+            row[j + 1] = (prev + usize::from(ca != cb)).min(row[j] + 1).min(cur + 1);
+            prev = cur;
+        }
+    }
+    row[b.len()]
+}
+
 impl Shape {
     /// Axis-aligned bounding box in `dim` dimensions; a tank grows by `thickness` on every side.
     /// Needs component counts already checked.
@@ -399,12 +443,12 @@ impl Scene {
         let scene: Scene = if overrides.is_empty() {
             toml::from_str(text).map_err(|e| SceneError::Parse {
                 file: file.into(),
-                message: e.to_string(),
+                message: with_suggestion(e.to_string()),
             })?
         } else {
             let mut value: toml::Table = toml::from_str(text).map_err(|e| SceneError::Parse {
                 file: file.into(),
-                message: e.to_string(),
+                message: with_suggestion(e.to_string()),
             })?;
             for o in overrides {
                 apply_override(&mut value, o)?;
@@ -413,7 +457,7 @@ impl Scene {
                 .try_into()
                 .map_err(|e: toml::de::Error| SceneError::Parse {
                     file: format!("{file} (after --set overrides)"),
-                    message: e.to_string(),
+                    message: with_suggestion(e.to_string()),
                 })?
         };
         scene.validate(file)?;
@@ -860,6 +904,31 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
         assert_eq!(s.phases[1].density, 0.1);
         assert_eq!(s.phases[0].shear_viscosity, 2.5);
         assert_eq!(s.phases[0].density, 1000.0);
+    }
+
+    #[test]
+    fn unknown_key_suggests_the_nearest_valid_key() {
+        let e = Scene::from_toml_str(
+            "dim = 2\nspacing = 0.1\ndt = 1e-3\nend_tme = 1.0\n",
+            "t.toml",
+            &[],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("unknown field `end_tme`") && e.contains("line 4"),
+            "{e}"
+        );
+        assert!(e.ends_with("did you mean `end_time`?"), "{e}");
+        let far = Scene::from_toml_str("dim = 2\nbanana = 1\n", "t.toml", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            far.contains("unknown field `banana`") && !far.contains("did you mean"),
+            "{far}"
+        );
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
+        assert_eq!(edit_distance("", "ab"), 2);
     }
 
     #[test]
