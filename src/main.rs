@@ -54,6 +54,9 @@ enum Command {
         /// No progress bar and no summary.
         #[arg(long, short)]
         quiet: bool,
+        /// Write into an existing --out folder even if it is not an mphflow run folder.
+        #[arg(long)]
+        force: bool,
     },
     /// Plot a run folder's diagnostics.csv: energies and budget, momentum, solver iterations.
     Plot {
@@ -500,6 +503,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             pc_lag,
             dump_system,
             quiet,
+            force,
         } => {
             if let Some(t) = end_time {
                 set.push(format!("end_time={t}"));
@@ -527,6 +531,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 progress: !quiet && std::io::stderr().is_terminal(),
                 verbose: !quiet,
                 dump_steps: dump_system.clone(),
+                force,
             };
             let scene_path = scene.display().to_string();
             let result = if dump_system.is_empty() {

@@ -26,6 +26,36 @@ pub struct RunOptions {
     pub verbose: bool,
     /// Steps whose velocity system is handed to `dump` before the solve's result is used.
     pub dump_steps: Vec<usize>,
+    /// Write into an existing folder even if it is not an mphflow run folder.
+    pub force: bool,
+}
+
+/// Files whose presence marks a folder as an mphflow run folder.
+const RUN_FOLDER_MARKERS: [&str; 3] = ["scene.resolved.toml", "diagnostics.csv", "frames.pvd"];
+
+/// Refuses an existing, non-empty `out` that holds none of [`RUN_FOLDER_MARKERS`] (so a typo in
+/// `--out` cannot scatter frames over a folder of other files), unless `force`.
+pub fn check_run_folder(out: &Path, force: bool) -> Result<()> {
+    if force || !out.exists() {
+        return Ok(());
+    }
+    anyhow::ensure!(
+        out.is_dir(),
+        "--out {} exists and is not a folder; choose another --out",
+        out.display()
+    );
+    let empty = std::fs::read_dir(out)
+        .with_context(|| format!("cannot read the run folder {}", out.display()))?
+        .next()
+        .is_none();
+    let is_run = RUN_FOLDER_MARKERS.iter().any(|m| out.join(m).exists());
+    anyhow::ensure!(
+        empty || is_run,
+        "--out {} exists and is not an mphflow run folder (none of {}); choose another --out, or pass --force to write into it",
+        out.display(),
+        RUN_FOLDER_MARKERS.join(", ")
+    );
+    Ok(())
 }
 
 /// What a finished run reports.
@@ -140,6 +170,7 @@ fn run_dim<const D: usize>(
     mut dump: Option<SystemDump>,
 ) -> Result<RunSummary> {
     let out = &opts.out;
+    check_run_folder(out, opts.force)?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create the run folder {}", out.display()))?;
     std::fs::write(out.join("scene.resolved.toml"), scene.to_toml())

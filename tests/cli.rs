@@ -483,3 +483,41 @@ mod petsc_cli {
         }
     }
 }
+
+#[test]
+fn a_folder_that_is_not_a_run_is_refused_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_scene(dir.path(), "good.toml", GOOD);
+    let out = dir.path().join("thesis");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("chapter1.tex"), "keep me").unwrap();
+    let o = out.to_str().unwrap();
+    let (ok, _, err) = mphflow(&["run", &file, "--out", o, "-q"]);
+    assert!(!ok);
+    assert!(
+        err.contains("is not an mphflow run folder") && err.contains("--force"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_dir(&out).unwrap().count(),
+        1,
+        "nothing written"
+    );
+    let (ok, _, err) = mphflow(&["run", &file, "--out", o, "-q", "--force"]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("chapter1.tex")).unwrap(),
+        "keep me"
+    );
+    // Now it is a run folder: a second run may write into it without --force.
+    let (ok, _, err) = mphflow(&["run", &file, "--out", o, "-q"]);
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn unknown_key_suggests_the_nearest_key() {
+    expect_error(
+        &GOOD.replace("end_time = 0.01", "end_tme = 0.01"),
+        &["unknown field `end_tme`", "did you mean `end_time`?"],
+    );
+}
