@@ -29,6 +29,11 @@ pub struct Kernels {
     pub n0p: f64,
     /// Second-moment constant `R_2g` (method.md §1.4).
     pub r2g: f64,
+    /// Shear moment of the viscous pair coefficient on the perfect lattice, relative to its
+    /// continuum value 1 (see [`Kernels::viscous_coefficient`]).
+    pub viscous_lattice_moment: f64,
+    /// The constant in `c_ij = viscous_coefficient · μ_ij (-w_v'(r))/r` (method.md §3.1).
+    pub viscous_coefficient: f64,
 }
 
 /// `CofK` of method.md §5, per dimension.
@@ -77,10 +82,52 @@ impl Kernels {
             n0a: 0.0,
             n0p: 0.0,
             r2g,
+            viscous_lattice_moment: 1.0,
+            viscous_coefficient: 0.0,
         };
         k.n0a = k.lattice_sum(r_a, |r| k.w_a(r));
         k.n0p = k.lattice_sum(r_p, |r| k.w_q(r, r_p));
+        k.viscous_lattice_moment = k.shear_lattice_moment();
+        k.viscous_coefficient = k.continuum_viscous_coefficient() / k.viscous_lattice_moment;
         k
+    }
+
+    /// `2(d+2)`, the constant of method.md §3.1 that makes `Σ_j c_ij (e·u_ij) e` equal
+    /// `μ(∇²u + 2∇∇·u)` when the sum over neighbours is replaced by a continuum integral.
+    pub fn continuum_viscous_coefficient(&self) -> f64 {
+        2.0 * (self.dim as f64 + 2.0)
+    }
+
+    /// The shear moment `½ Σ_m 2(d+2) (-w_v'(|m|l))/(|m|l) · m_x² m_y² l⁴/|m|²l²` over the lattice
+    /// offsets within `R_V`: the effective shear viscosity over `μ` of a simple shear `u_x(y)` on
+    /// the perfect lattice with the continuum constant (0.9404 in 2D and 0.9788 in 3D at
+    /// `R_V = 3.5 l`). Its continuum value is exactly 1.
+    fn shear_lattice_moment(&self) -> f64 {
+        let l = self.spacing;
+        let m = (self.r_v / l).ceil() as i64;
+        let zr = if self.dim == 3 { m } else { 0 };
+        let mut s = 0.0;
+        for a in -m..=m {
+            for b in -m..=m {
+                for c in -zr..=zr {
+                    let r2 = ((a * a + b * b + c * c) as f64) * l * l;
+                    let r = r2.sqrt();
+                    if r == 0.0 || r > self.r_v * (1.0 + 1e-12) {
+                        continue;
+                    }
+                    let (x, y) = (a as f64 * l, b as f64 * l);
+                    s += 0.5 * (-self.dw_q(r, self.r_v)) / r * x * x * y * y / r2;
+                }
+            }
+        }
+        s * self.continuum_viscous_coefficient()
+    }
+
+    /// Uses the continuum constant `2(d+2)` for `c_ij` (the reference's choice) instead of the
+    /// lattice-normalised default; see [`crate::scene::ViscosityNormalisation`].
+    pub fn with_continuum_viscosity(mut self) -> Self {
+        self.viscous_coefficient = self.continuum_viscous_coefficient();
+        self
     }
 
     /// `R_G`, equal to `R_A` (method.md §1.2).
@@ -220,6 +267,30 @@ mod tests {
             assert!((fa - k.dw_a(r)).abs() < 1e-5 * k.dw_a(r).abs().max(1.0));
             let fq = (k.w_q(r + e, 0.35) - k.w_q(r - e, 0.35)) / (2.0 * e);
             assert!((fq - k.dw_q(r, 0.35)).abs() < 1e-5 * k.dw_q(r, 0.35).abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn viscous_coefficient_is_lattice_normalised() {
+        for (dim, moment) in [(2, 0.940355651), (3, 0.978814676)] {
+            for l in [0.02, 1.0] {
+                let k = Kernels::new(dim, l, 3.5, 1.75, 3.5);
+                // The continuum shear moment is 1: angular mean of x²y²/r⁴ is 1/8 (2D), 1/15 (3D).
+                let angular = if dim == 2 { 1.0 / 8.0 } else { 1.0 / 15.0 };
+                let continuum = integral(dim, k.r_v, |r| {
+                    0.5 * k.continuum_viscous_coefficient() * (-k.dw_q(r, k.r_v)) * r * angular
+                }) / k.volume;
+                assert!((continuum - 1.0).abs() < 1e-6, "{dim}D continuum moment {continuum}");
+                assert!(
+                    (k.viscous_lattice_moment - moment).abs() < 1e-8,
+                    "{dim}D lattice moment {}",
+                    k.viscous_lattice_moment
+                );
+                let c = k.viscous_coefficient * k.viscous_lattice_moment;
+                assert!((c - 2.0 * (dim as f64 + 2.0)).abs() < 1e-12);
+                let cont = k.clone().with_continuum_viscosity();
+                assert_eq!(cont.viscous_coefficient, 2.0 * (dim as f64 + 2.0));
+            }
         }
     }
 

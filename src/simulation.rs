@@ -130,13 +130,17 @@ pub fn material_table(scene: &Scene, k: &Kernels) -> MaterialTable {
 
 /// Kernels of a scene.
 pub fn scene_kernels(scene: &Scene) -> Kernels {
-    Kernels::new(
+    let k = Kernels::new(
         scene.dim,
         scene.spacing,
         scene.kernel.attraction,
         scene.kernel.pressure,
         scene.kernel.viscosity,
-    )
+    );
+    match scene.kernel.viscosity_normalisation {
+        crate::scene::ViscosityNormalisation::Lattice => k,
+        crate::scene::ViscosityNormalisation::Continuum => k.with_continuum_viscosity(),
+    }
 }
 
 /// A running simulation of dimension `D`.

@@ -48,10 +48,30 @@ fn quick_dam_break_passes_and_writes_the_report() {
         assert!((measured - expected).abs() <= 0.08 * expected, "{r:?}");
         assert_eq!(&r[5], "true");
     }
-    // The lattice viscosity of the continuum-normalised kernel is a few per cent low.
+    // Lattice-normalised viscosity: the lattice sees μ to within the finite-k truncation (±3 %).
     let ratio: f64 = rows[0][3].parse().unwrap();
-    assert!((0.85..1.0).contains(&ratio), "μ_eff/μ = {ratio}");
+    assert!((ratio - 1.0).abs() <= 0.03, "μ_eff/μ = {ratio}");
     assert!(png_ok(&out.join("dam_break.png")) && png_ok(&out.join("shear_wave.png")));
+
+    // The reference's continuum constant 2(d+2) is slower by exactly the lattice shear moment.
+    let cont = dir.path().join("continuum");
+    let o = mphflow(&[
+        "validate",
+        "shear_wave",
+        "--set",
+        "kernel.viscosity_normalisation=continuum",
+        "--out",
+        cont.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success(), "the continuum constant should miss ±3 %");
+    let mut csv = csv::Reader::from_path(cont.join("results.csv")).unwrap();
+    let row = csv.records().next().unwrap().unwrap();
+    let continuum: f64 = row[3].parse().unwrap();
+    let moment = mphflow::kernel::Kernels::new(2, 1.0, 3.5, 1.75, 3.5).viscous_lattice_moment;
+    assert!(
+        (continuum / ratio / moment - 1.0).abs() < 0.005,
+        "continuum {continuum} / lattice {ratio} against the moment {moment}"
+    );
 }
 
 #[test]

@@ -106,6 +106,33 @@ pub struct KernelRatios {
     /// Viscosity radius `R_V / l`.
     #[serde(default = "d_viscosity")]
     pub viscosity: f64,
+    /// How the viscous pair coefficient is normalised (`"lattice"`, the default, or
+    /// `"continuum"`, the reference's).
+    #[serde(default)]
+    pub viscosity_normalisation: ViscosityNormalisation,
+}
+
+/// The constant `C_v` in the viscous pair coefficient `c_ij = C_v μ_ij (-w_v'(r))/r`
+/// (method.md §3.1, which gives `C_v = 2(d+2)`).
+///
+/// **Decision (departs from the reference).** `2(d+2)` makes the neighbour sum equal
+/// `μ(∇²u + 2∇∇·u)` only when the sum is replaced by a continuum integral. On the particle
+/// lattice the sum falls short: a simple shear sees `0.9404 μ` in 2D and `0.9788 μ` in 3D at
+/// `R_V = 3.5 l` (the shear-wave case of `mphflow validate` measures 0.935 in 2D), so every
+/// viscous time scale came out 6 % slow. The default therefore divides `2(d+2)` by that lattice
+/// shear moment, computed like the reference densities `N_0` of method.md §1.3 (a lattice sum,
+/// `Kernels::viscous_lattice_moment`). This is one positive constant per scene, so `K` stays
+/// symmetric positive semi-definite and the dissipation function, energy decay and the
+/// conservation laws are untouched. `"continuum"` keeps the reference's constant for
+/// comparisons with it.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ViscosityNormalisation {
+    /// `C_v = 2(d+2) / (lattice shear moment)`: the lattice sees the viscosity it is given.
+    #[default]
+    Lattice,
+    /// `C_v = 2(d+2)`, the continuum constant of the reference.
+    Continuum,
 }
 
 impl Default for KernelRatios {
@@ -114,6 +141,7 @@ impl Default for KernelRatios {
             attraction: d_attraction(),
             pressure: d_pressure(),
             viscosity: d_viscosity(),
+            viscosity_normalisation: ViscosityNormalisation::default(),
         }
     }
 }

@@ -229,7 +229,8 @@ impl<const D: usize> VelocityAssembler<D> {
     }
 
     /// Adds the viscous block `K` and its wall right-hand side `Σ_wall c_ij e eᵀ u_j`
-    /// (method.md §3.2); `c_ij = 2(d+2) μ_ij (-w_v'(r))/r` with the harmonic-mean `μ_ij`.
+    /// (method.md §3.2); `c_ij = C_v μ_ij (-w_v'(r))/r` with the harmonic-mean `μ_ij` and
+    /// `C_v = Kernels::viscous_coefficient` (lattice-normalised `2(d+2)` by default).
     pub fn viscosity(
         &self,
         k: &Kernels,
@@ -245,7 +246,7 @@ impl<const D: usize> VelocityAssembler<D> {
         let col_idx = &a.col_idx;
         let rows = split_rows(&mut a.values, row_ptr, b2);
         let rv = k.r_v;
-        let factor = 2.0 * (D as f64 + 2.0);
+        let factor = k.viscous_coefficient;
         rows.into_par_iter()
             .zip(sys.rhs.par_chunks_mut(D))
             .enumerate()

@@ -190,7 +190,7 @@ pub fn step_energy_flows<const D: usize>(
 
     // Wall-velocity terms of the shear part: Σ_fw c (e·W)² and U·K_fw W (method.md §3.2 rhs)
     let (w_k_w, u_k_w) = if walls_move {
-        let factor = 2.0 * (D as f64 + 2.0);
+        let factor = k.viscous_coefficient;
         (0..nf)
             .into_par_iter()
             .map(|i| {
@@ -254,7 +254,7 @@ pub fn pairwise_energy_flows<const D: usize>(
         .map(|((au, b), u)| (b - au) * u)
         .sum();
     // shear: Σ_fluid pairs c (e·u_ij)² + Σ_fluid-wall c (e·u_ij)²; wall power c (e·u_ij)(e·W_j)
-    let factor = 2.0 * (D as f64 + 2.0);
+    let factor = k.viscous_coefficient;
     let (mut viscous, mut wall_work) = (0.0, 0.0);
     for i in 0..nf {
         let (ui, ti) = (fluid_new(i), p.type_id[i]);

@@ -283,8 +283,10 @@ fn kinematic_viscosity(sim: &Simulation<2>) -> f64 {
 }
 
 /// The decay rate of u_x = A sin(ky) in a periodic box over the implicit-Euler rate
-/// ln(1 + νk²Δt)/Δt: the effective viscosity ratio μ_eff/μ of the lattice (reported; it
-/// explains the E1/E2 errors that are not wall effects).
+/// ln(1 + νk²Δt)/Δt: the effective viscosity ratio μ_eff/μ of the lattice. Gated at ±3 %, a
+/// tolerance of this project (validation.md has no shear-wave case): with the lattice-normalised
+/// viscous constant (`scene::ViscosityNormalisation`) the small-k limit is exactly 1, and the
+/// finite-k truncation of the kernel sum costs 2 % at 20 and 0.5 % at 40 particles per wavelength.
 fn shear_wave(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     let mut run = CaseRun::start(
         "shear_wave.toml",
@@ -318,9 +320,9 @@ fn shear_wave(opts: &ValidateOptions) -> Result<CaseRunOutput> {
         .collect();
     let l = run.spacing();
     let outcome = CaseOutcome {
-        quantities: vec![Quantity::new("μ_eff/μ (decay rate over ln(1+νk²Δt)/Δt)", 1.0, ratio, Tolerance::Report)],
+        quantities: vec![Quantity::new("μ_eff/μ (decay rate over ln(1+νk²Δt)/Δt)", 1.0, ratio, Tolerance::Relative(0.03))],
         charts: vec![chart("shear-wave amplitude", "t (s)", "A (m/s)", vec![line("measured", decay), dashed("ν exact, implicit Euler", exact)])],
-        notes: vec!["Amplitude A = (2/N) Σ u_x sin(k y) over the particles. The viscous term c_ij = 2(d+2) μ (−w_v'/r) (method.md §3.1) uses the continuum-normalised kernel; on the lattice at R_V = 3.5 l its second moment is smaller, which this ratio measures.".into()],
+        notes: vec!["Amplitude A = (2/N) Σ u_x sin(k y) over the particles. The viscous term c_ij = C_v μ (−w_v'/r) (method.md §3.1) uses C_v = 2(d+2) divided by the kernel's shear moment on the perfect lattice (0.9404 in 2D at R_V = 3.5 l), so that the lattice sees the given μ; with `kernel.viscosity_normalisation = \"continuum\"` (the reference's 2(d+2)) this ratio drops by that factor.".into()],
     };
     Ok(finish(&run, per(l, 1.0, "wavelength"), outcome))
 }
