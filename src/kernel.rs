@@ -280,7 +280,10 @@ mod tests {
                 let continuum = integral(dim, k.r_v, |r| {
                     0.5 * k.continuum_viscous_coefficient() * (-k.dw_q(r, k.r_v)) * r * angular
                 }) / k.volume;
-                assert!((continuum - 1.0).abs() < 1e-6, "{dim}D continuum moment {continuum}");
+                assert!(
+                    (continuum - 1.0).abs() < 1e-6,
+                    "{dim}D continuum moment {continuum}"
+                );
                 assert!(
                     (k.viscous_lattice_moment - moment).abs() < 1e-8,
                     "{dim}D lattice moment {}",

@@ -63,7 +63,10 @@ fn quick_dam_break_passes_and_writes_the_report() {
         "--out",
         cont.to_str().unwrap(),
     ]);
-    assert!(!o.status.success(), "the continuum constant should miss ±3 %");
+    assert!(
+        !o.status.success(),
+        "the continuum constant should miss ±3 %"
+    );
     let mut csv = csv::Reader::from_path(cont.join("results.csv")).unwrap();
     let row = csv.records().next().unwrap().unwrap();
     let continuum: f64 = row[3].parse().unwrap();
@@ -103,5 +106,28 @@ fn list_names_every_case() {
         "shear_wave",
     ] {
         assert!(s.contains(c), "{c} missing from\n{s}");
+    }
+}
+
+/// E2 Couette start-up at its full resolution (40 particles per channel width, about 30 s):
+/// u(L/2)/U and u(L/4)/U within ±0.02 of the series (validation.md §5.2) at every τ.
+#[test]
+fn couette_start_up_matches_the_series_at_full_resolution() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("couette");
+    let o = mphflow(&[
+        "validate",
+        "couette",
+        "--full",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
+    let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 7, "{rows:?}");
+    for r in &rows {
+        let (expected, measured): (f64, f64) = (r[2].parse().unwrap(), r[3].parse().unwrap());
+        assert!((measured - expected).abs() <= 0.02, "{r:?}");
     }
 }

@@ -7,6 +7,13 @@
 //!   the phase's area and P_b the perimeter of the 0.5 contour of a colour field
 //!   c(x) = Σ_phase w(|x − x_j|) / Σ_all w(|x − x_j|), w(r) = (1 − r/h)², h = 2 l, sampled on a
 //!   grid of spacing `grid` and traced with marching squares.
+//! * Pressure error (E3): the per-particle error is averaged over each particle's fluid
+//!   neighbourhood with the weight `(1 − r/R_V)²` ([`neighbourhood_mean`]). The pairwise force
+//!   `Σ_k g_ik (Ψ_i + Ψ_k) e_ik` (method.md §3.1) reaches only the adjacent particle rows at
+//!   `R_P = 1.75 l`, so a pressure that alternates row by row exerts no force: it is a null mode
+//!   of the discrete gradient, never damped, and it shows up at single particles (±3 % of ρgH at
+//!   the bottom of a 1 m tank). The average shrinks that mode to 6 % of its amplitude and leaves a
+//!   smooth error unchanged. The raw per-particle figures are reported next to it.
 
 use crate::Vector;
 
@@ -123,6 +130,30 @@ pub fn marching_squares_length(field: &[f64], gx: usize, gy: usize, grid: f64, l
     total
 }
 
+/// For each of the first `n` particles, the mean of `value` over itself and its neighbours
+/// `j < n` within `radius`, weighted by `(1 − r/radius)²` (the shape of `w_v`, method.md §1.1).
+pub fn neighbourhood_mean<const D: usize>(
+    nl: &crate::neighbors::NeighborLists<D>,
+    n: usize,
+    radius: f64,
+    value: &[f64],
+) -> Vec<f64> {
+    (0..n)
+        .map(|i| {
+            let (mut sum, mut weight) = (value[i], 1.0);
+            for e in nl.within(i, radius) {
+                let j = e.j as usize;
+                if j < n && j != i {
+                    let w = (1.0 - e.r / radius).powi(2);
+                    sum += w * value[j];
+                    weight += w;
+                }
+            }
+            sum / weight
+        })
+        .collect()
+}
+
 /// Averages of `value` over horizontal layers of width `l` centred at `y0 + (k + ½) l`,
 /// k = 0..layers. Returns (layer centre, mean) for the non-empty layers.
 pub fn layer_means(
@@ -208,6 +239,47 @@ pub fn interpolate(samples: &[(f64, f64)], t: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// On a periodic lattice a row-alternating field keeps 5.9 % of its amplitude and a field
+    /// that is linear in y is returned unchanged (the neighbourhood is symmetric).
+    #[test]
+    fn neighbourhood_mean_removes_the_row_alternating_mode() {
+        use crate::neighbors::{BoxGeometry, NeighborLists};
+        let (l, n_side) = (0.1, 16);
+        let geom = BoxGeometry::<2> {
+            min: Vector::<2>::zeros(),
+            max: Vector::<2>::new(l * n_side as f64, l * n_side as f64),
+            periodic: [true, true],
+        };
+        let x: Vec<Vector<2>> = (0..n_side * n_side)
+            .map(|k| {
+                Vector::<2>::new(
+                    ((k % n_side) as f64 + 0.5) * l,
+                    ((k / n_side) as f64 + 0.5) * l,
+                )
+            })
+            .collect();
+        let mut nl = NeighborLists::<2>::default();
+        nl.build(&geom, &x, 3.5 * l);
+        let row = |i: usize| i / n_side;
+        let alternating: Vec<f64> = (0..x.len())
+            .map(|i| if row(i) % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        for (i, m) in neighbourhood_mean(&nl, x.len(), 3.5 * l, &alternating)
+            .iter()
+            .enumerate()
+        {
+            assert!((m.abs() - 0.0591).abs() < 1e-3, "particle {i}: {m}");
+        }
+        let mid: Vec<usize> = (0..x.len())
+            .filter(|&i| (4..12).contains(&row(i)))
+            .collect();
+        let linear: Vec<f64> = x.iter().map(|p| p[1]).collect();
+        let mean = neighbourhood_mean(&nl, x.len(), 3.5 * l, &linear);
+        for i in mid {
+            assert!((mean[i] - linear[i]).abs() < 1e-12, "particle {i}");
+        }
+    }
 
     /// The series reproduce validation.md's tabulated values (§5.1, §5.2, §4.2).
     #[test]
