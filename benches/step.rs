@@ -1,28 +1,45 @@
-//! Criterion benchmarks of the hot stages on the rising-bubble scene at spacing 0.04:
-//! neighbour search, velocity-system assembly and the native CG solve of one step's system.
-//! Compare stages against each other within one run (`cargo bench --no-default-features`).
+//! Criterion benchmarks of every stage of one step, on two fixed scenes at two sizes each:
+//! `bubble_rise` (two phases, surface tension, gravity, walls) and the E3 tank
+//! `validation/hydrostatic` (one phase, gravity, walls; its domain fits both spacings), each at a coarse and a twice-finer spacing. Stages: neighbour search,
+//! densities (ε, and n^a, G), each explicit effect (surface tension, gravity), assembly of the
+//! velocity system, each linear solver (native CG, and PETSc GMRES + BoomerAMG and CG + Jacobi
+//! with the `petsc` feature), the energy flows, and the whole step.
+//!
+//! The machines are shared: compare stages and sizes against each other within one run
+//! (`cargo bench --bench step`, or `-- hydrostatic` for one group), not against old runs.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion};
+use mphflow::densities;
+use mphflow::effects::{Gravity, SurfaceTension};
 use mphflow::scene::Scene;
 use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
-use mphflow::system::{assemble_velocity_system, SystemTerms};
+use mphflow::system::{assemble_velocity_system, step_energy_flows, SystemTerms};
+use mphflow::Vector;
 use std::path::Path;
 
-fn bubble_rise() -> Simulation<2> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/bubble_rise.toml");
+/// The solver settings of every solve here: rtol 1e-6, as in the shipped scenes' defaults.
+fn settings() -> SolverSettings {
+    SolverSettings {
+        rtol: 1e-6,
+        max_iterations: 20_000,
+    }
+}
+
+/// `case` at `spacing`, advanced 5 steps so that the state is not the perfect lattice.
+fn scene_at(case: &str, spacing: f64) -> Simulation<2> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("cases")
+        .join(case);
     let scene = Scene::load(
         &path,
-        &["spacing=0.04".into(), "solver.backend=\"native\"".into()],
+        &[
+            format!("spacing={spacing}"),
+            "solver.backend=\"native\"".into(),
+        ],
     )
     .unwrap();
-    let solver = NativeCg::new(
-        SolverSettings {
-            rtol: 1e-6,
-            max_iterations: 20_000,
-        },
-        Preconditioner::BlockJacobi,
-    );
+    let solver = NativeCg::new(settings(), Preconditioner::BlockJacobi);
     let mut sim = Simulation::<2>::new(scene, Box::new(solver), SimulationOptions::default());
     for _ in 0..5 {
         sim.step().unwrap();
@@ -30,49 +47,148 @@ fn bubble_rise() -> Simulation<2> {
     sim
 }
 
-fn stages(c: &mut Criterion) {
-    let mut sim = bubble_rise();
-    let mut g = c.benchmark_group("bubble_rise_0.04");
-    g.sample_size(20);
+fn bench_scene(
+    g: &mut BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    sim: &mut Simulation<2>,
+) {
+    let (geom, x, r) = (sim.geometry, sim.particles.x.clone(), sim.kernels.r_max);
     g.bench_function("neighbour_search", |b| {
-        let (geom, x, r) = (sim.geometry, sim.particles.x.clone(), sim.kernels.r_max);
         b.iter(|| sim.neighbors.build(&geom, &x, r))
     });
-    let u_star: Vec<_> = sim.particles.u[..sim.particles.n_fluid].to_vec();
+    let mut strain = Vec::new();
+    g.bench_function("densities_strain", |b| {
+        b.iter(|| densities::volumetric_strain(&sim.kernels, &sim.neighbors, &mut strain))
+    });
+    let p = &sim.particles;
+    let nf = p.n_fluid;
+    if sim.effects.surface_tension {
+        let (mut n_a, mut grad) = (Vec::new(), Vec::new());
+        g.bench_function("densities_surface", |b| {
+            b.iter(|| {
+                densities::surface_densities(
+                    &sim.kernels,
+                    &sim.neighbors,
+                    &p.type_id,
+                    &sim.materials,
+                    &mut n_a,
+                    &mut grad,
+                )
+            })
+        });
+        let mut st = SurfaceTension::default();
+        let mut f = vec![Vector::<2>::zeros(); nf];
+        g.bench_function("surface_tension", |b| {
+            b.iter(|| {
+                st.update_attractive_pressure(&sim.kernels, &sim.materials, &p.type_id, &sim.n_a);
+                st.add_forces(
+                    &sim.kernels,
+                    &sim.neighbors,
+                    &sim.materials,
+                    &p.type_id,
+                    &sim.grad,
+                    &mut f,
+                )
+            })
+        });
+    }
+    if let Some(gv) = &sim.scene.gravity {
+        let gravity = Gravity {
+            g: Vector::<2>::new(gv[0], gv[1]),
+        };
+        let mut f = vec![Vector::<2>::zeros(); nf];
+        g.bench_function("gravity", |b| {
+            b.iter(|| gravity.add_forces(sim.masses(), &mut f))
+        });
+    }
+    let u_star: Vec<_> = p.u[..nf].to_vec();
     let terms = SystemTerms {
         viscosity: true,
-        walls: true,
+        walls: !sim.scene.walls.is_empty(),
     };
+    let dt = sim.scene.dt;
     g.bench_function("assembly", |b| {
         b.iter(|| {
             assemble_velocity_system(
                 &sim.kernels,
                 &sim.neighbors,
-                &sim.particles,
+                p,
                 &sim.materials,
                 &sim.strain,
                 &u_star,
-                1e-4,
+                dt,
                 terms,
             )
         })
     });
     let sys = sim.system.clone();
-    g.bench_function("native_cg_solve", |b| {
-        let mut cg = NativeCg::new(
-            SolverSettings {
-                rtol: 1e-6,
-                max_iterations: 20_000,
-            },
-            Preconditioner::BlockJacobi,
-        );
+    let mut solution = vec![0.0; sys.unknowns()];
+    g.bench_function("solve_native_cg", |b| {
+        let mut cg = NativeCg::new(settings(), Preconditioner::BlockJacobi);
         b.iter(|| {
             let mut x = vec![0.0; sys.unknowns()];
-            cg.solve(&sys, &mut x).unwrap()
+            cg.solve(&sys, &mut x).unwrap();
+            solution = x;
+        })
+    });
+    #[cfg(feature = "petsc")]
+    for (name, options) in [
+        ("solve_petsc_gmres_hypre", ""),
+        ("solve_petsc_cg_jacobi", "-ksp_type cg -pc_type jacobi"),
+    ] {
+        use mphflow::scene::PetscSettings;
+        use mphflow::solver::PetscKsp;
+        mphflow::solver::petsc::initialize_for_tests().unwrap();
+        let petsc = PetscSettings {
+            options: options.into(),
+            ..PetscSettings::default()
+        };
+        let mut ksp = PetscKsp::new(&settings(), &petsc).unwrap();
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut x = vec![0.0; sys.unknowns()];
+                ksp.solve(&sys, &mut x).unwrap()
+            })
+        });
+    }
+    let mut scratch = Vec::new();
+    g.bench_function("energy_flows", |b| {
+        b.iter(|| {
+            step_energy_flows(
+                &sim.kernels,
+                &sim.neighbors,
+                p,
+                &sim.materials,
+                sim.masses(),
+                &sys,
+                &solution,
+                dt,
+                false,
+                &mut scratch,
+            )
         })
     });
     g.bench_function("whole_step", |b| b.iter(|| sim.step().unwrap()));
-    g.finish();
+}
+
+fn stages(c: &mut Criterion) {
+    for (case, spacings) in [
+        ("bubble_rise.toml", [0.04, 0.02]),
+        ("validation/hydrostatic.toml", [0.05, 0.025]),
+    ] {
+        for spacing in spacings {
+            let mut sim = scene_at(case, spacing);
+            let name = format!(
+                "{}_{spacing}_{}particles",
+                case.trim_start_matches("validation/")
+                    .trim_end_matches(".toml"),
+                sim.particles.len()
+            );
+            let mut g = c.benchmark_group(name);
+            g.sample_size(10);
+            bench_scene(&mut g, &mut sim);
+            g.finish();
+        }
+    }
 }
 
 criterion_group!(benches, stages);
