@@ -534,14 +534,14 @@ fn laplace(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     let late: Vec<f64> = samples
         .values
         .iter()
-        .filter(|(t, _)| *t >= 0.5 * t_end)
+        .filter(|(t, _)| *t >= 0.8 * t_end)
         .map(|v| v.1)
         .collect();
     let dp = late.iter().sum::<f64>() / late.len().max(1) as f64;
     let l = run.spacing();
     let outcome = CaseOutcome {
         quantities: vec![
-            Quantity::new("D1 Δp (Pa), mean over t ≥ T/2", sigma / radius, dp, Tolerance::Relative(0.05)),
+            Quantity::new("D1 Δp (Pa), mean over t ≥ 0.8 T", sigma / radius, dp, Tolerance::Relative(0.05)),
             Quantity::new("D1 max|u| at the end (m/s)", f64::NAN, run.sim.max_speed(), Tolerance::Report),
         ],
         charts: vec![chart("D1 Laplace jump", "t (s)", "Δp (Pa)", vec![line("Δp measured", samples.values.clone()), dashed("σ/R", vec![(0.0, sigma / radius), (t_end, sigma / radius)])])],
