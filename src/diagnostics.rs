@@ -82,6 +82,75 @@ impl DiagnosticsWriter {
         })
     }
 
+    /// Reopens `diagnostics.csv` for a run resumed after step `through`: drops a truncated last
+    /// line and every row after `through`, checks that rows `1..=through` are all there once,
+    /// rewrites the file atomically and appends from there. Returns the writer and the kept rows
+    /// (the header first).
+    pub fn resume(path: &std::path::Path, through: usize) -> Result<(Self, Vec<String>), String> {
+        let name = path.display();
+        let text = match std::fs::read(path) {
+            Ok(b) => String::from_utf8_lossy(&b).into_owned(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && through == 0 => String::new(),
+            Err(e) => return Err(format!("{name}: {e}")),
+        };
+        // a line without its newline was cut by a crash mid-write
+        let complete = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+        let mut lines = complete.lines();
+        let mut kept: Vec<String> = vec![];
+        if let Some(h) = lines.next() {
+            kept.push(h.to_string());
+        }
+        let mut expect = 1;
+        for line in lines {
+            let step: usize = line
+                .split(',')
+                .next()
+                .and_then(|s| s.parse().ok())
+                .ok_or_else(|| format!("{name}: row `{line}` has no step number"))?;
+            if step > through {
+                break;
+            }
+            if step != expect {
+                return Err(format!(
+                    "{name}: expected the row of step {expect}, found step {step}; the file does not match the checkpoint"
+                ));
+            }
+            kept.push(line.to_string());
+            expect += 1;
+        }
+        if expect != through + 1 {
+            return Err(format!(
+                "{name}: has rows up to step {} but the checkpoint is at step {through}; cannot continue it without a gap",
+                expect - 1
+            ));
+        }
+        if kept.is_empty() {
+            return Ok((
+                Self::create(path).map_err(|e| format!("{name}: {e}"))?,
+                kept,
+            ));
+        }
+        crate::output::write_atomic(path, |w| {
+            use std::io::Write;
+            for l in &kept {
+                writeln!(w, "{l}")?;
+            }
+            Ok(())
+        })
+        .map_err(|e| format!("{name}: {e}"))?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|e| format!("{name}: {e}"))?;
+        Ok((
+            DiagnosticsWriter {
+                csv: csv::Writer::from_writer(file),
+                header_written: true,
+            },
+            kept,
+        ))
+    }
+
     /// Appends one row (the header comes from the first row's shape).
     pub fn write(&mut self, r: &StepRecord) -> std::io::Result<()> {
         let axes = ["x", "y", "z"];

@@ -19,26 +19,102 @@ use crate::Vector;
 use rayon::prelude::*;
 use std::time::Instant;
 
-/// Why a step could not complete.
+/// Why a step could not complete. Each variant names the step and the particles involved
+/// (indices into the particle arrays, which are never reordered).
 #[derive(Debug, thiserror::Error)]
 pub enum StepError {
-    /// A particle left the box through a non-periodic side.
-    #[error("step {step}: {kind} particle {index} left the domain at {position}; enlarge [domain], add walls, or reduce dt")]
+    /// Particles left the box through a non-periodic side.
+    #[error("step {step}: {kind} particle {index} left the domain at {position} (particles outside: {}); enlarge [domain], add walls, or reduce dt", list_ids(particles))]
     LeftDomain {
         step: usize,
         kind: &'static str,
         index: usize,
         position: String,
+        /// Every particle outside the box.
+        particles: Vec<usize>,
     },
     /// NaN or infinity appeared.
-    #[error("step {step}: non-finite {what}; the run diverged (reduce dt, check kappa*dt <= 2*lambda with `mphflow check`)")]
-    NonFinite { step: usize, what: String },
+    #[error("step {step}: non-finite {what} (particles: {}); the run diverged (reduce dt, check kappa*dt <= 2*lambda with `mphflow check`)", list_ids(particles))]
+    NonFinite {
+        step: usize,
+        what: String,
+        /// Particles whose quantity is not finite.
+        particles: Vec<usize>,
+    },
     /// The linear solve did not converge.
-    #[error("step {step}: the velocity solve did not converge ({}: {} iterations, relative residual {:.3e}, {}+{}); raise [solver] max_iterations, loosen rtol, or try another preconditioner", report.reason, report.iterations, report.relative_residual, report.method, report.preconditioner)]
-    NotConverged { step: usize, report: SolveReport },
+    #[error("step {step}: the velocity solve did not converge ({}: {} iterations, relative residual {:.3e}, {}+{}; largest residuals at fluid particles {}); raise [solver] max_iterations, loosen rtol, or try another preconditioner", report.reason, report.iterations, report.relative_residual, report.method, report.preconditioner, list_ids(particles))]
+    NotConverged {
+        step: usize,
+        /// The solver's report (boxed: it is large and errors are rare).
+        report: Box<SolveReport>,
+        /// Fluid particles with the largest residual `|b - A U|` (at most [`MAX_LISTED`]).
+        particles: Vec<usize>,
+    },
     /// The solver backend failed.
     #[error("step {step}: {source}")]
-    Solver { step: usize, source: SolverError },
+    Solver {
+        step: usize,
+        source: SolverError,
+        /// Particles involved, when the backend's failure points at some.
+        particles: Vec<usize>,
+    },
+}
+
+/// How many particle ids an error message lists before "and N more".
+pub const MAX_LISTED: usize = 10;
+
+fn list_ids(ids: &[usize]) -> String {
+    if ids.is_empty() {
+        return "none identified".into();
+    }
+    let shown: Vec<String> = ids.iter().take(MAX_LISTED).map(|i| i.to_string()).collect();
+    if ids.len() > MAX_LISTED {
+        format!("{} and {} more", shown.join(", "), ids.len() - MAX_LISTED)
+    } else {
+        shown.join(", ")
+    }
+}
+
+impl StepError {
+    /// The step that failed.
+    pub fn step(&self) -> usize {
+        match self {
+            StepError::LeftDomain { step, .. }
+            | StepError::NonFinite { step, .. }
+            | StepError::NotConverged { step, .. }
+            | StepError::Solver { step, .. } => *step,
+        }
+    }
+
+    /// The particles involved (indices into the particle arrays).
+    pub fn particles(&self) -> &[usize] {
+        match self {
+            StepError::LeftDomain { particles, .. }
+            | StepError::NonFinite { particles, .. }
+            | StepError::NotConverged { particles, .. }
+            | StepError::Solver { particles, .. } => particles,
+        }
+    }
+}
+
+/// Everything a step reads that a restart must restore bit for bit (method.md §2 "State", plus
+/// the moving-wall centres of §6 and the summed energy flows of §7).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SimState<const D: usize> {
+    /// Positions.
+    pub x: Vec<Vector<D>>,
+    /// Velocities.
+    pub u: Vec<Vector<D>>,
+    /// Unwrapped fluid positions.
+    pub x_unwrapped: Vec<Vector<D>>,
+    /// Centre of each moving wall group, in [`WallMotion`] order.
+    pub wall_centers: Vec<Vector<D>>,
+    /// Steps taken.
+    pub step: usize,
+    /// Simulated time (s).
+    pub time: f64,
+    /// Energy flows summed over the steps taken.
+    pub energy_flows: EnergyFlows,
 }
 
 /// Options that change which stages run, for tests and studies.
@@ -234,6 +310,65 @@ impl<const D: usize> Simulation<D> {
         };
         sim.refresh_neighbors_and_densities();
         sim
+    }
+
+    /// Copies the state a step reads into `into` (reusing its buffers).
+    pub fn save_state(&self, into: &mut SimState<D>) {
+        into.x.clone_from(&self.particles.x);
+        into.u.clone_from(&self.particles.u);
+        into.x_unwrapped.clone_from(&self.particles.x_unwrapped);
+        into.wall_centers.clear();
+        if let Some(w) = &self.wall_motion {
+            into.wall_centers.extend(w.walls.iter().map(|w| w.center));
+        }
+        into.step = self.step;
+        into.time = self.time;
+        into.energy_flows = self.energy_flows;
+    }
+
+    /// The state a step reads.
+    pub fn state(&self) -> SimState<D> {
+        let mut s = SimState::default();
+        self.save_state(&mut s);
+        s
+    }
+
+    /// Restores a saved state (same scene: array lengths and moving walls must match) and
+    /// rebuilds neighbour lists and densities for output.
+    pub fn restore_state(&mut self, s: &SimState<D>) -> Result<(), String> {
+        let p = &self.particles;
+        if s.x.len() != p.x.len()
+            || s.u.len() != p.u.len()
+            || s.x_unwrapped.len() != p.x_unwrapped.len()
+        {
+            return Err(format!(
+                "the saved state has {} particles ({} unwrapped), the scene fills {} ({})",
+                s.x.len(),
+                s.x_unwrapped.len(),
+                p.x.len(),
+                p.x_unwrapped.len()
+            ));
+        }
+        let walls = self.wall_motion.as_ref().map_or(0, |w| w.walls.len());
+        if s.wall_centers.len() != walls {
+            return Err(format!(
+                "the saved state has {} moving walls, the scene {walls}",
+                s.wall_centers.len()
+            ));
+        }
+        self.particles.x.clone_from(&s.x);
+        self.particles.u.clone_from(&s.u);
+        self.particles.x_unwrapped.clone_from(&s.x_unwrapped);
+        if let Some(w) = &mut self.wall_motion {
+            for (w, c) in w.walls.iter_mut().zip(&s.wall_centers) {
+                w.center = *c;
+            }
+        }
+        self.step = s.step;
+        self.time = s.time;
+        self.energy_flows = s.energy_flows;
+        self.refresh_neighbors_and_densities();
+        Ok(())
     }
 
     /// Name of the solver backend.
@@ -466,17 +601,37 @@ impl<const D: usize> Simulation<D> {
             .solver
             .solve(&self.system, &mut self.solution)
             .map_err(|source| match source {
-                SolverError::NonFinite(what) => StepError::NonFinite { step, what },
-                source => StepError::Solver { step, source },
+                SolverError::NonFinite(what) => StepError::NonFinite {
+                    step,
+                    what: format!("velocity system: {what}"),
+                    particles: non_finite_rows(&self.system),
+                },
+                source => StepError::Solver {
+                    step,
+                    source,
+                    particles: vec![],
+                },
             })?;
         lap(&mut stages, "solve");
         if !report.converged {
-            return Err(StepError::NotConverged { step, report });
+            return Err(StepError::NotConverged {
+                step,
+                report: Box::new(report),
+                particles: largest_residuals(&self.system, &self.solution, &mut self.product),
+            });
         }
-        if let Some(i) = self.solution.iter().position(|v| !v.is_finite()) {
+        if self.solution.iter().any(|v| !v.is_finite()) {
+            let particles: Vec<usize> = (0..nf)
+                .filter(|i| {
+                    self.solution[i * D..(i + 1) * D]
+                        .iter()
+                        .any(|v| !v.is_finite())
+                })
+                .collect();
             return Err(StepError::NonFinite {
                 step,
-                what: format!("velocity of fluid particle {}", i / D),
+                what: format!("velocity of fluid particle {}", particles[0]),
+                particles,
             });
         }
         // method.md §7 balance terms, while p.u still holds u^n
@@ -526,24 +681,29 @@ impl<const D: usize> Simulation<D> {
     fn check_inside(&self, step: usize) -> Result<(), StepError> {
         let p = &self.particles;
         let geom = &self.geometry;
-        if let Some(i) = (0..p.len())
+        let finite = |i: usize| p.x[i].iter().all(|c| c.is_finite());
+        let bad: Vec<usize> = (0..p.len())
             .into_par_iter()
-            .find_first(|&i| !geom.contains(&p.x[i]) || !p.x[i].iter().all(|c| c.is_finite()))
-        {
-            if !p.x[i].iter().all(|c| c.is_finite()) {
-                return Err(StepError::NonFinite {
-                    step,
-                    what: format!("position of particle {i}"),
-                });
-            }
-            return Err(StepError::LeftDomain {
+            .filter(|&i| !finite(i) || !geom.contains(&p.x[i]))
+            .collect();
+        let Some(&first) = bad.first() else {
+            return Ok(());
+        };
+        let non_finite: Vec<usize> = bad.iter().copied().filter(|&i| !finite(i)).collect();
+        if let Some(&i) = non_finite.first() {
+            return Err(StepError::NonFinite {
                 step,
-                kind: if p.is_wall(i) { "wall" } else { "fluid" },
-                index: i,
-                position: format!("{:?}", p.x[i].as_slice()),
+                what: format!("position of particle {i}"),
+                particles: non_finite,
             });
         }
-        Ok(())
+        Err(StepError::LeftDomain {
+            step,
+            kind: if p.is_wall(first) { "wall" } else { "fluid" },
+            index: first,
+            position: format!("{:?}", p.x[first].as_slice()),
+            particles: bad,
+        })
     }
 
     /// Fluid linear momentum `Σ m u`.
@@ -610,4 +770,40 @@ impl<const D: usize> Simulation<D> {
             })
             .collect()
     }
+}
+
+/// Fluid particles whose rows of the velocity system hold a non-finite value.
+fn non_finite_rows(sys: &VelocitySystem) -> Vec<usize> {
+    let (bs, a) = (sys.dim.max(1), &sys.matrix);
+    let b2 = a.bs * a.bs;
+    (0..sys.n_fluid)
+        .filter(|&i| {
+            sys.rhs[i * bs..((i + 1) * bs).min(sys.rhs.len())]
+                .iter()
+                .any(|v| !v.is_finite())
+                || a.row_ptr.get(i + 1).is_some_and(|&end| {
+                    a.values[a.row_ptr[i] * b2..end * b2]
+                        .iter()
+                        .any(|v| !v.is_finite())
+                })
+        })
+        .collect()
+}
+
+/// The fluid particles with the largest residual `|b - A U|` of an unconverged solve, largest
+/// first (at most [`MAX_LISTED`]).
+fn largest_residuals(sys: &VelocitySystem, u: &[f64], scratch: &mut Vec<f64>) -> Vec<usize> {
+    let bs = sys.dim.max(1);
+    scratch.resize(u.len(), 0.0);
+    sys.matrix.mul_vec(u, scratch);
+    let mut r: Vec<(f64, usize)> = (0..sys.n_fluid)
+        .map(|i| {
+            let n2: f64 = (i * bs..(i + 1) * bs)
+                .map(|k| (sys.rhs[k] - scratch[k]).powi(2))
+                .sum();
+            (if n2.is_nan() { f64::INFINITY } else { n2 }, i)
+        })
+        .collect();
+    r.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    r.into_iter().take(MAX_LISTED).map(|(_, i)| i).collect()
 }

@@ -493,6 +493,7 @@ fn run_cell<const D: usize>(
                         StepError::NonFinite {
                             step: r.step,
                             what: "energy or speed".into(),
+                            particles: vec![],
                         }
                         .to_string(),
                     );

@@ -17,7 +17,7 @@ pub mod timing;
 pub mod vtu;
 
 pub use plot::{plot_series, write_charts, write_heatmap, Chart, HeatMap, Series, SeriesStyle};
-pub use pvd::PvdWriter;
+pub use pvd::{read_pvd, PvdWriter};
 pub use run_plot::{plot_run, RunPlotError};
 pub use timing::{Stopwatch, Timings};
 pub use vtu::{
@@ -30,7 +30,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Writes `path` atomically: `fill` writes into a temporary file in the same folder, which is
-/// flushed, synced and renamed over `path`. On any error the temporary file is removed.
+/// flushed, synced and renamed over `path`; then the folder is synced so the rename is durable
+/// too. On any error the temporary file is removed.
 pub(crate) fn write_atomic<F>(path: &Path, fill: F) -> io::Result<()>
 where
     F: FnOnce(&mut BufWriter<File>) -> io::Result<()>,
@@ -44,12 +45,30 @@ where
         let file = w.into_inner().map_err(|e| e.into_error())?;
         file.sync_all()?;
         drop(file);
-        fs::rename(&tmp, path)
+        fs::rename(&tmp, path)?;
+        // best effort: some file systems cannot sync a folder
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            let _ = File::open(dir).and_then(|d| d.sync_all());
+        }
+        Ok(())
     })();
     if result.is_err() {
         let _ = fs::remove_file(&tmp);
     }
     result
+}
+
+/// Removes the temporary files [`write_atomic`] leaves in `dir` when a process is killed
+/// mid-write (`.name.<pid>.<n>.tmp`).
+pub fn remove_stale_temporaries(dir: &Path) -> io::Result<()> {
+    for e in fs::read_dir(dir)?.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with('.') && name.ends_with(".tmp") && e.path().is_file() {
+            fs::remove_file(e.path())?;
+        }
+    }
+    Ok(())
 }
 
 /// `dir/.name.<pid>.<n>.tmp` next to `path`, unique within this process.

@@ -23,6 +23,27 @@ impl PvdWriter {
         Ok(writer)
     }
 
+    /// Reopens the collection at `path` for a resumed run: keeps the frames at times `<= until`
+    /// (each time once), rewrites the file and returns the frames it dropped. A missing file
+    /// starts an empty collection.
+    pub fn resume(path: impl Into<PathBuf>, until: f64) -> io::Result<(Self, Vec<(f64, String)>)> {
+        let path = path.into();
+        let entries = if path.exists() {
+            read_pvd(&path)?
+        } else {
+            vec![]
+        };
+        let (mut kept, dropped): (Vec<_>, Vec<_>) =
+            entries.into_iter().partition(|(t, _)| *t <= until);
+        kept.dedup_by(|b, a| a.0 == b.0);
+        let writer = PvdWriter {
+            path,
+            entries: kept,
+        };
+        writer.rewrite()?;
+        Ok((writer, dropped))
+    }
+
     /// Adds the frame `relative_file` (relative to the `.pvd`'s folder, `/`-separated) at
     /// `time`, then rewrites the collection. A non-finite time is an `InvalidInput` error.
     pub fn add(&mut self, time: f64, relative_file: &str) -> io::Result<()> {
@@ -76,4 +97,55 @@ impl PvdWriter {
             writeln!(w, "</VTKFile>")
         })
     }
+}
+
+/// The `(timestep, file)` of every `DataSet` of a `.pvd` collection, in file order.
+pub fn read_pvd(path: &Path) -> io::Result<Vec<(f64, String)>> {
+    use quick_xml::events::Event;
+    let bad = |why: String| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("{}: {why}", path.display()),
+        )
+    };
+    let text = std::fs::read_to_string(path)?;
+    let mut reader = quick_xml::Reader::from_str(&text);
+    let mut entries = vec![];
+    let mut closed = false;
+    loop {
+        match reader.read_event() {
+            Ok(Event::Empty(e)) | Ok(Event::Start(e)) if e.name().as_ref() == b"DataSet" => {
+                let (mut time, mut file) = (None, None);
+                for a in e.attributes() {
+                    let a = a.map_err(|e| bad(e.to_string()))?;
+                    let v = a
+                        .unescape_value()
+                        .map_err(|e| bad(e.to_string()))?
+                        .into_owned();
+                    match a.key.as_ref() {
+                        b"timestep" => {
+                            time = Some(
+                                v.parse::<f64>()
+                                    .map_err(|_| bad(format!("bad timestep `{v}`")))?,
+                            )
+                        }
+                        b"file" => file = Some(v),
+                        _ => {}
+                    }
+                }
+                match (time, file) {
+                    (Some(t), Some(f)) => entries.push((t, f)),
+                    _ => return Err(bad("a DataSet without timestep or file".into())),
+                }
+            }
+            Ok(Event::End(e)) if e.name().as_ref() == b"VTKFile" => closed = true,
+            Ok(Event::Eof) => break,
+            Ok(_) => {}
+            Err(e) => return Err(bad(e.to_string())),
+        }
+    }
+    if !closed {
+        return Err(bad("the collection is not closed (no </VTKFile>)".into()));
+    }
+    Ok(entries)
 }
