@@ -7,6 +7,8 @@ use mphflow::scene::Scene;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicUsize};
+use std::sync::Arc;
 
 /// MPH-I particle simulator for incompressible single- and multi-phase flow.
 ///
@@ -29,13 +31,26 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
-    /// Run a scene and write frames, diagnostics and timings into a run folder.
+    /// Run a scene and write frames, diagnostics, timings and checkpoints into a run folder.
+    ///
+    /// SIGINT/SIGTERM finish the current step, write a checkpoint and the last frame and exit
+    /// with status 130/143 (a second signal exits at once); a fault (diverged or unconverged
+    /// solve, non-finite value, particle out of the domain) writes a checkpoint and a frame of
+    /// the last good step and exits with status 3; other errors exit with 1.
     Run {
-        /// Scene file (TOML).
-        scene: PathBuf,
+        /// Scene file (TOML); optional with --resume, which takes the checkpoint's scene.
+        #[arg(required_unless_present = "resume")]
+        scene: Option<PathBuf>,
         /// Run folder.
-        #[arg(long, value_name = "DIR")]
+        #[arg(long, value_name = "DIR", conflicts_with = "resume")]
         out: Option<PathBuf>,
+        /// Continue the run folder DIR from its newest checkpoint, appending to its frames.pvd
+        /// and diagnostics.csv (only --end-time and [output] keys may differ from the first run).
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+        /// Write a checkpoint every T seconds of simulated time (sets `output.checkpoint_every`).
+        #[arg(long, value_name = "T")]
+        checkpoint_every: Option<f64>,
         /// Stop at this simulated time instead of the scene's end_time (s).
         #[arg(long, value_name = "T")]
         end_time: Option<f64>,
@@ -294,6 +309,9 @@ fn mpi_launch_size() -> usize {
         .unwrap_or(1)
 }
 
+/// Exit status of a run stopped at a fault of a step (after its checkpoint and frame).
+const EXIT_FAULT: u8 = 3;
+
 fn main() -> ExitCode {
     let ranks = mpi_launch_size();
     if ranks > 1 {
@@ -308,7 +326,14 @@ fn main() -> ExitCode {
     match real_main(cli, petsc_options) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(i) = e.downcast_ref::<mphflow::runner::Interrupted>() {
+                eprintln!("mphflow: {e:#}");
+                return ExitCode::from(128 + i.signal.clamp(0, 127) as u8);
+            }
             eprintln!("mphflow: error: {e:#}");
+            if e.downcast_ref::<mphflow::simulation::StepError>().is_some() {
+                return ExitCode::from(EXIT_FAULT);
+            }
             ExitCode::FAILURE
         }
     }
@@ -497,6 +522,8 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
         Command::Run {
             scene,
             out,
+            resume,
+            checkpoint_every,
             end_time,
             mut set,
             solver,
@@ -508,32 +535,86 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             if let Some(t) = end_time {
                 set.push(format!("end_time={t}"));
             }
+            if let Some(t) = checkpoint_every {
+                set.push(format!("output.checkpoint_every={t}"));
+            }
             if let Some(b) = &solver {
                 set.push(format!("solver.backend=\"{b}\""));
             }
             if let Some(n) = pc_lag {
                 set.push(format!("solver.petsc.pc_lag={n}"));
             }
-            let s = load(&scene, &set)?;
-            let out = out.unwrap_or_else(|| {
+            let (s, checkpoint) = match &resume {
+                Some(dir) => {
+                    let (ck, warnings) = mphflow::checkpoint::latest(dir)?;
+                    for w in warnings {
+                        eprintln!("mphflow: warning: skipping a damaged checkpoint: {w}");
+                    }
+                    let s = match &scene {
+                        Some(path) => load(path, &set)?,
+                        None => Scene::from_toml_str(
+                            &ck.header.scene,
+                            &format!("the scene of {}", ck.path.display()),
+                            &set,
+                        )?,
+                    };
+                    ck.check_scene(&s)?;
+                    (s, Some(ck))
+                }
+                None => (
+                    load(
+                        scene
+                            .as_deref()
+                            .expect("clap requires SCENE without --resume"),
+                        &set,
+                    )?,
+                    None,
+                ),
+            };
+            // a resumed run reuses the first run's PETSc options unless new ones are given
+            let petsc_options = match &checkpoint {
+                Some(ck) if petsc_options.is_empty() => ck.header.petsc_options.clone(),
+                _ => petsc_options,
+            };
+            let out = resume.clone().or(out).unwrap_or_else(|| {
                 PathBuf::from("runs").join(
                     scene
-                        .file_stem()
+                        .as_deref()
+                        .and_then(|p| p.file_stem())
                         .map(|s| s.to_string_lossy().into_owned())
                         .unwrap_or_else(|| "run".into()),
                 )
             });
-            let solver = mphflow::solver::solver_for_scene(&s.solver, &petsc_options)
-                .context("setting up the linear solver")?;
             let uses_petsc = s.solver.backend == "petsc";
+            // PETSc's own SIGINT/SIGTERM handler would abort before the checkpoint
+            let mut petsc_init = petsc_options.clone();
+            if uses_petsc && !petsc_init.iter().any(|o| o == "-no_signal_handler") {
+                petsc_init.insert(0, "-no_signal_handler".into());
+            }
+            let solver = mphflow::solver::solver_for_scene(
+                &s.solver,
+                if uses_petsc {
+                    &petsc_init
+                } else {
+                    &petsc_options
+                },
+            )
+            .context("setting up the linear solver")?;
+            let stop = register_stop_signals()?;
             let opts = RunOptions {
                 out,
                 progress: !quiet && std::io::stderr().is_terminal(),
                 verbose: !quiet,
                 dump_steps: dump_system.clone(),
                 force,
+                resume: checkpoint,
+                stop: Some(stop),
+                petsc_options: petsc_options.clone(),
             };
-            let scene_path = scene.display().to_string();
+            let scene_path = scene
+                .as_deref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| opts.out.join("scene.resolved.toml").display().to_string());
             let result = if dump_system.is_empty() {
                 run(s, solver, &opts, None)
             } else {
@@ -544,4 +625,21 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             result.map(|_| ())
         }
     }
+}
+
+/// SIGINT and SIGTERM set the returned number to the signal, which the run loop checks after
+/// each step; a second signal exits at once with 128 + signal (no checkpoint).
+fn register_stop_signals() -> Result<Arc<AtomicUsize>> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let stop = Arc::new(AtomicUsize::new(0));
+    let seen = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        // in registration order: exit if a signal came before, then remember this one
+        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, seen.clone())
+            .context("installing the signal handlers")?;
+        signal_hook::flag::register(sig, seen.clone()).context("installing the signal handlers")?;
+        signal_hook::flag::register_usize(sig, stop.clone(), sig as usize)
+            .context("installing the signal handlers")?;
+    }
+    Ok(stop)
 }

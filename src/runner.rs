@@ -2,17 +2,31 @@
 //!
 //! The folder gets one VTU frame per output time, a PVD collection indexing them, the per-step
 //! `diagnostics.csv`, the resolved scene (`scene.resolved.toml`, every default filled in), the
-//! timing tree (`timings.txt`, also printed) and an energy plot (`energy.svg`). Every file is
-//! written so that a run that stops early (error or kill) leaves the earlier output readable.
+//! timing tree (`timings.txt`, also printed), an energy plot (`energy.svg`) and checkpoints
+//! (`checkpoint_*.mphck`, see [`crate::checkpoint`]). Every file is written so that a run that
+//! stops early (error or kill) leaves the earlier output readable.
+//!
+//! A run stops early in three ways, each after writing a checkpoint and a frame:
+//! * a stop request ([`RunOptions::stop`], set by SIGINT/SIGTERM in the CLI) after the current
+//!   step: [`Interrupted`];
+//! * a fault of a step ([`StepError`]): the checkpoint and frame are of the last good step, the
+//!   frame marks the particles involved (point field `offending` = 1);
+//! * a kill: the newest checkpoint written before it.
+//!
+//! [`RunOptions::resume`] continues a run folder from a checkpoint: rows of `diagnostics.csv`
+//! and `frames.pvd` entries after it are dropped, then the run appends.
 
+use crate::checkpoint::{self, Checkpoint};
 use crate::diagnostics::{DiagnosticsWriter, StepRecord};
 use crate::output::{plot_series, PointField, PvdWriter, Timings, VtuWriter};
 use crate::scene::Scene;
-use crate::simulation::{Simulation, SimulationOptions, StepError};
+use crate::simulation::{SimState, Simulation, SimulationOptions, StepError};
 use crate::solver::LinearSolver;
 use crate::Vector;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// How to run a scene.
@@ -28,6 +42,45 @@ pub struct RunOptions {
     pub dump_steps: Vec<usize>,
     /// Write into an existing folder even if it is not an mphflow run folder.
     pub force: bool,
+    /// Continue `out` from this checkpoint (see [`checkpoint::latest`]).
+    pub resume: Option<Checkpoint>,
+    /// Stop request: when non-zero after a step, the run writes a checkpoint and the last frame
+    /// and returns [`Interrupted`] with this number as the signal.
+    pub stop: Option<Arc<AtomicUsize>>,
+    /// PETSc command-line options, recorded in checkpoints.
+    pub petsc_options: Vec<String>,
+}
+
+impl RunOptions {
+    /// Options for a fresh run into `out` with no progress output.
+    pub fn new(out: impl Into<PathBuf>) -> Self {
+        RunOptions {
+            out: out.into(),
+            progress: false,
+            verbose: false,
+            dump_steps: vec![],
+            force: false,
+            resume: None,
+            stop: None,
+            petsc_options: vec![],
+        }
+    }
+}
+
+/// A run stopped on request (SIGINT/SIGTERM) after a step, with its checkpoint written.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted by signal {signal} after step {step} (t = {time} s); checkpoint {} and the last frame are written; continue with `mphflow run --resume {}`", checkpoint.display(), out.display())]
+pub struct Interrupted {
+    /// The signal number (2 = SIGINT, 15 = SIGTERM).
+    pub signal: i32,
+    /// Steps taken.
+    pub step: usize,
+    /// Simulated time reached.
+    pub time: f64,
+    /// The checkpoint written.
+    pub checkpoint: PathBuf,
+    /// The run folder.
+    pub out: PathBuf,
 }
 
 /// Files whose presence marks a folder as an mphflow run folder.
@@ -107,7 +160,13 @@ struct FrameWriter {
 }
 
 impl FrameWriter {
-    fn write<const D: usize>(&mut self, sim: &Simulation<D>) -> Result<()> {
+    /// Writes the current state as a frame and lists it in the PVD (once per time). With
+    /// `offending`, the frame also gets the point field `offending` (1 for those particles).
+    fn write<const D: usize>(
+        &mut self,
+        sim: &Simulation<D>,
+        offending: Option<&[usize]>,
+    ) -> Result<PathBuf> {
         let p = &sim.particles;
         let n = p.len();
         let points: Vec<[f64; 3]> =
@@ -128,6 +187,12 @@ impl FrameWriter {
         };
         let types: Vec<i32> = p.type_id.iter().map(|t| *t as i32).collect();
         let wall: Vec<i32> = (0..n).map(|i| p.is_wall(i) as i32).collect();
+        let mut marks = vec![0i32; if offending.is_some() { n } else { 0 }];
+        for &i in offending.unwrap_or(&[]) {
+            if let Some(m) = marks.get_mut(i) {
+                *m = 1;
+            }
+        }
         let mut out = vec![];
         if want("velocity") {
             out.push(PointField::f64("velocity", 3, &velocity));
@@ -150,17 +215,123 @@ impl FrameWriter {
         if want("wall") {
             out.push(PointField::i32("wall", 1, &wall));
         }
+        if offending.is_some() {
+            out.push(PointField::i32("offending", 1, &marks));
+        }
         let name = format!("{}_{:06}.vtu", self.stem, sim.step);
         let path = self.dir.join(&name);
         self.vtu
             .write(&path, &points, &out)
             .with_context(|| format!("writing frame {}", path.display()))?;
-        self.pvd
-            .add(sim.time, &name)
-            .with_context(|| format!("updating {}", self.pvd.path().display()))?;
-        self.frames += 1;
-        Ok(())
+        if self.pvd.entries().last().map(|e| e.0) != Some(sim.time) {
+            self.pvd
+                .add(sim.time, &name)
+                .with_context(|| format!("updating {}", self.pvd.path().display()))?;
+            self.frames += 1;
+        }
+        Ok(path)
     }
+
+    /// Time of the newest frame.
+    fn last_time(&self) -> Option<f64> {
+        self.pvd.entries().last().map(|e| e.0)
+    }
+}
+
+/// The first of `interval, 2 interval, ...` (summed as the run loop sums them, so a resumed run
+/// hits the same bits) after `time`; infinity for `interval <= 0`.
+fn next_mark(interval: f64, time: f64, dt: f64) -> f64 {
+    if interval <= 0.0 {
+        return f64::INFINITY;
+    }
+    let mut m = interval;
+    while m <= time + 1e-5 * dt {
+        m += interval;
+    }
+    m
+}
+
+/// Writes a checkpoint of `state` and keeps the newest [`checkpoint::KEEP`].
+fn write_checkpoint<const D: usize>(
+    sim: &Simulation<D>,
+    state: &SimState<D>,
+    opts: &RunOptions,
+) -> Result<PathBuf> {
+    let path = checkpoint::checkpoint_path(&opts.out, state.step);
+    Checkpoint::new(sim, state, &opts.petsc_options)
+        .write(&path)
+        .context("writing a checkpoint")?;
+    checkpoint::prune(&opts.out, checkpoint::KEEP, None)
+        .with_context(|| format!("removing old checkpoints in {}", opts.out.display()))?;
+    Ok(path)
+}
+
+/// Energy history `(time, kinetic, potential, H)` of the rows kept from a resumed
+/// `diagnostics.csv` (header first).
+fn history_from_rows(rows: &[String]) -> Vec<(f64, f64, f64, f64)> {
+    let Some((header, rows)) = rows.split_first() else {
+        return vec![];
+    };
+    let cols: Vec<&str> = header.split(',').collect();
+    let at = |name: &str| cols.iter().position(|c| *c == name);
+    let idx: Option<Vec<usize>> = [
+        "time",
+        "kinetic",
+        "elastic",
+        "surface",
+        "gravity_potential",
+        "total_h",
+    ]
+    .iter()
+    .map(|c| at(c))
+    .collect();
+    let Some(idx) = idx else {
+        return vec![];
+    };
+    rows.iter()
+        .filter_map(|r| {
+            let f: Vec<&str> = r.split(',').collect();
+            let v = |k: usize| f.get(idx[k])?.parse::<f64>().ok();
+            Some((v(0)?, v(1)?, v(2)? + v(3)? + v(4)?, v(5)?))
+        })
+        .collect()
+}
+
+/// Prepares `out` for a resumed run at checkpoint `ck`: drops newer checkpoints, stale
+/// temporary files, `diagnostics.csv` rows and `frames.pvd` entries (and their frames) after
+/// it. Returns the frame writer, the diagnostics writer and the energy history kept.
+#[allow(clippy::type_complexity)]
+fn reopen_outputs(
+    out: &Path,
+    ck: &Checkpoint,
+) -> Result<(PvdWriter, DiagnosticsWriter, Vec<(f64, f64, f64, f64)>)> {
+    crate::output::remove_stale_temporaries(out)
+        .with_context(|| format!("cleaning {}", out.display()))?;
+    checkpoint::prune(out, usize::MAX, Some(ck.step()))
+        .with_context(|| format!("removing checkpoints after step {}", ck.step()))?;
+    let (diag, rows) = DiagnosticsWriter::resume(&out.join("diagnostics.csv"), ck.step())
+        .map_err(|e| anyhow::anyhow!("cannot resume diagnostics: {e}"))?;
+    let (pvd, dropped) = PvdWriter::resume(out.join("frames.pvd"), ck.time)
+        .with_context(|| format!("cannot resume {}", out.join("frames.pvd").display()))?;
+    for (_, f) in dropped {
+        // only plain names in the run folder: a hand-edited PVD cannot delete elsewhere
+        if !f.contains('/') && !f.contains('\\') && f.ends_with(".vtu") {
+            let _ = std::fs::remove_file(out.join(f));
+        }
+    }
+    // frames after the checkpoint that a kill left out of the PVD
+    for e in std::fs::read_dir(out)?.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let step = name
+            .strip_prefix("frame_")
+            .and_then(|n| n.strip_suffix(".vtu"))
+            .and_then(|n| n.parse::<usize>().ok());
+        if step.is_some_and(|k| k > ck.step()) {
+            std::fs::remove_file(e.path())
+                .with_context(|| format!("removing {}", e.path().display()))?;
+        }
+    }
+    Ok((pvd, diag, history_from_rows(&rows)))
 }
 
 fn run_dim<const D: usize>(
@@ -170,15 +341,47 @@ fn run_dim<const D: usize>(
     mut dump: Option<SystemDump>,
 ) -> Result<RunSummary> {
     let out = &opts.out;
-    check_run_folder(out, opts.force)?;
+    if let Some(ck) = &opts.resume {
+        anyhow::ensure!(
+            out.is_dir(),
+            "--resume {}: the run folder does not exist",
+            out.display()
+        );
+        ck.check_scene(&scene)?;
+    } else {
+        check_run_folder(out, opts.force)?;
+    }
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create the run folder {}", out.display()))?;
-    std::fs::write(out.join("scene.resolved.toml"), scene.to_toml())
-        .context("writing scene.resolved.toml")?;
+    crate::output::write_atomic(&out.join("scene.resolved.toml"), |w| {
+        std::io::Write::write_all(w, scene.to_toml().as_bytes())
+    })
+    .context("writing scene.resolved.toml")?;
     let mut timings = Timings::new();
     let t_setup = Instant::now();
     let n_steps = step_count(&scene);
     let mut sim = Simulation::<D>::new(scene, solver, SimulationOptions::default());
+    let reopened = match &opts.resume {
+        Some(ck) => {
+            anyhow::ensure!(
+                ck.header.dim == D
+                    && ck.header.n_fluid == sim.particles.n_fluid
+                    && ck.type_id == sim.particles.type_id,
+                "{}: the checkpoint's particles ({}D, {} of them, {} fluid) are not the ones this scene fills ({}D, {}, {} fluid)",
+                ck.path.display(),
+                ck.header.dim,
+                ck.header.n_particles,
+                ck.header.n_fluid,
+                D,
+                sim.particles.len(),
+                sim.particles.n_fluid
+            );
+            sim.restore_state(&ck.state::<D>())
+                .map_err(|e| anyhow::anyhow!("{}: {e}", ck.path.display()))?;
+            Some(reopen_outputs(out, ck)?)
+        }
+        None => None,
+    };
     timings.add("run/setup", t_setup.elapsed());
     if opts.verbose {
         eprintln!(
@@ -194,62 +397,93 @@ fn run_dim<const D: usize>(
             "mphflow: active effects: {}",
             sim.effects.names().join(", ")
         );
+        if let Some(ck) = &opts.resume {
+            eprintln!(
+                "mphflow: resuming at step {} (t = {} s) from {}",
+                ck.step(),
+                ck.time,
+                ck.path.display()
+            );
+        }
     }
     let stem = "frame".to_string();
+    let (pvd, mut diag, mut history) = match reopened {
+        Some(r) => r,
+        None => (
+            PvdWriter::new(out.join("frames.pvd")).context("creating frames.pvd")?,
+            DiagnosticsWriter::create(&out.join("diagnostics.csv"))
+                .context("creating diagnostics.csv")?,
+            Vec::with_capacity(n_steps),
+        ),
+    };
     let mut frames = FrameWriter {
         vtu: VtuWriter::new(),
-        pvd: PvdWriter::new(out.join("frames.pvd")).context("creating frames.pvd")?,
+        pvd,
         dir: out.clone(),
         stem,
         frames: 0,
     };
-    let t_out = Instant::now();
-    frames.write(&sim)?;
-    timings.add("run/output", t_out.elapsed());
-    let mut diag = DiagnosticsWriter::create(&out.join("diagnostics.csv"))
-        .context("creating diagnostics.csv")?;
+    if opts.resume.is_none() {
+        let t_out = Instant::now();
+        frames.write(&sim, None)?;
+        timings.add("run/output", t_out.elapsed());
+    }
     let interval = sim.scene.output.interval;
+    let checkpoint_every = sim.scene.output.checkpoint_every;
     let dt = sim.scene.dt;
-    let mut next_output = interval;
+    let mut next_output = next_mark(interval, sim.time, dt);
+    let mut next_checkpoint = next_mark(checkpoint_every, sim.time, dt);
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(n_steps as u64);
         b.set_style(
             indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  ETA {eta}")
                 .expect("valid template"),
         );
+        b.set_position(sim.step as u64);
         b
     } else {
         indicatif::ProgressBar::hidden()
     };
-    let mut history: Vec<(f64, f64, f64, f64)> = Vec::with_capacity(n_steps);
+    let first_step = sim.step;
     let mut total_iterations = 0usize;
-    let mut snapshot: (Vec<Vector<D>>, Vec<Vector<D>>, Vec<Vector<D>>) = (vec![], vec![], vec![]);
+    let mut snapshot = SimState::<D>::default();
     let t_loop = Instant::now();
     let mut last_bar = Instant::now();
-    for _ in 0..n_steps {
+    for _ in first_step..n_steps {
         let t_step = Instant::now();
-        snapshot.0.clone_from(&sim.particles.x);
-        snapshot.1.clone_from(&sim.particles.u);
-        snapshot.2.clone_from(&sim.particles.x_unwrapped);
+        sim.save_state(&mut snapshot);
         let record: Result<StepRecord, StepError> = sim.step();
         let record = match record {
             Ok(r) => r,
             Err(e) => {
                 bar.abandon();
-                // Write the last good state as a frame, then fail with the step's error.
-                sim.particles.x = std::mem::take(&mut snapshot.0);
-                sim.particles.u = std::mem::take(&mut snapshot.1);
-                sim.particles.x_unwrapped = std::mem::take(&mut snapshot.2);
-                sim.step = sim.step.min(e_step(&e).saturating_sub(1));
-                sim.time = sim.step as f64 * dt;
-                if frames.pvd.entries().last().map(|e| e.0) != Some(sim.time) {
-                    sim.refresh_neighbors_and_densities();
-                    let _ = frames.write(&sim);
-                }
+                // Checkpoint and frame of the last good state, the frame marking the particles
+                // involved; then fail with the step's error.
+                sim.restore_state(&snapshot)
+                    .map_err(|m| anyhow::anyhow!("restoring the last good state: {m}"))?;
+                let saved = write_checkpoint(&sim, &snapshot, opts);
+                let frame = frames.write(&sim, Some(e.particles()));
                 let _ = timings.write(&out.join("timings.txt"));
+                let files = match (&saved, &frame) {
+                    (Ok(c), Ok(f)) => format!(
+                        "checkpoint {} and frame {} (point field `offending` = 1 marks the particles involved)",
+                        c.display(),
+                        f.display()
+                    ),
+                    _ => format!(
+                        "writing them failed: {}",
+                        [saved.err(), frame.err()]
+                            .into_iter()
+                            .flatten()
+                            .map(|e| format!("{e:#}"))
+                            .collect::<Vec<_>>()
+                            .join("; ")
+                    ),
+                };
                 return Err(anyhow::Error::new(e).context(format!(
-                    "run stopped; the last good state (step {}) is in {}",
+                    "run stopped; the last good state (step {}, t = {} s) is in {}: {files}",
                     sim.step,
+                    sim.time,
                     out.display()
                 )));
             }
@@ -286,29 +520,91 @@ fn run_dim<const D: usize>(
         ));
         diag.write(&record).context("writing diagnostics.csv")?;
         timings.add("run/step", t_step.elapsed());
-        if interval > 0.0 && sim.time + 1e-5 * dt >= next_output {
+        if sim.time + 1e-5 * dt >= next_output {
             let t_out = Instant::now();
-            frames.write(&sim)?;
+            frames.write(&sim, None)?;
             timings.add("run/output", t_out.elapsed());
             while next_output <= sim.time + 1e-5 * dt {
                 next_output += interval;
             }
         }
+        if sim.time + 1e-5 * dt >= next_checkpoint {
+            let t_out = Instant::now();
+            write_checkpoint(&sim, &sim.state(), opts)?;
+            timings.add("run/checkpoint", t_out.elapsed());
+            while next_checkpoint <= sim.time + 1e-5 * dt {
+                next_checkpoint += checkpoint_every;
+            }
+        }
         bar.inc(1);
         if last_bar.elapsed() > Duration::from_millis(200) {
-            let rate = sim.step as f64 / t_loop.elapsed().as_secs_f64();
+            let rate = (sim.step - first_step) as f64 / t_loop.elapsed().as_secs_f64();
             bar.set_message(format!(
                 "t = {:.4} s  {:.1} steps/s  {} its  max|u| {:.3} m/s",
                 sim.time, rate, record.solve.iterations, record.max_speed
             ));
             last_bar = Instant::now();
         }
+        let signal = opts.stop.as_ref().map_or(0, |s| s.load(Ordering::SeqCst));
+        if signal != 0 && sim.step < n_steps {
+            bar.abandon();
+            let checkpoint = write_checkpoint(&sim, &sim.state(), opts)?;
+            if frames.last_time() != Some(sim.time) {
+                frames.write(&sim, None)?;
+            }
+            finish_files(out, &mut timings, t_loop.elapsed(), &history)?;
+            return Err(anyhow::Error::new(Interrupted {
+                signal: signal as i32,
+                step: sim.step,
+                time: sim.time,
+                checkpoint,
+                out: out.clone(),
+            }));
+        }
     }
     bar.finish_and_clear();
     let wall = t_loop.elapsed();
-    if interval <= 0.0 || frames.pvd.entries().last().map(|e| e.0) != Some(sim.time) {
-        frames.write(&sim)?;
+    if frames.last_time() != Some(sim.time) {
+        frames.write(&sim, None)?;
     }
+    write_checkpoint(&sim, &sim.state(), opts)?;
+    finish_files(out, &mut timings, wall, &history)?;
+    let steps = sim.step - first_step;
+    let summary = RunSummary {
+        steps: sim.step,
+        time: sim.time,
+        wall,
+        mean_iterations: if steps > 0 {
+            total_iterations as f64 / steps as f64
+        } else {
+            0.0
+        },
+        frames: frames.frames,
+        timings,
+    };
+    if opts.verbose {
+        eprintln!("{}", summary.timings.report());
+        eprintln!(
+            "mphflow: {} steps to t = {:.6} s in {:.2} s ({:.2} steps/s), {:.1} solver iterations per step, {} frames in {}",
+            steps,
+            summary.time,
+            wall.as_secs_f64(),
+            steps as f64 / wall.as_secs_f64().max(1e-12),
+            summary.mean_iterations,
+            summary.frames,
+            out.display()
+        );
+    }
+    Ok(summary)
+}
+
+/// `timings.txt` and `energy.svg`.
+fn finish_files(
+    out: &Path,
+    timings: &mut Timings,
+    wall: Duration,
+    history: &[(f64, f64, f64, f64)],
+) -> Result<()> {
     timings.add("run", wall + timings.total("run/setup"));
     timings
         .write(&out.join("timings.txt"))
@@ -327,39 +623,5 @@ fn run_dim<const D: usize>(
         )
         .map_err(|e| anyhow::anyhow!("writing energy.svg: {e}"))?;
     }
-    let summary = RunSummary {
-        steps: sim.step,
-        time: sim.time,
-        wall,
-        mean_iterations: if sim.step > 0 {
-            total_iterations as f64 / sim.step as f64
-        } else {
-            0.0
-        },
-        frames: frames.frames,
-        timings,
-    };
-    if opts.verbose {
-        eprintln!("{}", summary.timings.report());
-        eprintln!(
-            "mphflow: {} steps to t = {:.6} s in {:.2} s ({:.2} steps/s), {:.1} solver iterations per step, {} frames in {}",
-            summary.steps,
-            summary.time,
-            wall.as_secs_f64(),
-            summary.steps as f64 / wall.as_secs_f64().max(1e-12),
-            summary.mean_iterations,
-            summary.frames,
-            out.display()
-        );
-    }
-    Ok(summary)
-}
-
-fn e_step(e: &StepError) -> usize {
-    match e {
-        StepError::LeftDomain { step, .. }
-        | StepError::NonFinite { step, .. }
-        | StepError::NotConverged { step, .. }
-        | StepError::Solver { step, .. } => *step,
-    }
+    Ok(())
 }

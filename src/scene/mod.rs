@@ -339,6 +339,10 @@ pub struct Output {
     /// Point fields in each frame.
     #[serde(default = "Output::default_fields")]
     pub fields: Vec<String>,
+    /// Simulated time between checkpoints (s), also `mphflow run --checkpoint-every T`; 0 (the
+    /// default) writes a checkpoint only at the end, on SIGINT/SIGTERM and on a fault.
+    #[serde(default)]
+    pub checkpoint_every: f64,
 }
 
 impl Output {
@@ -365,6 +369,7 @@ impl Default for Output {
         Output {
             interval: 0.0,
             fields: Output::default_fields(),
+            checkpoint_every: 0.0,
         }
     }
 }
@@ -684,6 +689,7 @@ impl Scene {
             "output.interval",
             self.output.interval.max(f64::MIN_POSITIVE),
         )?;
+        nonneg("output.checkpoint_every", self.output.checkpoint_every)?;
         for f in &self.output.fields {
             if !Output::ALL_FIELDS.contains(&f.as_str()) {
                 return Err(bad(
