@@ -350,6 +350,9 @@ fn run_dim<const D: usize>(
         ck.check_scene(&scene)?;
     } else {
         check_run_folder(out, opts.force)?;
+        // a fresh run into an old run folder: its checkpoints would be taken for this run's
+        checkpoint::prune(out, 0, None)
+            .with_context(|| format!("removing old checkpoints in {}", out.display()))?;
     }
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create the run folder {}", out.display()))?;

@@ -213,6 +213,10 @@ fn half_run_plus_resume_is_bitwise_identical_with_a_moving_wall() {
     ok(&["run", "--resume", s(&b), "--end-time", "0.05", "-q"]);
     assert_continuous(&b, 50);
     assert_eq!(*pvd_times(&b).last().unwrap(), 0.05);
+    // a fresh run into the folder drops the old run's checkpoints
+    ok(&["run", &scene, "--out", s(&b), "-q", "--end-time", "0.01"]);
+    let kept: Vec<usize> = checkpoint::list(&b).iter().map(|c| c.0).collect();
+    assert_eq!(kept, vec![10]);
 }
 
 /// Initial positions of a scene (to check that something moved).
