@@ -221,7 +221,11 @@ pub fn latest(dir: &Path) -> Result<(Checkpoint, Vec<String>), CheckpointError> 
         why,
     };
     if !dir.is_dir() {
-        return Err(missing("the folder does not exist".into()));
+        return Err(missing(if dir.exists() {
+            "it is not a folder; give the run folder".into()
+        } else {
+            "the folder does not exist".into()
+        }));
     }
     let mut warnings = vec![];
     for (_, path) in list(dir).into_iter().rev() {

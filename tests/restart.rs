@@ -157,15 +157,25 @@ fn newest(dir: &Path) -> Checkpoint {
 fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
     assert_eq!(a.step(), b.step());
     assert_eq!(a.time.to_bits(), b.time.to_bits());
-    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    assert_eq!(bits(&a.x), bits(&b.x), "positions");
-    assert_eq!(bits(&a.u), bits(&b.u), "velocities");
-    assert_eq!(
-        bits(&a.x_unwrapped),
-        bits(&b.x_unwrapped),
-        "unwrapped positions"
-    );
-    assert_eq!(bits(&a.wall_centers), bits(&b.wall_centers), "wall centres");
+    let same = |what: &str, x: &[f64], y: &[f64]| {
+        assert_eq!(x.len(), y.len(), "{what}: lengths");
+        let differ: Vec<usize> = (0..x.len())
+            .filter(|&i| x[i].to_bits() != y[i].to_bits())
+            .collect();
+        assert!(
+            differ.is_empty(),
+            "{what}: {} of {} values differ, first at {} ({:e} vs {:e})",
+            differ.len(),
+            x.len(),
+            differ[0],
+            x[differ[0]],
+            y[differ[0]]
+        );
+    };
+    same("positions", &a.x, &b.x);
+    same("velocities", &a.u, &b.u);
+    same("unwrapped positions", &a.x_unwrapped, &b.x_unwrapped);
+    same("wall centres", &a.wall_centers, &b.wall_centers);
     assert_eq!(a.type_id, b.type_id);
 }
 
@@ -569,7 +579,7 @@ fn files_survive_sigkill_at_random_moments_and_the_run_resumes() {
     );
     let run = dir.path().join("run");
     let n_steps = 300;
-    for round in 0..4 {
+    for round in 0..5 {
         let started = !checkpoint::list(&run).is_empty();
         let mut cmd = bin();
         if started {
@@ -590,7 +600,7 @@ fn files_survive_sigkill_at_random_moments_and_the_run_resumes() {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        let ms = random_ms(20, 400, round);
+        let ms = random_ms(20, 800, round);
         std::thread::sleep(Duration::from_millis(ms));
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();
