@@ -104,47 +104,94 @@ fn shape_center<const D: usize>(shape: &Shape) -> Vector<D> {
     }
 }
 
+/// Lattice sites per axis of the scene's domain, `floor(W_k / l)` (saturating).
+fn domain_counts<const D: usize>(scene: &Scene) -> [i64; D] {
+    let l = scene.spacing;
+    std::array::from_fn(|k| ((scene.domain.max[k] - scene.domain.min[k]) / l + 1e-9).floor() as i64)
+}
+
+/// Calls `f(m, x)` for every lattice site `m` (position `x`) inside `shape` and the domain.
+fn visit_lattice<const D: usize>(
+    scene: &Scene,
+    shape: &Shape,
+    thickness: f64,
+    f: &mut dyn FnMut([i64; D], Vector<D>),
+) {
+    let l = scene.spacing;
+    let dmin = to_vector::<D>(&scene.domain.min);
+    let counts = domain_counts::<D>(scene);
+    let point = |m: &[i64; D]| Vector::<D>::from_fn(|k, _| dmin[k] + (m[k] as f64 + 0.5) * l);
+    // Lattice range of the shape's bounding box, clipped to the domain.
+    let (lo, hi) = shape.bounds(D, thickness);
+    let m_lo: [i64; D] =
+        std::array::from_fn(|k| (((lo[k] - dmin[k]) / l - 0.5).floor() as i64).max(0));
+    let m_hi: [i64; D] =
+        std::array::from_fn(|k| (((hi[k] - dmin[k]) / l - 0.5).ceil() as i64).min(counts[k] - 1));
+    if (0..D).any(|k| m_hi[k] < m_lo[k]) {
+        return;
+    }
+    let mut m = m_lo;
+    loop {
+        let p = point(&m);
+        if inside(shape, &p, thickness) {
+            f(m, p);
+        }
+        let mut k = 0;
+        loop {
+            if k == D {
+                return;
+            }
+            m[k] += 1;
+            if m[k] <= m_hi[k] {
+                break;
+            }
+            m[k] = m_lo[k];
+            k += 1;
+        }
+    }
+}
+
+/// Number of lattice sites `shape` selects inside the domain (a wall's `thickness` for tanks),
+/// ignoring overlaps with other shapes. The scene needs its shapes' component counts checked.
+pub fn lattice_sites<const D: usize>(scene: &Scene, shape: &Shape, thickness: f64) -> usize {
+    let mut n = 0;
+    visit_lattice::<D>(scene, shape, thickness, &mut |_, _| n += 1);
+    n
+}
+
+/// Upper bound on the lattice sites `shape` can select: the sites of its bounding box clipped
+/// to the domain, as a float (no overflow for absurd sizes). Needs finite component checks.
+pub fn bounding_sites(scene: &Scene, shape: &Shape, thickness: f64) -> f64 {
+    let d = scene.dim;
+    let l = scene.spacing;
+    let (lo, hi) = shape.bounds(d, thickness);
+    (0..d)
+        .map(|k| {
+            let domain = ((scene.domain.max[k] - scene.domain.min[k]) / l)
+                .floor()
+                .max(0.0);
+            let lo = lo[k].max(scene.domain.min[k]);
+            let hi = hi[k].min(scene.domain.max[k]);
+            if hi < lo {
+                0.0
+            } else {
+                ((hi - lo) / l + 2.0).min(domain)
+            }
+        })
+        .product()
+}
+
 /// Builds the initial particles of a validated scene; wall velocities follow their motion.
 pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
     assert_eq!(scene.dim, D, "fill called with the wrong dimension");
     let l = scene.spacing;
     let dmin = to_vector::<D>(&scene.domain.min);
-    let dmax = to_vector::<D>(&scene.domain.max);
-    let counts: [i64; D] = std::array::from_fn(|k| ((dmax[k] - dmin[k]) / l + 1e-9).floor() as i64);
     let point = |m: &[i64; D]| Vector::<D>::from_fn(|k, _| dmin[k] + (m[k] as f64 + 0.5) * l);
     let mut slots: BTreeMap<[i64; D], Slot<D>> = BTreeMap::new();
     let n_phases = scene.phases.len();
 
     let visit = |shape: &Shape, thickness: f64, f: &mut dyn FnMut([i64; D], Vector<D>)| {
-        // Lattice range of the shape's bounding box, clipped to the domain.
-        let (lo, hi) = shape.bounds(D, thickness);
-        let m_lo: [i64; D] =
-            std::array::from_fn(|k| (((lo[k] - dmin[k]) / l - 0.5).floor() as i64).max(0));
-        let m_hi: [i64; D] = std::array::from_fn(|k| {
-            (((hi[k] - dmin[k]) / l - 0.5).ceil() as i64).min(counts[k] - 1)
-        });
-        if (0..D).any(|k| m_hi[k] < m_lo[k]) {
-            return;
-        }
-        let mut m = m_lo;
-        loop {
-            let p = point(&m);
-            if inside(shape, &p, thickness) {
-                f(m, p);
-            }
-            let mut k = 0;
-            loop {
-                if k == D {
-                    return;
-                }
-                m[k] += 1;
-                if m[k] <= m_hi[k] {
-                    break;
-                }
-                m[k] = m_lo[k];
-                k += 1;
-            }
-        }
+        visit_lattice::<D>(scene, shape, thickness, f)
     };
 
     for region in &scene.regions {

@@ -53,6 +53,15 @@ fn d_layers() -> usize {
     4
 }
 
+/// Default cap on the particles a scene may create (and on its neighbour-search cells), checked
+/// from the shapes' bounding boxes before anything is allocated; the scene key `max_particles`
+/// (e.g. `--set max_particles=50000000`) raises it.
+pub const DEFAULT_MAX_PARTICLES: u64 = 10_000_000;
+
+/// Largest kernel radius ratio `R/l` accepted: neighbour lists grow as `(R/l)^dim`, and the
+/// method is used at 1.75 to 3.5.
+pub const MAX_KERNEL_RATIO: f64 = 20.0;
+
 /// A whole scene (one TOML file).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -91,6 +100,10 @@ pub struct Scene {
     /// Linear solver settings.
     #[serde(default)]
     pub solver: Solver,
+    /// Refuse the scene if it would create more particles (or neighbour-search cells) than
+    /// this; default [`DEFAULT_MAX_PARTICLES`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_particles: Option<u64>,
 }
 
 /// Kernel radius ratios `R/l` (method.md §1.2).
@@ -244,6 +257,38 @@ fn with_suggestion(message: String) -> String {
         }
         _ => message,
     }
+}
+
+/// Adds the fix to serde/toml messages that state only the problem: a missing key, a value of
+/// the wrong type, a duplicate key, and an unknown key without a near match.
+fn with_hint(message: String) -> String {
+    let message = with_suggestion(message);
+    let m = message.trim_end();
+    let hint = if let Some(rest) = m.split("missing field `").nth(1) {
+        let key = rest.split('`').next().unwrap_or("");
+        format!("add `{key} = ...` to the table the caret points at (the scene schema and its defaults are documented in src/scene/mod.rs)")
+    } else if m.contains("invalid type") {
+        let want = m.rsplit("expected ").next().unwrap_or("");
+        let want = match want.trim() {
+            "f64" | "f32" => "a number, e.g. `1.0`",
+            "usize" | "u64" | "u32" | "u16" | "i64" => "a whole number, e.g. `4`",
+            "a boolean" => "`true` or `false`",
+            "a string" => "a quoted string",
+            "a sequence" => "an array, e.g. `[0.0, 1.0]`",
+            _ => "",
+        };
+        if want.is_empty() {
+            return message;
+        }
+        format!("the key on the marked line needs {want}")
+    } else if m.contains("duplicate key") {
+        "each key may appear once per table; delete one of them".to_string()
+    } else if m.contains("unknown field `") && !m.ends_with('?') {
+        "delete it or use one of the expected keys".to_string()
+    } else {
+        return message;
+    };
+    format!("{m}\nfix: {hint}")
 }
 
 /// Levenshtein distance (for key suggestions).
@@ -443,12 +488,12 @@ impl Scene {
         let scene: Scene = if overrides.is_empty() {
             toml::from_str(text).map_err(|e| SceneError::Parse {
                 file: file.into(),
-                message: with_suggestion(e.to_string()),
+                message: with_hint(e.to_string()),
             })?
         } else {
             let mut value: toml::Table = toml::from_str(text).map_err(|e| SceneError::Parse {
                 file: file.into(),
-                message: with_suggestion(e.to_string()),
+                message: with_hint(e.to_string()),
             })?;
             for o in overrides {
                 apply_override(&mut value, o)?;
@@ -457,7 +502,7 @@ impl Scene {
                 .try_into()
                 .map_err(|e: toml::de::Error| SceneError::Parse {
                     file: format!("{file} (after --set overrides)"),
-                    message: with_suggestion(e.to_string()),
+                    message: with_hint(e.to_string()),
                 })?
         };
         scene.validate(file)?;
@@ -552,9 +597,18 @@ impl Scene {
         pos("spacing", self.spacing)?;
         pos("dt", self.dt)?;
         nonneg("end_time", self.end_time)?;
-        pos("kernel.attraction", self.kernel.attraction)?;
-        pos("kernel.pressure", self.kernel.pressure)?;
-        pos("kernel.viscosity", self.kernel.viscosity)?;
+        for (key, ratio) in [
+            ("kernel.attraction", self.kernel.attraction),
+            ("kernel.pressure", self.kernel.pressure),
+            ("kernel.viscosity", self.kernel.viscosity),
+        ] {
+            if !(ratio > 1.0 && ratio <= MAX_KERNEL_RATIO) {
+                return Err(bad(
+                    key,
+                    format!("must be above 1 and at most {MAX_KERNEL_RATIO} (a radius in spacings: at 1 or less no lattice neighbour lies inside the kernel; the usual values are 3.5, 1.75, 3.5), got {ratio}"),
+                ));
+            }
+        }
         if let Some(g) = &self.gravity {
             vec_len("gravity", g, d)?;
         }
@@ -577,7 +631,20 @@ impl Scene {
                 ));
             }
             if self.periodic(k) {
-                let w = (self.domain.max[k] - self.domain.min[k]) / self.spacing;
+                let width = self.domain.max[k] - self.domain.min[k];
+                let r_max = self.spacing
+                    * self
+                        .kernel
+                        .attraction
+                        .max(2.0 * self.kernel.pressure)
+                        .max(self.kernel.viscosity);
+                if width < 2.0 * r_max * (1.0 - 1e-9) {
+                    return Err(bad(
+                        "domain.periodic",
+                        format!("periodic axis {k} is {width} wide, less than two neighbour cells (2 R_max = 2 max(R_A, 2 R_P, R_V) = {}): a particle would meet the same neighbour twice; widen [domain] on axis {k} to at least {} or make the axis non-periodic", 2.0 * r_max, 2.0 * r_max),
+                    ));
+                }
+                let w = width / self.spacing;
                 if (w - w.round()).abs() > 1e-6 {
                     return Err(bad(
                         "domain.periodic",
@@ -640,9 +707,19 @@ impl Scene {
         for (i, r) in self.regions.iter().enumerate() {
             let key = format!("region[{i}]");
             if !self.phases.iter().any(|p| p.name == r.phase) {
+                let wall = self.walls.iter().any(|w| w.name == r.phase);
                 return Err(bad(
                     &format!("{key}.phase"),
-                    format!("names no [[phase]]: `{}`", r.phase),
+                    format!(
+                        "names no [[phase]]: `{}`{}; the phases are: {}",
+                        r.phase,
+                        if wall {
+                            " (that is a [[wall]]; regions hold fluid)"
+                        } else {
+                            ""
+                        },
+                        self.phase_names()
+                    ),
                 ));
             }
             if let Shape::Tank { .. } = r.geometry {
@@ -662,28 +739,50 @@ impl Scene {
                     if d == 2 { 1 } else { 3 },
                 )?;
             }
+            if let Some(g) = &r.velocity_gradient {
+                if g.len() != d {
+                    return Err(bad(
+                        &format!("{key}.velocity_gradient"),
+                        format!(
+                            "needs {d} rows of {d} numbers (a {d}x{d} matrix), got {} rows",
+                            g.len()
+                        ),
+                    ));
+                }
+                for (a, row) in g.iter().enumerate() {
+                    vec_len(&format!("{key}.velocity_gradient[{a}]"), row, d)?;
+                }
+            }
         }
         for (a, row) in &self.interaction {
             if self.type_index(a).is_none() {
                 return Err(bad(
                     &format!("interaction.{a}"),
-                    "names no phase or wall".into(),
+                    format!(
+                        "`{a}` names no phase or wall; defined: {}",
+                        self.material_names()
+                    ),
                 ));
             }
             for (b, w) in row {
                 if self.type_index(b).is_none() {
                     return Err(bad(
                         &format!("interaction.{a}.{b}"),
-                        "names no phase or wall".into(),
+                        format!(
+                            "`{b}` names no phase or wall; defined: {}",
+                            self.material_names()
+                        ),
                     ));
                 }
-                nonneg(&format!("interaction.{a}.{b}"), *w)?;
+                if !(0.0..=1.0).contains(w) {
+                    return Err(bad(
+                        &format!("interaction.{a}.{b}"),
+                        format!("the surface-tension weight beta must be between 0 (`{a}` sees `{b}` as void) and 1 (as its own kind), got {w}"),
+                    ));
+                }
             }
         }
-        pos(
-            "output.interval",
-            self.output.interval.max(f64::MIN_POSITIVE),
-        )?;
+        nonneg("output.interval", self.output.interval)?;
         for f in &self.output.fields {
             if !Output::ALL_FIELDS.contains(&f.as_str()) {
                 return Err(bad(
@@ -714,7 +813,124 @@ impl Scene {
                 "must be at least 1 (1 rebuilds the preconditioner every step)".into(),
             ));
         }
+        self.check_sizes(file)
+    }
+
+    /// The particle cap in force (`max_particles`, default [`DEFAULT_MAX_PARTICLES`]).
+    pub fn particle_cap(&self) -> u64 {
+        self.max_particles.unwrap_or(DEFAULT_MAX_PARTICLES)
+    }
+
+    /// Upper bound on the particles the scene creates: the lattice sites of every region's and
+    /// wall's bounding box, clipped to the domain (overlaps counted twice). Needs the shapes'
+    /// component counts checked, as [`Scene::validate`] does first.
+    pub fn estimated_particles(&self) -> f64 {
+        let regions = self
+            .regions
+            .iter()
+            .map(|r| fill::bounding_sites(self, &r.geometry, 0.0));
+        let walls = self
+            .walls
+            .iter()
+            .map(|w| fill::bounding_sites(self, &w.geometry, w.layers as f64 * self.spacing));
+        regions.chain(walls).sum()
+    }
+
+    /// Cells of the neighbour search grid (`floor(W_k / R_max)` per axis, at least 1).
+    pub fn neighbour_cells(&self) -> f64 {
+        let r_max = self.spacing
+            * self
+                .kernel
+                .attraction
+                .max(2.0 * self.kernel.pressure)
+                .max(self.kernel.viscosity);
+        (0..self.dim)
+            .map(|k| {
+                ((self.domain.max[k] - self.domain.min[k]) / r_max)
+                    .floor()
+                    .max(1.0)
+            })
+            .product()
+    }
+
+    /// Refuses absurd sizes before anything is allocated, then every region or wall that
+    /// selects no lattice site.
+    fn check_sizes(&self, file: &str) -> Result<(), SceneError> {
+        let bad = |key: String, message: String| SceneError::Invalid {
+            file: file.into(),
+            key,
+            message,
+        };
+        let cap = self.particle_cap();
+        let n = self.estimated_particles();
+        if n > cap as f64 {
+            return Err(bad(
+                "spacing".into(),
+                format!("the regions and walls would hold up to {n:.3e} particles at spacing {}, above the cap of {cap}; increase `spacing`, shrink the shapes, or raise the cap with `max_particles = N` (or --set max_particles=N)", self.spacing),
+            ));
+        }
+        let cells = self.neighbour_cells();
+        if cells > cap as f64 {
+            return Err(bad(
+                "domain".into(),
+                format!("the domain spans {cells:.3e} neighbour-search cells (of size R_max), above the cap of {cap}; shrink [domain] to the fluid and walls, or raise the cap with `max_particles = N`"),
+            ));
+        }
+        let count = |shape: &Shape, thickness: f64| {
+            if self.dim == 2 {
+                fill::lattice_sites::<2>(self, shape, thickness)
+            } else {
+                fill::lattice_sites::<3>(self, shape, thickness)
+            }
+        };
+        let hint = format!(
+            "it must contain at least one lattice site domain.min + (m + 1/2) * spacing (spacing {}); enlarge or move it",
+            self.spacing
+        );
+        for (i, r) in self.regions.iter().enumerate() {
+            if count(&r.geometry, 0.0) == 0 {
+                return Err(bad(
+                    format!("region[{i}].geometry"),
+                    format!("holds no particle (phase `{}`): {hint}", r.phase),
+                ));
+            }
+        }
+        for (i, w) in self.walls.iter().enumerate() {
+            if count(&w.geometry, w.layers as f64 * self.spacing) == 0 {
+                return Err(bad(
+                    format!("wall[{i}] ({}).geometry", w.name),
+                    format!(
+                        "holds no particle: {hint}{}",
+                        if matches!(w.geometry, Shape::Tank { .. }) {
+                            " (a tank needs layers >= 1)"
+                        } else {
+                            ""
+                        }
+                    ),
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The phase names, for messages.
+    fn phase_names(&self) -> String {
+        let names: Vec<String> = self
+            .phases
+            .iter()
+            .map(|p| format!("`{}`", p.name))
+            .collect();
+        names.join(", ")
+    }
+
+    /// The phase and wall names, for messages.
+    fn material_names(&self) -> String {
+        let names: Vec<String> = self
+            .materials()
+            .iter()
+            .map(|m| format!("`{}`", m.name))
+            .collect();
+        names.join(", ")
     }
 
     /// Checks a shape's component counts, sizes and that it lies inside the domain.
@@ -746,7 +962,7 @@ impl Scene {
             }
         };
         let positive = |radius: f64| {
-            if radius.is_nan() || radius <= 0.0 {
+            if !radius.is_finite() || radius <= 0.0 {
                 Err(bad("radius", format!("must be positive, got {radius}")))
             } else {
                 Ok(())
@@ -777,10 +993,16 @@ impl Scene {
                 center,
                 radius,
                 axis,
-                ..
+                start,
+                end,
             } => {
                 len("center", center, d)?;
                 positive(*radius)?;
+                for (k, v) in [("start", start), ("end", end)] {
+                    if !v.is_finite() {
+                        return Err(bad(k, format!("must be a finite number, got {v}")));
+                    }
+                }
                 if *axis >= d {
                     return Err(bad("axis", format!("must be 0..{}, got {axis}", d - 1)));
                 }
@@ -819,8 +1041,10 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
     let key = key.trim();
     let raw = raw.trim();
     let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-        Ok(mut t) => t.remove("v").expect("just parsed"),
-        Err(_) => toml::Value::String(raw.to_string()),
+        Ok(mut t) if t.len() == 1 && t.contains_key("v") => t
+            .remove("v")
+            .unwrap_or(toml::Value::String(raw.to_string())),
+        _ => toml::Value::String(raw.to_string()),
     };
     let parts: Vec<&str> = key.split('.').collect();
     let mut cur = table;
