@@ -112,7 +112,9 @@ pub fn check(scene: &Scene) -> CheckReport {
     );
     if cfl > 0.5 {
         warnings.push(format!(
-            "CFL number {cfl:.2} > 0.5: reduce dt below {:.3e} s",
+            "CFL number u dt / l = {cfl:.2} > 0.5 (dt = {} s, u = {u_c:.3} m/s, l = {} m): reduce dt below {:.3e} s",
+            scene.dt,
+            scene.spacing,
             0.5 * scene.spacing / u_c
         ));
     }
@@ -128,8 +130,11 @@ pub fn check(scene: &Scene) -> CheckReport {
         );
         if !ok {
             warnings.push(format!(
-                "`{}`: kappa*dt = {a:.3e} > 2*lambda = {b:.3e}; raise bulk_viscosity to {:.3e} or reduce dt to {:.3e}",
+                "`{}`: kappa*dt = {a:.3e} > 2*lambda = {b:.3e} (bulk_modulus {} Pa, dt {} s, bulk_viscosity {} Pa s); raise bulk_viscosity to {:.3e} or reduce dt to {:.3e}",
                 m.name,
+                m.bulk_modulus,
+                scene.dt,
+                m.bulk_viscosity,
                 a / 2.0,
                 b / m.bulk_modulus.max(f64::MIN_POSITIVE)
             ));

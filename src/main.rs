@@ -28,6 +28,9 @@ enum Command {
         /// Override a scene key, e.g. `--set dt=5e-5` or `--set solver.rtol=1e-8`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Treat every warning (thin walls, CFL, kappa*dt > 2*lambda, ...) as an error.
+        #[arg(long)]
+        strict: bool,
     },
     /// Run a scene and write frames, diagnostics and timings into a run folder.
     Run {
@@ -57,6 +60,9 @@ enum Command {
         /// Write into an existing --out folder even if it is not an mphflow run folder.
         #[arg(long)]
         force: bool,
+        /// Refuse to start if `mphflow check` would warn (thin walls, CFL, kappa*dt > 2*lambda, ...).
+        #[arg(long)]
+        strict: bool,
     },
     /// Plot a run folder's diagnostics.csv: energies and budget, momentum, solver iterations.
     Plot {
@@ -285,6 +291,19 @@ fn load(scene: &std::path::Path, set: &[String]) -> Result<Scene> {
     Ok(Scene::load(scene, set)?)
 }
 
+/// `--strict`: the check warnings of a scene as one error.
+fn refuse_warnings(scene: &std::path::Path, warnings: &[String]) -> Result<()> {
+    if warnings.is_empty() {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{}: {} warning(s), refused with --strict (fix them or drop --strict):\n  {}",
+        scene.display(),
+        warnings.len(),
+        warnings.join("\n  ")
+    )
+}
+
 /// Ranks of an MPI launch (`mpirun -n N`), from the launcher's environment.
 fn mpi_launch_size() -> usize {
     ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]
@@ -327,7 +346,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             println!("{}", written.display());
             Ok(())
         }
-        Command::Check { scene, set } => {
+        Command::Check { scene, set, strict } => {
             if !petsc_options.is_empty() {
                 anyhow::bail!(
                     "`check` takes no PETSc options (got {})",
@@ -337,6 +356,9 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             let s = load(&scene, &set)?;
             let report = mphflow::check::check(&s);
             print!("{}", report.text);
+            if strict {
+                refuse_warnings(&scene, &report.warnings)?;
+            }
             Ok(())
         }
         Command::Bench {
@@ -504,6 +526,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             dump_system,
             quiet,
             force,
+            strict,
         } => {
             if let Some(t) = end_time {
                 set.push(format!("end_time={t}"));
@@ -515,6 +538,9 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 set.push(format!("solver.petsc.pc_lag={n}"));
             }
             let s = load(&scene, &set)?;
+            if strict {
+                refuse_warnings(&scene, &mphflow::check::check(&s).warnings)?;
+            }
             let out = out.unwrap_or_else(|| {
                 PathBuf::from("runs").join(
                     scene
