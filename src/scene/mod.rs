@@ -1155,6 +1155,114 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
         assert_eq!(edit_distance("", "ab"), 2);
     }
 
+    fn err(text: &str, overrides: &[&str]) -> String {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        Scene::from_toml_str(text, "t.toml", &o)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn parse_errors_carry_a_fix() {
+        let e = err(&TWO_PHASES.replace("dt = 1e-3\n", ""), &[]);
+        assert!(
+            e.contains("missing field `dt`") && e.contains("fix: add `dt = ...`"),
+            "{e}"
+        );
+        let e = err(&TWO_PHASES.replace("dim = 2", "dim = \"two\""), &[]);
+        assert!(
+            e.contains("line 2") && e.contains("needs a whole number"),
+            "{e}"
+        );
+        let e = err(&TWO_PHASES.replace("dt = 1e-3", "dt = 1e-3\ndt = 1"), &[]);
+        assert!(e.contains("duplicate key") && e.contains("fix:"), "{e}");
+    }
+
+    #[test]
+    fn interaction_weights_lie_in_0_1() {
+        for w in ["0.0", "0.5", "1.0"] {
+            let text = format!("{TWO_PHASES}[interaction.liquid]\ngas = {w}\n");
+            assert!(Scene::from_toml_str(&text, "t", &[]).is_ok(), "{w}");
+        }
+        for w in ["1.0000001", "-1e-9", "nan", "inf"] {
+            let e = err(
+                &format!("{TWO_PHASES}[interaction.liquid]\ngas = {w}\n"),
+                &[],
+            );
+            assert!(
+                e.contains("`interaction.liquid.gas`") && e.contains("between 0"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn particle_estimate_bounds_the_fill_and_the_cap_is_a_key() {
+        let s = Scene::from_toml_str(TWO_PHASES, "t", &[]).unwrap();
+        let n = fill::fill::<2>(&s).x.len();
+        assert_eq!(n, 100);
+        assert!(
+            s.estimated_particles() >= n as f64,
+            "{}",
+            s.estimated_particles()
+        );
+        assert!(s.estimated_particles() <= 2.0 * n as f64);
+        assert_eq!(s.particle_cap(), DEFAULT_MAX_PARTICLES);
+        let e = err(TWO_PHASES, &["max_particles=50"]);
+        assert!(
+            e.contains("`spacing`") && e.contains("above the cap of 50;"),
+            "{e}"
+        );
+        let e = err(TWO_PHASES, &["spacing=1e-6"]);
+        assert!(e.contains("1.000e12 particles"), "{e}");
+        // a raised cap lets the scene through, and is kept in the resolved scene
+        let s = Scene::from_toml_str(TWO_PHASES, "t", &["max_particles=200".into()]).unwrap();
+        assert!(s.to_toml().contains("max_particles = 200"));
+    }
+
+    #[test]
+    fn empty_regions_narrow_periodic_axes_and_bad_kernel_ratios_are_refused() {
+        let e = err(
+            &TWO_PHASES.replace(
+                "{ shape = \"box\", min = [0.0, 0.0], max = [1.0, 1.0] }",
+                "{ shape = \"box\", min = [0.0, 0.0], max = [0.04, 1.0] }",
+            ),
+            &[],
+        );
+        assert!(e.contains("`region[0].geometry`: holds no particle"), "{e}");
+        let e = err(
+            TWO_PHASES,
+            &["domain.periodic=[true, false]", "domain.max=[0.6, 1.0]"],
+        );
+        assert!(
+            e.contains("`domain.periodic`") && e.contains("less than two neighbour cells"),
+            "{e}"
+        );
+        // exactly 2 R_max wide is enough
+        let ok = Scene::from_toml_str(
+            &TWO_PHASES
+                .replace(
+                    "max = [1.0, 1.0]\n[[phase]]",
+                    "max = [0.7, 1.0]\nperiodic = [true, false]\n[[phase]]",
+                )
+                .replace("max = [1.0, 1.0] }", "max = [0.7, 1.0] }"),
+            "t",
+            &[],
+        );
+        assert!(ok.is_ok(), "{ok:?}");
+        for r in ["1", "0", "-3", "nan", "20.5"] {
+            let e = err(TWO_PHASES, &[&format!("kernel.viscosity={r}")]);
+            assert!(e.contains("`kernel.viscosity`: must be above 1"), "{e}");
+        }
+    }
+
+    #[test]
+    fn override_values_never_panic() {
+        for raw in ["1\nw = 2", "", "[", "{}", "\"x\"\nv = 3", "nan"] {
+            let _ = Scene::from_toml_str(TWO_PHASES, "t", &[format!("dt={raw}")]);
+        }
+    }
+
     #[test]
     fn override_of_missing_array_element_is_an_error() {
         let e = Scene::from_toml_str(TWO_PHASES, "t", &["phase.steam.density=1".into()])
