@@ -639,9 +639,19 @@ impl Scene {
                         .max(2.0 * self.kernel.pressure)
                         .max(self.kernel.viscosity);
                 if width < 2.0 * r_max * (1.0 - 1e-9) {
+                    // rounded to 9 significant digits for the message (0.7, not 0.7000000000000001)
+                    let two_r = {
+                        let scale = 10f64.powi(8 - (2.0 * r_max).log10().floor() as i32);
+                        let r = (2.0 * r_max * scale).round() / scale;
+                        if r.is_finite() && r > 0.0 {
+                            r
+                        } else {
+                            2.0 * r_max
+                        }
+                    };
                     return Err(bad(
                         "domain.periodic",
-                        format!("periodic axis {k} is {width} wide, less than two neighbour cells (2 R_max = 2 max(R_A, 2 R_P, R_V) = {}): a particle would meet the same neighbour twice; widen [domain] on axis {k} to at least {} or make the axis non-periodic", 2.0 * r_max, 2.0 * r_max),
+                        format!("periodic axis {k} is {width} wide, less than two neighbour cells (2 R_max = 2 max(R_A, 2 R_P, R_V) = {two_r}): a particle would meet the same neighbour twice; widen [domain] on axis {k} to at least {two_r} or make the axis non-periodic"),
                     ));
                 }
                 let w = width / self.spacing;
