@@ -590,7 +590,12 @@ impl Scene {
                 ));
             }
             if v.iter().any(|x| !x.is_finite()) {
-                return Err(bad(key, "has a non-finite component".into()));
+                return Err(bad(
+                    key,
+                    format!(
+                        "has a non-finite component (NaN or inf) in {v:?}; write finite numbers"
+                    ),
+                ));
             }
             Ok(())
         };
@@ -962,18 +967,28 @@ impl Scene {
             message,
         };
         let len = |k: &str, v: &[f64], n: usize| {
-            if v.len() == n && v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
+            if v.len() != n {
                 Err(bad(
                     k,
-                    format!("needs {n} finite components, got {}", v.len()),
+                    format!("needs {n} components for dim = {d}, got {}", v.len()),
                 ))
+            } else if v.iter().any(|x| !x.is_finite()) {
+                Err(bad(
+                    k,
+                    format!(
+                        "has a non-finite component (NaN or inf) in {v:?}; write finite numbers"
+                    ),
+                ))
+            } else {
+                Ok(())
             }
         };
         let positive = |radius: f64| {
             if !radius.is_finite() || radius <= 0.0 {
-                Err(bad("radius", format!("must be positive, got {radius}")))
+                Err(bad(
+                    "radius",
+                    format!("must be a positive finite number, got {radius}"),
+                ))
             } else {
                 Ok(())
             }
