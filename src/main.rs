@@ -30,6 +30,9 @@ enum Command {
         /// Override a scene key, e.g. `--set dt=5e-5` or `--set solver.rtol=1e-8`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Treat every warning (thin walls, CFL, kappa*dt > 2*lambda, ...) as an error.
+        #[arg(long)]
+        strict: bool,
     },
     /// Run a scene and write frames, diagnostics, timings and checkpoints into a run folder.
     ///
@@ -72,6 +75,9 @@ enum Command {
         /// Write into an existing --out folder even if it is not an mphflow run folder.
         #[arg(long)]
         force: bool,
+        /// Refuse to start if `mphflow check` would warn (thin walls, CFL, kappa*dt > 2*lambda, ...).
+        #[arg(long)]
+        strict: bool,
     },
     /// Plot a run folder's diagnostics.csv: energies and budget, momentum, solver iterations.
     Plot {
@@ -300,6 +306,19 @@ fn load(scene: &std::path::Path, set: &[String]) -> Result<Scene> {
     Ok(Scene::load(scene, set)?)
 }
 
+/// `--strict`: the check warnings of a scene as one error.
+fn refuse_warnings(scene: &std::path::Path, warnings: &[String]) -> Result<()> {
+    if warnings.is_empty() {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{}: {} warning(s), refused with --strict (fix them or drop --strict):\n  {}",
+        scene.display(),
+        warnings.len(),
+        warnings.join("\n  ")
+    )
+}
+
 /// Ranks of an MPI launch (`mpirun -n N`), from the launcher's environment.
 fn mpi_launch_size() -> usize {
     ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]
@@ -352,7 +371,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             println!("{}", written.display());
             Ok(())
         }
-        Command::Check { scene, set } => {
+        Command::Check { scene, set, strict } => {
             if !petsc_options.is_empty() {
                 anyhow::bail!(
                     "`check` takes no PETSc options (got {})",
@@ -362,6 +381,9 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             let s = load(&scene, &set)?;
             let report = mphflow::check::check(&s);
             print!("{}", report.text);
+            if strict {
+                refuse_warnings(&scene, &report.warnings)?;
+            }
             Ok(())
         }
         Command::Bench {
@@ -531,6 +553,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             dump_system,
             quiet,
             force,
+            strict,
         } => {
             if let Some(t) = end_time {
                 set.push(format!("end_time={t}"));
@@ -576,6 +599,10 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 Some(ck) if petsc_options.is_empty() => ck.header.petsc_options.clone(),
                 _ => petsc_options,
             };
+            if strict {
+                let name = scene.clone().or_else(|| resume.clone()).unwrap_or_default();
+                refuse_warnings(&name, &mphflow::check::check(&s).warnings)?;
+            }
             let out = resume.clone().or(out).unwrap_or_else(|| {
                 PathBuf::from("runs").join(
                     scene

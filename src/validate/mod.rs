@@ -158,8 +158,7 @@ impl CaseRun {
         if let Some(b) = &opts.solver {
             o.push(format!("solver.backend=\"{b}\""));
         }
-        let scene =
-            Scene::load(&path, &o).with_context(|| format!("loading {}", path.display()))?;
+        let scene = Scene::load(&path, &o)?;
         anyhow::ensure!(
             scene.dim == 2,
             "{}: validation cases are 2D",
