@@ -32,6 +32,7 @@
 
 pub mod bench;
 pub mod check;
+pub mod child;
 pub mod densities;
 pub mod diagnostics;
 pub mod effects;
