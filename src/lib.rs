@@ -30,6 +30,7 @@
 //! * `petsc` (default): the PETSc backend; needs Debian's `petsc-dev`, `libclang-dev`,
 //!   `pkg-config`. `--no-default-features` builds the native solver alone.
 
+pub mod batch;
 pub mod bench;
 pub mod check;
 pub mod child;

@@ -137,6 +137,26 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Run several scenes (a folder stands for its *.toml files) as separate processes, up to
+    /// --jobs at a time, each into OUT/<scene stem>/; writes OUT/summary.md and summary.csv.
+    /// PETSc options after the scenes (or after `--`) go to every run.
+    Batch {
+        /// Scene files or folders of scenes.
+        #[arg(required = true)]
+        scenes: Vec<PathBuf>,
+        /// Runs at a time (default: the number of cores); each run uses one thread.
+        #[arg(long, short, value_name = "N")]
+        jobs: Option<usize>,
+        /// Output folder.
+        #[arg(long, value_name = "DIR", default_value = "runs/batch")]
+        out: PathBuf,
+        /// Override a key in every scene, e.g. `--set end_time=0.01`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Linear solver backend for every scene.
+        #[arg(long, value_name = "native|petsc")]
+        solver: Option<String>,
+    },
 }
 
 /// `--backend` of `stability`.
@@ -316,6 +336,13 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
     match cli.command {
+        Command::Batch {
+            scenes,
+            jobs,
+            out,
+            set,
+            solver,
+        } => batch(scenes, jobs, out, set, solver, petsc_options),
         Command::Plot { run_dir, out } => {
             if !petsc_options.is_empty() {
                 anyhow::bail!(
@@ -544,4 +571,75 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             result.map(|_| ())
         }
     }
+}
+
+/// A progress bar of `n` runs that prints one line per finished run (plain lines when hidden).
+fn runs_bar(n: usize, show: bool) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let b = indicatif::ProgressBar::new(n as u64);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} runs  {elapsed}  ETA {eta}")
+            .expect("valid template"),
+    );
+    b
+}
+
+fn bar_line(bar: &indicatif::ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("  {line}");
+    } else {
+        bar.println(format!("  {line}"));
+    }
+    bar.inc(1);
+}
+
+/// `mphflow batch`: runs, summarises, fails if any scene failed.
+fn batch(
+    inputs: Vec<PathBuf>,
+    jobs: Option<usize>,
+    out: PathBuf,
+    set: Vec<String>,
+    solver: Option<String>,
+    petsc_options: Vec<String>,
+) -> Result<()> {
+    let scenes = mphflow::batch::expand_scenes(&inputs)?;
+    let opts = mphflow::batch::BatchOptions {
+        jobs: jobs.unwrap_or_else(mphflow::batch::default_jobs).max(1),
+        scenes,
+        out,
+        set,
+        solver,
+        petsc_options,
+        progress: std::io::stderr().is_terminal(),
+    };
+    eprintln!(
+        "mphflow batch: {} scenes, {} at a time, into {}",
+        opts.scenes.len(),
+        opts.jobs.min(opts.scenes.len()),
+        opts.out.display()
+    );
+    let bar = runs_bar(opts.scenes.len(), opts.progress);
+    let rows =
+        mphflow::batch::run_batch(&opts, |r| bar_line(&bar, mphflow::batch::progress_line(r)))?;
+    bar.finish_and_clear();
+    let files = mphflow::batch::write_summary(&opts.out, &rows)?;
+    for f in &files {
+        eprintln!("mphflow batch: wrote {}", f.display());
+    }
+    let failed: Vec<&str> = rows
+        .iter()
+        .filter(|r| !r.outcome.ok)
+        .map(|r| r.name.as_str())
+        .collect();
+    anyhow::ensure!(
+        failed.is_empty(),
+        "{} of {} scenes failed ({}); see {} and the .log files beside it",
+        failed.len(),
+        rows.len(),
+        failed.join(", "),
+        files[0].display()
+    );
+    Ok(())
 }
