@@ -24,7 +24,8 @@
 //! * [`simulation`]: the step pipeline composed from the scene.
 //! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`]:
 //!   `mphflow bench` (solver strategies compared in one process); [`validate`]: `mphflow validate`
-//!   (validation cases against references, with a report).
+//!   (validation cases against references, with a report); [`batch`] and [`sweep`]: `mphflow
+//!   batch` and `mphflow sweep` (many runs as child processes, see [`child`]).
 //!
 //! ## Cargo features
 //! * `petsc` (default): the PETSc backend; needs Debian's `petsc-dev`, `libclang-dev`,
@@ -46,6 +47,7 @@ pub mod scene;
 pub mod simulation;
 pub mod solver;
 pub mod stability;
+pub mod sweep;
 pub mod system;
 pub mod validate;
 

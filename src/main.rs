@@ -157,6 +157,46 @@ enum Command {
         #[arg(long, value_name = "native|petsc")]
         solver: Option<String>,
     },
+    /// Run one scene over the cartesian product of parameter values and solver strategies
+    /// (`strategy` = native, gmres+hypre, cg+hypre, cg+gamg, cg+jacobi, cholesky+mumps or
+    /// NAME=PETSC OPTIONS); writes sweep.csv, report.md (reference, errors, Pareto front) and plots.
+    Sweep {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Grid file: `[vary]` with a list of values per key, optional `end_time`.
+        #[arg(long, value_name = "FILE", required_unless_present = "vary")]
+        grid: Option<PathBuf>,
+        /// Vary a key (any --set key, or `strategy`) over comma-separated values (repeatable).
+        #[arg(long, value_name = "KEY=V1,V2,...")]
+        vary: Vec<String>,
+        /// Runs at a time (default: the number of cores).
+        #[arg(long, short, value_name = "N")]
+        jobs: Option<usize>,
+        /// Timing mode: one run at a time, so wall times can be compared.
+        #[arg(long)]
+        timing: bool,
+        /// Output folder.
+        #[arg(long, value_name = "DIR", default_value = "runs/sweep")]
+        out: PathBuf,
+        /// Override a key in every run, e.g. `--set end_time=0.01`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// What errors are measured against.
+        #[arg(long, value_enum, default_value = "finest")]
+        reference: ReferenceChoice,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+}
+
+/// `--reference` of `sweep`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ReferenceChoice {
+    /// The run with the smallest spacing, dt and solver.rtol.
+    Finest,
+    /// An analytical solution (not available for any scene yet).
+    Analytical,
 }
 
 /// `--backend` of `stability`.
@@ -343,6 +383,40 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             set,
             solver,
         } => batch(scenes, jobs, out, set, solver, petsc_options),
+        Command::Sweep {
+            scene,
+            grid,
+            vary,
+            jobs,
+            timing,
+            out,
+            set,
+            reference,
+            quiet,
+        } => {
+            let mut g = match &grid {
+                Some(path) => mphflow::sweep::load_grid(path)?,
+                None => mphflow::sweep::Grid::default(),
+            };
+            for v in &vary {
+                g.push(mphflow::sweep::parse_vary(v)?)?;
+            }
+            let opts = mphflow::sweep::SweepOptions {
+                scene,
+                grid: g,
+                set,
+                jobs: jobs.unwrap_or_else(mphflow::batch::default_jobs),
+                timing,
+                out,
+                reference: match reference {
+                    ReferenceChoice::Finest => mphflow::sweep::Reference::Finest,
+                    ReferenceChoice::Analytical => mphflow::sweep::Reference::Analytical,
+                },
+                petsc_options,
+                progress: !quiet && std::io::stderr().is_terminal(),
+            };
+            sweep(&opts)
+        }
         Command::Plot { run_dir, out } => {
             if !petsc_options.is_empty() {
                 anyhow::bail!(
@@ -640,6 +714,41 @@ fn batch(
         rows.len(),
         failed.join(", "),
         files[0].display()
+    );
+    Ok(())
+}
+
+/// `mphflow sweep`: runs the grid, writes the report, fails if any run failed.
+fn sweep(opts: &mphflow::sweep::SweepOptions) -> Result<()> {
+    let n = opts.grid.len();
+    let jobs = if opts.timing { 1 } else { opts.jobs.max(1) };
+    eprintln!(
+        "mphflow sweep: {} runs of {} ({}), {} at a time, into {}",
+        n,
+        opts.scene.display(),
+        opts.grid
+            .axes
+            .iter()
+            .map(|a| format!("{} = {}", a.key, a.values.join(", ")))
+            .collect::<Vec<_>>()
+            .join("; "),
+        jobs.min(n),
+        opts.out.display()
+    );
+    let bar = runs_bar(n, opts.progress);
+    let report =
+        mphflow::sweep::run_sweep(opts, |r| bar_line(&bar, mphflow::sweep::progress_line(r)))?;
+    bar.finish_and_clear();
+    let files = mphflow::sweep::write_report(&opts.out, &report)?;
+    for f in &files {
+        eprintln!("mphflow sweep: wrote {}", f.display());
+    }
+    let failed = report.failed();
+    anyhow::ensure!(
+        failed == 0,
+        "{failed} of {} sweep runs failed; see {}",
+        report.runs.len(),
+        opts.out.join("report.md").display()
     );
     Ok(())
 }
