@@ -259,21 +259,19 @@ pub struct PhaseObservables {
     pub mean_velocity: Vec<f64>,
 }
 
-/// The last `frame_NNNNNN.vtu` of a run folder.
+/// The last frame of a run folder: the last `DataSet` of `frames.pvd` (rewritten by every run,
+/// so frames left from an earlier, longer run in the same folder are not picked up).
 pub fn last_frame(run_dir: &Path) -> Result<PathBuf> {
-    let mut frames: Vec<PathBuf> = std::fs::read_dir(run_dir)
-        .with_context(|| format!("cannot read {}", run_dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("frame_") && n.ends_with(".vtu"))
-        })
-        .collect();
-    frames.sort();
-    frames
-        .pop()
-        .with_context(|| format!("{} holds no frame_*.vtu", run_dir.display()))
+    let pvd = run_dir.join("frames.pvd");
+    let text =
+        std::fs::read_to_string(&pvd).with_context(|| format!("cannot read {}", pvd.display()))?;
+    let file = text
+        .lines()
+        .filter(|l| l.contains("<DataSet"))
+        .filter_map(|l| l.split_once(" file=\"")?.1.split_once('"').map(|f| f.0))
+        .next_back()
+        .with_context(|| format!("{} lists no frame", pvd.display()))?;
+    Ok(run_dir.join(file))
 }
 
 /// Centroid and mean velocity of the particles with `type == type_id` in the last frame (which
