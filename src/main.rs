@@ -195,7 +195,7 @@ enum Command {
 enum ReferenceChoice {
     /// The run with the smallest spacing, dt and solver.rtol.
     Finest,
-    /// An analytical solution (not available for any scene yet).
+    /// The hydrostatic pressure rho g (H - y) (one-phase scenes at rest under gravity only).
     Analytical,
 }
 

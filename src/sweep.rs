@@ -8,6 +8,11 @@
 //! in grid order). A run's `error = |c - c_ref| + T |v - v_ref|` in metres (`T` the reference's
 //! final time): the centroid error plus the distance the velocity error would carry over the
 //! run. Both parts are also reported.
+//!
+//! `--reference analytical` exists for hydrostatic scenes only (one phase, gravity along the last
+//! axis, static walls, fluid at rest at t = 0): `error` is the rms over the fluid particles of
+//! `|p - ρ g (H - y)| / (ρ g H)` in the last frame, H the top particle row + l/2 (as E3 of
+//! `mphflow validate`).
 
 use crate::bench::Strategy;
 use crate::child::{
@@ -205,7 +210,7 @@ pub fn strategy(value: &str) -> Result<Strategy> {
 pub enum Reference {
     /// The run with the smallest spacing, dt and rtol.
     Finest,
-    /// An analytical solution (none implemented yet).
+    /// The hydrostatic pressure `ρ g (H − y)` (hydrostatic scenes only, [`hydrostatic_setup`]).
     Analytical,
 }
 
@@ -308,8 +313,10 @@ pub struct SweepReport {
     pub scene: PathBuf,
     pub axes: Vec<String>,
     pub runs: Vec<SweepRun>,
-    /// Index of the reference run.
+    /// Index of the reference run (`None` for an analytical reference).
     pub reference: Option<usize>,
+    /// What the errors are measured against.
+    pub mode: Reference,
     /// Name of the phase whose observable is compared.
     pub phase: String,
     pub jobs: usize,
@@ -343,17 +350,22 @@ fn fluid_count(scene: &Scene) -> usize {
 /// Resolves every grid point: its overrides, run folder, scene figures and child arguments.
 pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
     anyhow::ensure!(!opts.grid.is_empty(), "the sweep grid is empty");
-    if opts.reference == Reference::Analytical {
-        anyhow::bail!(
-            "--reference analytical is not supported for {} (no analytical observable is implemented for sweeps yet); use --reference finest",
-            opts.scene.display()
-        );
-    }
     let mut base: Vec<String> = vec![];
     if let Some(t) = opts.grid.end_time {
         base.push(format!("end_time={t}"));
     }
     base.extend(opts.set.iter().cloned());
+    let mut needed = vec!["velocity", "type"];
+    if opts.reference == Reference::Analytical {
+        let scene = Scene::load(&opts.scene, &base)?;
+        hydrostatic_setup(&scene).with_context(|| {
+            format!(
+                "--reference analytical is not supported for {}; use --reference finest",
+                opts.scene.display()
+            )
+        })?;
+        needed.push("pressure");
+    }
     let mut points = vec![];
     for (index, params) in opts.grid.points().into_iter().enumerate() {
         let mut sets = base.clone();
@@ -415,11 +427,11 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
                 } else if strat.is_none() {
                     point.strategy = format!("scene ({})", scene.solver.backend);
                 }
-                // The observable needs velocity and type in the frames.
+                // The observables need these fields in the frames.
                 let mut fields = scene.output.fields.clone();
-                for f in ["velocity", "type"] {
+                for f in &needed {
                     if !fields.iter().any(|x| x == f) {
-                        fields.push(f.into());
+                        fields.push(f.to_string());
                     }
                 }
                 if fields != scene.output.fields {
@@ -459,6 +471,76 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
         anyhow::bail!("no sweep point loads: {}", e[0]);
     }
     Ok(points)
+}
+
+/// `(ρ, g)` of a hydrostatic scene: one phase, gravity only along the last axis and pointing
+/// down it, static walls, every region at rest; otherwise why not.
+pub fn hydrostatic_setup(scene: &Scene) -> Result<(f64, f64)> {
+    anyhow::ensure!(
+        scene.phases.len() == 1,
+        "the analytical reference is the hydrostatic pressure of one phase; this scene has {} phases",
+        scene.phases.len()
+    );
+    let g = scene.active_gravity().context("the scene has no gravity")?;
+    let d = scene.dim;
+    anyhow::ensure!(
+        g[..d - 1].iter().all(|v| *v == 0.0) && g[d - 1] < 0.0,
+        "gravity must point down the last axis for the hydrostatic reference"
+    );
+    let moving = |v: &Option<Vec<f64>>| v.as_ref().is_some_and(|v| v.iter().any(|x| *x != 0.0));
+    anyhow::ensure!(
+        !scene
+            .walls
+            .iter()
+            .any(|w| moving(&w.velocity) || moving(&w.angular_velocity)),
+        "a wall moves, so the fluid is not hydrostatic"
+    );
+    anyhow::ensure!(
+        !scene.regions.iter().any(|r| moving(&r.velocity)
+            || moving(&r.angular_velocity)
+            || r.velocity_gradient.is_some()),
+        "a region starts in motion, so the fluid is not hydrostatic"
+    );
+    Ok((scene.phases[0].density, -g[d - 1]))
+}
+
+/// The rms of `|p − ρ g (H − y)| / (ρ g H)` over the fluid (type 0) in a run's last frame.
+pub fn hydrostatic_error(
+    run_dir: &Path,
+    rho: f64,
+    g: f64,
+    dim: usize,
+    spacing: f64,
+) -> Result<f64> {
+    let frame = crate::child::last_frame(run_dir)?;
+    let data =
+        crate::output::read_vtu(&frame).with_context(|| format!("reading {}", frame.display()))?;
+    let get = |name: &str| {
+        data.field(name)
+            .with_context(|| format!("{} has no `{name}` field", frame.display()))
+    };
+    let (types, pressure) = match (&get("type")?.values, &get("pressure")?.values) {
+        (crate::output::FieldData::I32(t), crate::output::FieldData::F64(p)) => (t, p),
+        _ => anyhow::bail!("{}: unexpected type or pressure arrays", frame.display()),
+    };
+    let fluid: Vec<usize> = (0..data.points.len()).filter(|&i| types[i] == 0).collect();
+    anyhow::ensure!(
+        !fluid.is_empty(),
+        "{} has no fluid particle",
+        frame.display()
+    );
+    let y = |i: usize| data.points[i][dim - 1];
+    let top = fluid
+        .iter()
+        .map(|&i| y(i))
+        .fold(f64::NEG_INFINITY, f64::max)
+        + 0.5 * spacing;
+    let scale = rho * g * top;
+    let sum: f64 = fluid
+        .iter()
+        .map(|&i| ((pressure[i] - rho * g * (top - y(i))) / scale).powi(2))
+        .sum();
+    Ok((sum / fluid.len() as f64).sqrt())
 }
 
 /// Runs every point (`done` sees each as it finishes), picks the reference, computes errors and
@@ -508,7 +590,31 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
         run
     };
     let mut runs = run_parallel(&points, jobs, work, |_, r| done(r));
-    let reference = finest(&runs);
+    let reference = match opts.reference {
+        Reference::Finest => finest(&runs),
+        Reference::Analytical => {
+            let (rho, g) = hydrostatic_setup(&base)?;
+            for run in runs.iter_mut().filter(|r| r.ok()) {
+                match hydrostatic_error(&run.point.run_dir, rho, g, dim, run.point.spacing) {
+                    Ok(e) => {
+                        run.errors = Some(Errors {
+                            centroid: f64::NAN,
+                            velocity: f64::NAN,
+                            combined: e,
+                        })
+                    }
+                    Err(e) => {
+                        run.observables = None;
+                        if let Some(o) = run.outcome.as_mut() {
+                            o.ok = false;
+                            o.reason = Some(format!("{e:#}"));
+                        }
+                    }
+                }
+            }
+            None
+        }
+    };
     if let Some(r) = reference {
         let obs = runs[r]
             .observables
@@ -541,6 +647,7 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
         axes: opts.grid.axes.iter().map(|a| a.key.clone()).collect(),
         runs,
         reference,
+        mode: opts.reference,
         phase,
         jobs,
     })
@@ -766,8 +873,17 @@ fn params_text(p: &Point) -> String {
         .join(", ")
 }
 
+/// The unit of `error`.
+fn unit(report: &SweepReport) -> &'static str {
+    match report.mode {
+        Reference::Finest => "m",
+        Reference::Analytical => "relative",
+    }
+}
+
 fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result<String> {
     let mut md = String::new();
+    let unit = unit(report);
     let n = report.runs.len();
     writeln!(md, "# mphflow sweep: {}\n", report.scene.display())?;
     writeln!(
@@ -784,6 +900,13 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
         }
     )?;
     match report.reference {
+        None if report.mode == Reference::Analytical => writeln!(
+            md,
+            "**Reference:** the analytical hydrostatic pressure p = ρ g (H − y). **error** = the \
+             rms over the fluid particles of |p − ρ g (H − y)| / (ρ g H) in each run's last \
+             frame, H = the top particle row + l/2 (as E3 of `mphflow validate`); the centroid \
+             and velocity errors do not apply.\n"
+        )?,
         Some(r) => {
             let p = &report.runs[r].point;
             writeln!(
@@ -807,7 +930,7 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
     }
     writeln!(
         md,
-        "| run | parameters | strategy | status | particles | steps | wall (s) | s/step | its mean / max | peak MiB | centroid err (m) | velocity err (m/s) | error (m) | |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| run | parameters | strategy | status | particles | steps | wall (s) | s/step | its mean / max | peak MiB | centroid err (m) | velocity err (m/s) | error ({unit}) | |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )?;
     for (i, r) in report.runs.iter().enumerate() {
         let d = r.diagnostics.clone().unwrap_or_default();
@@ -822,7 +945,10 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
             Some(e) => format!("**failed**: {}", e.replace('|', "/")),
         };
         let e = r.errors;
-        let fmt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.3e}"));
+        let fmt = |v: Option<f64>| {
+            v.filter(|v| v.is_finite())
+                .map_or(String::new(), |v| format!("{v:.3e}"))
+        };
         writeln!(
             md,
             "| {} | {} | {} | {status} | {} | {} | {:.2} | {:.4} | {:.1} / {} | {} | {} | {} | {} | {mark} |",
@@ -860,7 +986,7 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
     for r in front {
         writeln!(
             md,
-            "* run {} ({}, {}): {:.2} s, error {:.3e} m",
+            "* run {} ({}, {}): {:.2} s, error {:.3e} {unit}",
             r.point.index,
             params_text(&r.point),
             r.point.strategy,
@@ -1019,7 +1145,7 @@ fn error_chart(report: &SweepReport) -> Option<Chart> {
     Some(Chart {
         title,
         x_label: "log10 wall time [s]".into(),
-        y_label: "log10 error [m]".into(),
+        y_label: format!("log10 error [{}]", unit(report)),
         series,
     })
 }

@@ -277,3 +277,45 @@ fn sweep_grid_file_and_bad_input() {
     let (ok, err) = mphflow(&["batch", dir.path().join("missing.toml").to_str().unwrap()]);
     assert!(!ok && err.contains("does not exist"), "{err}");
 }
+
+#[test]
+fn sweep_with_the_analytical_hydrostatic_reference() {
+    // TINY without the gas: a still water column filling the tank's width.
+    let hydro = TINY
+        .replace(
+            "[[phase]]\nname = \"gas\"\ndensity = 1.0\nshear_viscosity = 1.0e-3\nbulk_modulus = 1.0e3\nbulk_viscosity = 10.0\n",
+            "",
+        )
+        .replace(
+            "[[region]]\nphase = \"gas\"\ngeometry = { shape = \"circle\", center = [0.5, 0.35], radius = 0.2 }\n",
+            "",
+        );
+    assert!(!hydro.contains("gas"));
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("hydro.toml");
+    std::fs::write(&scene, &hydro).unwrap();
+    let out = dir.path().join("a");
+    let (ok, err) = mphflow(&[
+        "sweep",
+        scene.to_str().unwrap(),
+        "--vary",
+        "dt=1e-3,5e-4",
+        "--set",
+        "end_time=0.002",
+        "--reference",
+        "analytical",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (h, rows) = read_csv(&out.join("sweep.csv"));
+    assert_eq!(rows.len(), 2);
+    for r in &rows {
+        assert_eq!(r[col(&h, "reference")], "false");
+        // from rest the pressure has not built up yet: the error is of order 1, but finite
+        let e: f64 = r[col(&h, "error")].parse().unwrap();
+        assert!(e.is_finite() && e > 0.0 && e < 2.0, "{e}");
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("analytical hydrostatic pressure"), "{md}");
+}
