@@ -184,6 +184,8 @@ pub struct RunDiagnostics {
     pub final_total_h: f64,
     /// Summed `seconds_<stage>` columns, in file order (stage name without `seconds_`).
     pub stage_seconds: Vec<(String, f64)>,
+    /// `ksp_type+pc_type` of the last row (the solver actually used).
+    pub method: String,
 }
 
 impl RunDiagnostics {
@@ -219,6 +221,7 @@ pub fn read_diagnostics(run_dir: &Path) -> Result<RunDiagnostics> {
         .filter_map(|(i, h)| Some((i, h.strip_prefix("seconds_")?.to_string())))
         .collect();
     d.stage_seconds = stages.iter().map(|(_, n)| (n.clone(), 0.0)).collect();
+    let (c_ksp, c_pc) = (col("ksp_type"), col("pc_type"));
     let mut rows = 0usize;
     let mut its_sum = 0usize;
     for rec in r.records() {
@@ -235,6 +238,9 @@ pub fn read_diagnostics(run_dir: &Path) -> Result<RunDiagnostics> {
         let its = num(c_its)? as usize;
         its_sum += its;
         d.iterations_max = d.iterations_max.max(its);
+        if let (Some(k), Some(p)) = (c_ksp, c_pc) {
+            d.method = format!("{}+{}", rec.get(k).unwrap_or(""), rec.get(p).unwrap_or(""));
+        }
         for (k, (c, _)) in stages.iter().enumerate() {
             d.stage_seconds[k].1 += num(*c).unwrap_or(0.0);
         }

@@ -759,6 +759,7 @@ pub fn write_report(dir: &Path, report: &SweepReport) -> Result<Vec<PathBuf>> {
     header.extend(
         [
             "strategy",
+            "ksp_pc",
             "status",
             "resolved_spacing",
             "resolved_dt",
@@ -804,6 +805,7 @@ pub fn write_report(dir: &Path, report: &SweepReport) -> Result<Vec<PathBuf>> {
             );
         }
         row.push(r.point.strategy.clone());
+        row.push(d.method.clone());
         row.push(if r.ok() { "ok" } else { "failed" }.into());
         row.extend([r.point.spacing, r.point.dt, r.point.rtol].map(|v| format!("{v}")));
         row.push(r.point.fluid_particles.to_string());
@@ -930,7 +932,7 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
     }
     writeln!(
         md,
-        "| run | parameters | strategy | status | particles | steps | wall (s) | s/step | its mean / max | peak MiB | centroid err (m) | velocity err (m/s) | error ({unit}) | |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| run | parameters | strategy (KSP+PC used) | status | particles | steps | wall (s) | s/step | its mean / max | peak MiB | centroid err (m) | velocity err (m/s) | error ({unit}) | |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )?;
     for (i, r) in report.runs.iter().enumerate() {
         let d = r.diagnostics.clone().unwrap_or_default();
@@ -951,10 +953,11 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
         };
         writeln!(
             md,
-            "| {} | {} | {} | {status} | {} | {} | {:.2} | {:.4} | {:.1} / {} | {} | {} | {} | {} | {mark} |",
+            "| {} | {} | {} ({}) | {status} | {} | {} | {:.2} | {:.4} | {:.1} / {} | {} | {} | {} | {} | {mark} |",
             r.point.index,
             params_text(&r.point),
             r.point.strategy,
+            d.method,
             r.point.fluid_particles,
             d.steps,
             r.wall_seconds(),

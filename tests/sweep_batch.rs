@@ -319,3 +319,51 @@ fn sweep_with_the_analytical_hydrostatic_reference() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("analytical hydrostatic pressure"), "{md}");
 }
+
+/// PETSc strategies run with the options they name; the native one beside them.
+#[cfg(feature = "petsc")]
+#[test]
+fn sweep_over_strategies_uses_each_solver() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("tiny.toml");
+    std::fs::write(&scene, TINY).unwrap();
+    let out = dir.path().join("s");
+    let (ok, err) = mphflow(&[
+        "sweep",
+        scene.to_str().unwrap(),
+        "--vary",
+        "strategy=native,cg+jacobi",
+        "--set",
+        "end_time=0.002",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (h, rows) = read_csv(&out.join("sweep.csv"));
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[1][col(&h, "strategy")], "cg+jacobi");
+    assert_eq!(rows[1][col(&h, "ksp_pc")], "cg+jacobi");
+    assert!(rows.iter().all(|r| r[col(&h, "status")] == "ok"));
+    // same spacing, dt and rtol: the first (native) is the reference
+    assert_eq!(rows[0][col(&h, "reference")], "true");
+}
+
+/// Without PETSc a PETSc strategy is refused before anything runs.
+#[cfg(not(feature = "petsc"))]
+#[test]
+fn sweep_refuses_petsc_strategies_without_petsc() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("tiny.toml");
+    std::fs::write(&scene, TINY).unwrap();
+    let out = dir.path().join("s");
+    let (ok, err) = mphflow(&[
+        "sweep",
+        scene.to_str().unwrap(),
+        "--vary",
+        "strategy=native,cg+gamg",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("needs PETSc"), "{err}");
+    assert!(!out.join("runs").exists(), "nothing may run");
+}
