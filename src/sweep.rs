@@ -188,9 +188,14 @@ fn flatten(table: &toml::Table, prefix: &str, grid: &mut Grid) -> Result<()> {
     Ok(())
 }
 
-/// A `strategy` value: a name of [`Strategy::defaults`] or `NAME=PETSC OPTIONS`.
+/// A `strategy` value: a name of [`Strategy::defaults`] or `NAME=PETSC OPTIONS`. The default
+/// `gmres+hypre` is spelled out here, so that a scene's own `[solver.petsc] options` cannot run
+/// under its name.
 pub fn strategy(value: &str) -> Result<Strategy> {
-    if let Some(s) = Strategy::defaults().into_iter().find(|s| s.name == value) {
+    if let Some(mut s) = Strategy::defaults().into_iter().find(|s| s.name == value) {
+        if s.name == "gmres+hypre" && s.options.is_empty() {
+            s.options = "-ksp_type gmres -pc_type hypre".into();
+        }
         return Ok(s);
     }
     anyhow::ensure!(
@@ -915,7 +920,7 @@ fn markdown(report: &SweepReport, plots: &[PathBuf], notes: &[String]) -> Result
                 md,
                 "**Reference:** run `{}` ({}), the completed run with the smallest spacing ({}), \
                  then dt ({}), then solver.rtol ({}). **Observable:** the centroid c and mean \
-                 velocity v of the lightest phase (`{}`) in each run's last frame. \
+                 velocity v of the lightest phase of the scene (`{}`) in each run's last frame. \
                  **error** = |c − c_ref| + T·|v − v_ref| (m), T = the reference's final time.\n",
                 p.label,
                 params_text(p),
@@ -1192,6 +1197,10 @@ mod tests {
     fn strategies_by_name() {
         assert_eq!(strategy("native").unwrap().options, "native");
         assert!(strategy("cg+gamg").unwrap().options.contains("gamg"));
+        assert_eq!(
+            strategy("gmres+hypre").unwrap().options,
+            "-ksp_type gmres -pc_type hypre"
+        );
         assert_eq!(strategy("x=-ksp_type cg").unwrap().name, "x");
         assert!(strategy("bogus").is_err());
     }

@@ -332,17 +332,21 @@ fn sweep_over_strategies_uses_each_solver() {
         "sweep",
         scene.to_str().unwrap(),
         "--vary",
-        "strategy=native,cg+jacobi",
+        "strategy=native,cg+jacobi,gmres+hypre",
         "--set",
         "end_time=0.002",
+        // the scene's own PETSc options must not run under a strategy's name
+        "--set",
+        "solver.petsc.options=-ksp_type bcgs",
         "--out",
         out.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
     let (h, rows) = read_csv(&out.join("sweep.csv"));
-    assert_eq!(rows.len(), 2);
+    assert_eq!(rows.len(), 3);
     assert_eq!(rows[1][col(&h, "strategy")], "cg+jacobi");
     assert_eq!(rows[1][col(&h, "ksp_pc")], "cg+jacobi");
+    assert_eq!(rows[2][col(&h, "ksp_pc")], "gmres+hypre");
     assert!(rows.iter().all(|r| r[col(&h, "status")] == "ok"));
     // same spacing, dt and rtol: the first (native) is the reference
     assert_eq!(rows[0][col(&h, "reference")], "true");
