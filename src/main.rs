@@ -158,6 +158,66 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Run several scenes (a folder stands for its *.toml files) as separate processes, up to
+    /// --jobs at a time, each into OUT/<scene stem>/; writes OUT/summary.md and summary.csv.
+    /// PETSc options after the scenes (or after `--`) go to every run.
+    Batch {
+        /// Scene files or folders of scenes.
+        #[arg(required = true)]
+        scenes: Vec<PathBuf>,
+        /// Runs at a time (default: the number of cores); each run uses one thread.
+        #[arg(long, short, value_name = "N")]
+        jobs: Option<usize>,
+        /// Output folder.
+        #[arg(long, value_name = "DIR", default_value = "runs/batch")]
+        out: PathBuf,
+        /// Override a key in every scene, e.g. `--set end_time=0.01`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Linear solver backend for every scene.
+        #[arg(long, value_name = "native|petsc")]
+        solver: Option<String>,
+    },
+    /// Run one scene over the cartesian product of parameter values and solver strategies
+    /// (`strategy` = native, gmres+hypre, cg+hypre, cg+gamg, cg+jacobi, cholesky+mumps or
+    /// NAME=PETSC OPTIONS); writes sweep.csv, report.md (reference, errors, Pareto front) and plots.
+    Sweep {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Grid file: `[vary]` with a list of values per key, optional `end_time`.
+        #[arg(long, value_name = "FILE", required_unless_present = "vary")]
+        grid: Option<PathBuf>,
+        /// Vary a key (any --set key, or `strategy`) over comma-separated values (repeatable).
+        #[arg(long, value_name = "KEY=V1,V2,...")]
+        vary: Vec<String>,
+        /// Runs at a time (default: the number of cores).
+        #[arg(long, short, value_name = "N")]
+        jobs: Option<usize>,
+        /// Timing mode: one run at a time, so wall times can be compared.
+        #[arg(long)]
+        timing: bool,
+        /// Output folder.
+        #[arg(long, value_name = "DIR", default_value = "runs/sweep")]
+        out: PathBuf,
+        /// Override a key in every run, e.g. `--set end_time=0.01`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// What errors are measured against.
+        #[arg(long, value_enum, default_value = "finest")]
+        reference: ReferenceChoice,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+}
+
+/// `--reference` of `sweep`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ReferenceChoice {
+    /// The run with the smallest spacing, dt and solver.rtol.
+    Finest,
+    /// The hydrostatic pressure rho g (H - y) (one-phase scenes at rest under gravity only).
+    Analytical,
 }
 
 /// `--backend` of `stability`.
@@ -360,6 +420,47 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
     match cli.command {
+        Command::Batch {
+            scenes,
+            jobs,
+            out,
+            set,
+            solver,
+        } => batch(scenes, jobs, out, set, solver, petsc_options),
+        Command::Sweep {
+            scene,
+            grid,
+            vary,
+            jobs,
+            timing,
+            out,
+            set,
+            reference,
+            quiet,
+        } => {
+            let mut g = match &grid {
+                Some(path) => mphflow::sweep::load_grid(path)?,
+                None => mphflow::sweep::Grid::default(),
+            };
+            for v in &vary {
+                g.push(mphflow::sweep::parse_vary(v)?)?;
+            }
+            let opts = mphflow::sweep::SweepOptions {
+                scene,
+                grid: g,
+                set,
+                jobs: jobs.unwrap_or_else(mphflow::batch::default_jobs),
+                timing,
+                out,
+                reference: match reference {
+                    ReferenceChoice::Finest => mphflow::sweep::Reference::Finest,
+                    ReferenceChoice::Analytical => mphflow::sweep::Reference::Analytical,
+                },
+                petsc_options,
+                progress: !quiet && std::io::stderr().is_terminal(),
+            };
+            sweep(&opts)
+        }
         Command::Plot { run_dir, out } => {
             if !petsc_options.is_empty() {
                 anyhow::bail!(
@@ -669,4 +770,110 @@ fn register_stop_signals() -> Result<Arc<AtomicUsize>> {
             .context("installing the signal handlers")?;
     }
     Ok(stop)
+}
+
+/// A progress bar of `n` runs that prints one line per finished run (plain lines when hidden).
+fn runs_bar(n: usize, show: bool) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let b = indicatif::ProgressBar::new(n as u64);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} runs  {elapsed}  ETA {eta}")
+            .expect("valid template"),
+    );
+    b
+}
+
+fn bar_line(bar: &indicatif::ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("  {line}");
+    } else {
+        bar.println(format!("  {line}"));
+    }
+    bar.inc(1);
+}
+
+/// `mphflow batch`: runs, summarises, fails if any scene failed.
+fn batch(
+    inputs: Vec<PathBuf>,
+    jobs: Option<usize>,
+    out: PathBuf,
+    set: Vec<String>,
+    solver: Option<String>,
+    petsc_options: Vec<String>,
+) -> Result<()> {
+    let scenes = mphflow::batch::expand_scenes(&inputs)?;
+    let opts = mphflow::batch::BatchOptions {
+        jobs: jobs.unwrap_or_else(mphflow::batch::default_jobs).max(1),
+        scenes,
+        out,
+        set,
+        solver,
+        petsc_options,
+        progress: std::io::stderr().is_terminal(),
+    };
+    eprintln!(
+        "mphflow batch: {} scenes, {} at a time, into {}",
+        opts.scenes.len(),
+        opts.jobs.min(opts.scenes.len()),
+        opts.out.display()
+    );
+    let bar = runs_bar(opts.scenes.len(), opts.progress);
+    let rows =
+        mphflow::batch::run_batch(&opts, |r| bar_line(&bar, mphflow::batch::progress_line(r)))?;
+    bar.finish_and_clear();
+    let files = mphflow::batch::write_summary(&opts.out, &rows)?;
+    for f in &files {
+        eprintln!("mphflow batch: wrote {}", f.display());
+    }
+    let failed: Vec<&str> = rows
+        .iter()
+        .filter(|r| !r.outcome.ok)
+        .map(|r| r.name.as_str())
+        .collect();
+    anyhow::ensure!(
+        failed.is_empty(),
+        "{} of {} scenes failed ({}); see {} and the .log files beside it",
+        failed.len(),
+        rows.len(),
+        failed.join(", "),
+        files[0].display()
+    );
+    Ok(())
+}
+
+/// `mphflow sweep`: runs the grid, writes the report, fails if any run failed.
+fn sweep(opts: &mphflow::sweep::SweepOptions) -> Result<()> {
+    let n = opts.grid.len();
+    let jobs = if opts.timing { 1 } else { opts.jobs.max(1) };
+    eprintln!(
+        "mphflow sweep: {} runs of {} ({}), {} at a time, into {}",
+        n,
+        opts.scene.display(),
+        opts.grid
+            .axes
+            .iter()
+            .map(|a| format!("{} = {}", a.key, a.values.join(", ")))
+            .collect::<Vec<_>>()
+            .join("; "),
+        jobs.min(n),
+        opts.out.display()
+    );
+    let bar = runs_bar(n, opts.progress);
+    let report =
+        mphflow::sweep::run_sweep(opts, |r| bar_line(&bar, mphflow::sweep::progress_line(r)))?;
+    bar.finish_and_clear();
+    let files = mphflow::sweep::write_report(&opts.out, &report)?;
+    for f in &files {
+        eprintln!("mphflow sweep: wrote {}", f.display());
+    }
+    let failed = report.failed();
+    anyhow::ensure!(
+        failed == 0,
+        "{failed} of {} sweep runs failed; see {}",
+        report.runs.len(),
+        opts.out.join("report.md").display()
+    );
+    Ok(())
 }

@@ -131,3 +131,31 @@ fn couette_start_up_matches_the_series_at_full_resolution() {
         assert!((measured - expected).abs() <= 0.02, "{r:?}");
     }
 }
+
+/// E3 hydrostatic tank at quick resolution (20 particles per depth, about 45 s): the
+/// neighbourhood-mean pressure error within rms 1 % and max 3 % of ρgH and the residual speed
+/// below 1e-3 √(gH) (validation.md E3); the single-particle figures are reported, not gated.
+#[test]
+fn hydrostatic_tank_is_at_rest_with_hydrostatic_pressure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("hydrostatic");
+    let o = mphflow(&["validate", "hydrostatic", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
+    let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
+    let value = |name: &str| -> f64 {
+        let r = rows
+            .iter()
+            .find(|r| r[1].starts_with(name))
+            .unwrap_or_else(|| panic!("{name}: {rows:?}"));
+        r[3].parse().unwrap()
+    };
+    assert!(value("E3 rms |p − ρg(H−y)|/(ρgH), neighbourhood") <= 0.01);
+    assert!(value("E3 max |p − ρg(H−y)|/(ρgH), neighbourhood") <= 0.03);
+    assert!(value("E3 max|u|/√(gH)") <= 1e-3);
+    // the row-alternating mode the neighbourhood mean removes is there at single particles
+    assert!(
+        value("E3 max |p − ρg(H−y)|/(ρgH), single particles")
+            > value("E3 max |p − ρg(H−y)|/(ρgH), neighbourhood")
+    );
+}
