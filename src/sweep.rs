@@ -759,8 +759,10 @@ pub fn write_report(dir: &Path, report: &SweepReport) -> Result<Vec<PathBuf>> {
             }
         }
     }
+    // a varied `strategy` is the `strategy` column below, not a second one
+    let axes: Vec<&String> = report.axes.iter().filter(|a| *a != STRATEGY_KEY).collect();
     let mut header: Vec<String> = vec!["run".into()];
-    header.extend(report.axes.iter().cloned());
+    header.extend(axes.iter().map(|a| a.to_string()));
     header.extend(
         [
             "strategy",
@@ -799,12 +801,12 @@ pub fn write_report(dir: &Path, report: &SweepReport) -> Result<Vec<PathBuf>> {
     for (i, r) in report.runs.iter().enumerate() {
         let d = r.diagnostics.clone().unwrap_or_default();
         let mut row: Vec<String> = vec![r.point.label.clone()];
-        for a in &report.axes {
+        for a in &axes {
             row.push(
                 r.point
                     .params
                     .iter()
-                    .find(|(k, _)| k == a)
+                    .find(|(k, _)| k == *a)
                     .map(|(_, v)| v.clone())
                     .unwrap_or_default(),
             );

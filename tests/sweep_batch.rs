@@ -344,6 +344,7 @@ fn sweep_over_strategies_uses_each_solver() {
     assert!(ok, "{err}");
     let (h, rows) = read_csv(&out.join("sweep.csv"));
     assert_eq!(rows.len(), 3);
+    assert_eq!(h.iter().filter(|c| *c == "strategy").count(), 1, "{h:?}");
     assert_eq!(rows[1][col(&h, "strategy")], "cg+jacobi");
     assert_eq!(rows[1][col(&h, "ksp_pc")], "cg+jacobi");
     assert_eq!(rows[2][col(&h, "ksp_pc")], "gmres+hypre");
