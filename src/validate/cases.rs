@@ -518,7 +518,7 @@ fn drop_circularity(sim: &Simulation<2>, drop: u16, grid: f64) -> f64 {
 }
 
 /// D1: static circular drop (σ = 1, R = 0.2, equal densities) in a periodic box: the mean Δp
-/// over the last half of the run against σ/R, ±5 %.
+/// over the last fifth of the run (t ≥ 0.8 T) against σ/R, ±5 %.
 fn laplace(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     let mut run = CaseRun::start(
         "laplace.toml",
