@@ -35,10 +35,11 @@ const EXTENSION: &str = "mphck";
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// Reading or writing failed.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         path: String,
-        source: std::io::Error,
+        /// Printed in the message, so not a `source` (an error chain would print it twice).
+        error: std::io::Error,
     },
     /// Not a checkpoint, truncated or damaged.
     #[error("{path}: not a readable mphflow checkpoint: {why}")]
@@ -366,10 +367,10 @@ impl Checkpoint {
     /// Writes the checkpoint atomically (temporary file, fsync, rename, folder fsync).
     pub fn write(&self, path: &Path) -> Result<(), CheckpointError> {
         let bytes = self.to_bytes();
-        crate::output::write_atomic(path, |w| w.write_all(&bytes)).map_err(|source| {
+        crate::output::write_atomic(path, |w| w.write_all(&bytes)).map_err(|error| {
             CheckpointError::Io {
                 path: path.display().to_string(),
-                source,
+                error,
             }
         })
     }
@@ -377,9 +378,9 @@ impl Checkpoint {
     /// Reads and checks a checkpoint file: magic, format version, checksum, then the layout.
     pub fn read(path: &Path) -> Result<Self, CheckpointError> {
         let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+        let bytes = std::fs::read(path).map_err(|error| CheckpointError::Io {
             path: name.clone(),
-            source,
+            error,
         })?;
         let mut c = Self::from_bytes(&bytes, &name)?;
         c.path = path.to_path_buf();
