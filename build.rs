@@ -203,6 +203,7 @@ mod petsc {
             "KSPGetTolerances",
             "KSPSetInitialGuessNonzero",
             "KSPSetFromOptions",
+            "KSPSetOptionsPrefix",
             "KSPSetPCSide",
             "KSPSetDiagonalScale",
             "KSPSetOperators",
@@ -224,6 +225,9 @@ mod petsc {
             "MPI_THREAD_SERIALIZED",
             "MATAIJ",
             "KSPGMRES",
+            "KSPPREONLY",
+            "KSPCG",
+            "PCGAMG",
             "PCHYPRE",
         ];
         let mut builder = bindgen::Builder::default()

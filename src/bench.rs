@@ -8,12 +8,15 @@ use crate::solver::{solver_for_scene, LinearSolver};
 use anyhow::{Context, Result};
 use std::time::Instant;
 
-/// A solver strategy: a name and PETSc options (`native` for the native CG).
+/// A solver strategy: a name and PETSc options, or `native` for the native CG, optionally
+/// followed by `[solver]` settings and PETSc options for its inner solve, e.g.
+/// `native preconditioner=pressure-schur -schur_pc_type ml`.
 #[derive(Debug, Clone)]
 pub struct Strategy {
     /// Label in the table.
     pub name: String,
-    /// `native`, or PETSc options like `-ksp_type cg -pc_type gamg`.
+    /// `native [KEY=VALUE..] [-option value..]`, or PETSc options like
+    /// `-ksp_type cg -pc_type gamg`.
     pub options: String,
 }
 
@@ -26,7 +29,7 @@ impl Strategy {
                 options: "native".into(),
             });
         }
-        let (name, options) = s.split_once('=').context("write a strategy as NAME=PETSC OPTIONS, e.g. \"cg+gamg=-ksp_type cg -pc_type gamg\", or `native`")?;
+        let (name, options) = s.split_once('=').context("write a strategy as NAME=PETSC OPTIONS, e.g. \"cg+gamg=-ksp_type cg -pc_type gamg\", or `native`, or NAME=native KEY=VALUE.., e.g. \"schur=native preconditioner=pressure-schur\"")?;
         Ok(Strategy {
             name: name.trim().into(),
             options: options.trim().into(),
@@ -37,6 +40,7 @@ impl Strategy {
     pub fn defaults() -> Vec<Strategy> {
         [
             ("native", "native"),
+            ("pressure-schur", PRESSURE_SCHUR),
             ("gmres+hypre", ""),
             ("cg+hypre", "-ksp_type cg -pc_type hypre"),
             ("cg+gamg", "-ksp_type cg -pc_type gamg"),
@@ -55,6 +59,55 @@ impl Strategy {
     }
 }
 
+/// The native CG with the pressure-Schur preconditioner (its inner solve PETSc's when built
+/// with it).
+pub const PRESSURE_SCHUR: &str = "native preconditioner=pressure-schur";
+
+impl Strategy {
+    /// True for the native CG (with or without settings).
+    pub fn is_native(&self) -> bool {
+        self.options == "native" || self.options.starts_with("native ")
+    }
+}
+
+/// `solver` with `[solver]` keys set from `KEY=VALUE` words (a value that is not TOML is a
+/// string, so `preconditioner=pressure-schur` needs no quotes).
+fn with_settings(solver: &crate::scene::Solver, settings: &[&str]) -> Result<crate::scene::Solver> {
+    let mut table = toml::Table::try_from(solver)?;
+    for w in settings {
+        let (key, value) = w
+            .split_once('=')
+            .with_context(|| format!("`{w}` is not KEY=VALUE"))?;
+        let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.into()));
+        table.insert(key.into(), value);
+    }
+    table
+        .try_into()
+        .context("unknown or mistyped [solver] key (see `mphflow check` for the scene format)")
+}
+
+/// Sets PETSc options given as command-line words; returns the names set.
+#[cfg(feature = "petsc")]
+fn set_petsc_words(words: &[&str]) -> Result<Vec<String>> {
+    crate::solver::petsc::initialize(&[])?;
+    let mut names = vec![];
+    let mut i = 0;
+    while i < words.len() {
+        let name = words[i];
+        let value = words
+            .get(i + 1)
+            .filter(|v| !v.starts_with('-') || v.parse::<f64>().is_ok())
+            .copied();
+        crate::solver::petsc::set_option(name, value)?;
+        names.push(name.to_string());
+        i += if value.is_some() { 2 } else { 1 };
+    }
+    Ok(names)
+}
+
 /// One row of the table.
 #[derive(Debug, Clone)]
 pub struct BenchRow {
@@ -64,6 +117,8 @@ pub struct BenchRow {
     pub method: String,
     /// Mean iterations per step.
     pub iterations: f64,
+    /// Mean inner iterations per step (pressure-Schur's solves with `S`).
+    pub inner_iterations: f64,
     /// Mean solve seconds per step.
     pub solve_seconds: f64,
     /// Mean total seconds per step.
@@ -76,27 +131,48 @@ pub struct BenchRow {
 
 fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec<String>)> {
     let mut solver = scene.solver.clone();
-    if s.options == "native" {
+    let words: Vec<&str> = s.options.split_whitespace().collect();
+    if s.is_native() {
         solver.backend = "native".into();
-        return Ok((solver_for_scene(&solver, &[])?, vec![]));
+        // `KEY=VALUE` words are [solver] settings; `-name [value]` are PETSc options.
+        let (mut settings, mut petsc) = (vec![], vec![]);
+        for w in &words[1..] {
+            let option_value = !w.contains('=')
+                && petsc
+                    .last()
+                    .is_some_and(|p: &&str| p.starts_with('-') && !w.starts_with('-'));
+            if w.starts_with('-') || option_value {
+                petsc.push(*w);
+            } else {
+                settings.push(*w);
+            }
+        }
+        if !settings.is_empty() {
+            solver = with_settings(&solver, &settings)
+                .with_context(|| format!("strategy `{}`", s.name))?;
+        }
+        if petsc.is_empty() {
+            #[cfg(feature = "petsc")]
+            if solver.uses_petsc() {
+                crate::solver::petsc::initialize(&[])?;
+            }
+            return Ok((solver_for_scene(&solver, &[])?, vec![]));
+        }
+        #[cfg(feature = "petsc")]
+        {
+            let names = set_petsc_words(&petsc)?;
+            return Ok((solver_for_scene(&solver, &[])?, names));
+        }
+        #[cfg(not(feature = "petsc"))]
+        anyhow::bail!(
+            "strategy `{}` gives PETSc options; this build has only the native solver",
+            s.name
+        );
     }
     #[cfg(feature = "petsc")]
     {
         solver.backend = "petsc".into();
-        crate::solver::petsc::initialize(&[])?;
-        let mut names = vec![];
-        let words: Vec<&str> = s.options.split_whitespace().collect();
-        let mut i = 0;
-        while i < words.len() {
-            let name = words[i];
-            let value = words
-                .get(i + 1)
-                .filter(|v| !v.starts_with('-') || v.parse::<f64>().is_ok())
-                .copied();
-            crate::solver::petsc::set_option(name, value)?;
-            names.push(name.to_string());
-            i += if value.is_some() { 2 } else { 1 };
-        }
+        let names = set_petsc_words(&words)?;
         Ok((solver_for_scene(&solver, &[])?, names))
     }
     #[cfg(not(feature = "petsc"))]
@@ -128,6 +204,7 @@ pub fn bench<const D: usize>(
             name: s.name.clone(),
             method: String::new(),
             iterations: 0.0,
+            inner_iterations: 0.0,
             solve_seconds: 0.0,
             step_seconds: 0.0,
             ratio: f64::NAN,
@@ -143,6 +220,7 @@ pub fn bench<const D: usize>(
                     match sim.step() {
                         Ok(r) => {
                             row.iterations += r.solve.iterations as f64;
+                            row.inner_iterations += r.solve.inner_iterations as f64;
                             row.solve_seconds += r
                                 .stage_seconds
                                 .iter()
@@ -160,6 +238,7 @@ pub fn bench<const D: usize>(
                 let n = sim.step.max(1) as f64;
                 row.step_seconds = t.elapsed().as_secs_f64() / n;
                 row.iterations /= n;
+                row.inner_iterations /= n;
                 row.solve_seconds /= n;
                 drop(sim);
                 clear(&names);
@@ -178,20 +257,26 @@ pub fn bench<const D: usize>(
 
 /// The table as Markdown.
 pub fn markdown(rows: &[BenchRow]) -> String {
-    let mut s = String::from("| strategy | KSP+PC | iterations/step | solve s/step | total s/step | total vs first |\n|---|---|---|---|---|---|\n");
+    let mut s = String::from("| strategy | KSP+PC | iterations/step | inner its/step | solve s/step | total s/step | total vs first |\n|---|---|---|---|---|---|---|\n");
     for r in rows {
         match &r.error {
             Some(e) => {
                 s += &format!(
-                    "| {} | – | failed: {} | | | |\n",
+                    "| {} | – | failed: {} | | | | |\n",
                     r.name,
                     e.replace('|', "/")
                 )
             }
             None => {
                 s += &format!(
-                    "| {} | {} | {:.1} | {:.4} | {:.4} | {:.2} |\n",
-                    r.name, r.method, r.iterations, r.solve_seconds, r.step_seconds, r.ratio
+                    "| {} | {} | {:.1} | {:.1} | {:.4} | {:.4} | {:.2} |\n",
+                    r.name,
+                    r.method,
+                    r.iterations,
+                    r.inner_iterations,
+                    r.solve_seconds,
+                    r.step_seconds,
+                    r.ratio
                 )
             }
         }

@@ -66,7 +66,7 @@ impl StepRecord {
 /// `residual_work` (`Δt V r·U`, solver error) and `energy_budget` (`total_h + dissipated_viscous
 /// + dissipated_bulk + damping_numerical - wall_work`, constant for κ = σ = 0 up to
 /// `residual_work`); then `momentum_x`.., `angular_momentum_z` (or `_x`, `_y`, `_z` in 3D),
-/// `max_speed`, `solver_iterations`, `solver_relative_residual`, `solver_reason`, `ksp_type`,
+/// `max_speed`, `solver_iterations`, `solver_inner_iterations`, `solver_relative_residual`, `solver_reason`, `ksp_type`,
 /// `pc_type`, and `seconds_<stage>` per active stage.
 pub struct DiagnosticsWriter {
     csv: csv::Writer<std::fs::File>,
@@ -183,6 +183,7 @@ impl DiagnosticsWriter {
                 [
                     "max_speed",
                     "solver_iterations",
+                    "solver_inner_iterations",
                     "solver_relative_residual",
                     "solver_reason",
                     "ksp_type",
@@ -228,6 +229,7 @@ impl DiagnosticsWriter {
         );
         row.push(format!("{:.6e}", r.max_speed));
         row.push(r.solve.iterations.to_string());
+        row.push(r.solve.inner_iterations.to_string());
         row.push(format!("{:.6e}", r.solve.relative_residual));
         row.push(r.solve.reason.clone());
         row.push(r.solve.method.clone());

@@ -528,6 +528,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                     "strategy",
                     "ksp_pc",
                     "iterations_per_step",
+                    "inner_iterations_per_step",
                     "solve_seconds_per_step",
                     "seconds_per_step",
                     "ratio",
@@ -538,6 +539,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                         r.name.clone(),
                         r.method.clone(),
                         r.iterations.to_string(),
+                        r.inner_iterations.to_string(),
                         r.solve_seconds.to_string(),
                         r.step_seconds.to_string(),
                         r.ratio.to_string(),
@@ -547,7 +549,10 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 w.flush()?;
             }
             finish_petsc(
-                cfg!(feature = "petsc") && strategies.iter().any(|s| s.options != "native"),
+                cfg!(feature = "petsc")
+                    && strategies
+                        .iter()
+                        .any(|s| !s.is_native() || s.options.contains("pressure-schur")),
                 true,
             );
             Ok(())
@@ -713,7 +718,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                         .unwrap_or_else(|| "run".into()),
                 )
             });
-            let uses_petsc = s.solver.backend == "petsc";
+            let uses_petsc = s.solver.uses_petsc();
             // PETSc's own SIGINT/SIGTERM handler would abort before the checkpoint
             let mut petsc_init = petsc_options.clone();
             if uses_petsc && !petsc_init.iter().any(|o| o == "-no_signal_handler") {

@@ -595,6 +595,11 @@ impl<const D: usize> Simulation<D> {
             self.assembler.viscosity(k, nl, p, mats, &mut self.system);
             lap(&mut stages, "assembly/viscosity");
         }
+        if self.solver.needs_pressure_coupling() {
+            self.assembler
+                .pressure_coupling(k, nl, p, mats, dt, &mut self.system);
+            lap(&mut stages, "assembly/pressure_schur");
+        }
         self.solution.clear();
         self.solution.extend(
             self.particles.u[..nf]

@@ -142,6 +142,7 @@ fn lattice_system(dim: usize, side: usize, seed: u64) -> VelocitySystem {
         n_fluid: n,
         matrix: a,
         rhs,
+        coupling: Default::default(),
     }
 }
 

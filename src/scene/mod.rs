@@ -464,12 +464,27 @@ pub struct Solver {
     /// Preconditioner of the native CG.
     #[serde(default = "Solver::default_pc")]
     pub preconditioner: crate::solver::Preconditioner,
+    /// Inner solve of the pressure-Schur preconditioner (`auto`: PETSc when built with it).
+    #[serde(default)]
+    pub schur_inner: SchurInnerKind,
+    /// Relative tolerance of the native inner solve of the pressure-Schur preconditioner.
+    #[serde(default = "d_schur_rtol")]
+    pub schur_rtol: f64,
     /// PETSc-specific settings (`[solver.petsc]`).
     #[serde(default)]
     pub petsc: PetscSettings,
 }
 
 impl Solver {
+    /// Whether this solver runs PETSc: the PETSc backend, or the native CG whose
+    /// pressure-Schur inner solve is PETSc's.
+    pub fn uses_petsc(&self) -> bool {
+        self.backend == "petsc"
+            || (cfg!(feature = "petsc")
+                && self.preconditioner == crate::solver::Preconditioner::PressureSchur
+                && self.schur_inner != SchurInnerKind::Native)
+    }
+
     fn default_backend() -> String {
         "native".into()
     }
@@ -485,9 +500,29 @@ impl Default for Solver {
             rtol: d_rtol(),
             max_iterations: d_max_iter(),
             preconditioner: Solver::default_pc(),
+            schur_inner: SchurInnerKind::default(),
+            schur_rtol: d_schur_rtol(),
             petsc: PetscSettings::default(),
         }
     }
+}
+
+fn d_schur_rtol() -> f64 {
+    1e-6
+}
+
+/// Who solves the pressure system `S` inside the pressure-Schur preconditioner
+/// (`crate::solver::schur`).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum SchurInnerKind {
+    /// PETSc when the build has it, else native.
+    #[default]
+    Auto,
+    /// Jacobi-CG on `S` to `schur_rtol`.
+    Native,
+    /// A PETSc KSP with options prefix `schur_` (default: one BoomerAMG V-cycle).
+    Petsc,
 }
 
 /// `[solver.petsc]`.

@@ -9,6 +9,7 @@ pub mod native_cg;
 #[cfg(feature = "petsc")]
 pub mod petsc;
 pub mod petsc_args;
+pub mod schur;
 
 pub use native_cg::{NativeCg, Preconditioner};
 #[cfg(feature = "petsc")]
@@ -22,6 +23,9 @@ use crate::system::VelocitySystem;
 pub struct SolveReport {
     /// Krylov iterations taken.
     pub iterations: usize,
+    /// Iterations of an inner solve inside the preconditioner, summed over the outer iterations
+    /// (the pressure-Schur preconditioner's solves with `S`; 0 for every other).
+    pub inner_iterations: usize,
     /// Final `||b - A x|| / ||b||` as the solver measured it.
     pub relative_residual: f64,
     /// Whether the convergence test was met.
@@ -51,6 +55,11 @@ pub enum SolverError {
 pub trait LinearSolver {
     /// Short name for logs and diagnostics (e.g. `native-cg`, `petsc`).
     fn name(&self) -> String;
+    /// Whether [`VelocitySystem::coupling`] must be assembled for this solver (the
+    /// pressure-Schur preconditioner).
+    fn needs_pressure_coupling(&self) -> bool {
+        false
+    }
     /// Solves `A x = b` with `x` holding the initial guess on entry and the solution on exit.
     /// A solve that does not converge is reported in [`SolveReport::converged`], not as an error;
     /// the caller decides (the time loop stops the run).
@@ -85,6 +94,39 @@ pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
     Ok(())
 }
 
+/// The inner solver of the pressure-Schur preconditioner that `[solver] schur_inner` asks for
+/// (`auto`: PETSc when built with it, else native).
+fn schur_inner(
+    solver: &crate::scene::Solver,
+    petsc_options: &[String],
+) -> Result<schur::SchurInner, SolverError> {
+    use crate::scene::SchurInnerKind;
+    let native = schur::SchurInner::Native {
+        rtol: solver.schur_rtol,
+        max_iterations: solver.max_iterations,
+    };
+    match solver.schur_inner {
+        #[cfg(feature = "petsc")]
+        SchurInnerKind::Auto | SchurInnerKind::Petsc => {
+            petsc::initialize(petsc_options)?;
+            Ok(schur::SchurInner::Petsc(petsc::SchurKsp::new(
+                &solver.petsc,
+            )?))
+        }
+        #[cfg(not(feature = "petsc"))]
+        SchurInnerKind::Petsc => Err(SolverError::Backend(
+            "[solver] schur_inner = \"petsc\" needs a build with the `petsc` feature; use \"native\"".into(),
+        )),
+        #[cfg(not(feature = "petsc"))]
+        SchurInnerKind::Auto if petsc_options.is_empty() => Ok(native),
+        SchurInnerKind::Native if petsc_options.is_empty() => Ok(native),
+        _ => Err(SolverError::Backend(format!(
+            "PETSc options ({}) were given but the pressure-Schur inner solve is native; set [solver] schur_inner = \"petsc\"",
+            petsc_options.join(" ")
+        ))),
+    }
+}
+
 /// The solver a scene's `[solver]` table asks for. `petsc_options` are PETSc options from the
 /// command line (highest precedence); the native backend rejects them. The PETSc backend
 /// initialises PETSc (once per process) with them.
@@ -97,6 +139,14 @@ pub fn solver_for_scene(
         max_iterations: solver.max_iterations,
     };
     match solver.backend.as_str() {
+        "native" if solver.preconditioner == Preconditioner::PressureSchur => {
+            let inner = schur_inner(solver, petsc_options)?;
+            Ok(Box::new(NativeCg::with_schur_inner(
+                settings,
+                solver.preconditioner,
+                inner,
+            )))
+        }
         "native" => {
             if !petsc_options.is_empty() {
                 return Err(SolverError::Backend(format!(

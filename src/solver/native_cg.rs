@@ -2,7 +2,13 @@
 //!
 //! The stopping test is the reference's: `||r||_2 < rtol * ||b||_2` on the unpreconditioned
 //! residual (method.md §3.5). `b = 0` is guarded (the solution is `x = 0`, method.md §9.8).
+//!
+//! With the pressure-Schur preconditioner (see [`super::schur`]) the inner solve of `S` may be
+//! inexact, so the preconditioner need not be a fixed linear map; the iteration then uses the
+//! flexible (Polak–Ribière) `β = zₖ₊₁·(rₖ₊₁ − rₖ) / zₖ·rₖ`, which equals the classical `β` for a
+//! fixed symmetric preconditioner.
 
+use super::schur::{PressureSchur, SchurInner};
 use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::system::VelocitySystem;
 use rayon::prelude::*;
@@ -15,6 +21,9 @@ pub enum Preconditioner {
     Jacobi,
     /// Block Jacobi: the inverse of each particle's `d × d` diagonal block.
     BlockJacobi,
+    /// `(M + C Λ Cᵀ)⁻¹` by the Sherman–Morrison–Woodbury identity, with an inner solve of the
+    /// scalar pressure system `S = Λ⁻¹ + Cᵀ M⁻¹ C` ([`super::schur`]).
+    PressureSchur,
 }
 
 /// Preconditioned CG with reusable work vectors.
@@ -27,12 +36,27 @@ pub struct NativeCg {
     z: Vec<f64>,
     p: Vec<f64>,
     q: Vec<f64>,
+    r_prev: Vec<f64>,
+    schur: Option<PressureSchur>,
 }
 
 impl NativeCg {
     /// A solver with the given tolerance, iteration cap and preconditioner.
     pub fn new(settings: SolverSettings, preconditioner: Preconditioner) -> Self {
+        Self::with_schur_inner(settings, preconditioner, SchurInner::default_native())
+    }
+
+    /// As [`NativeCg::new`], with the inner solver of the pressure-Schur preconditioner given.
+    pub fn with_schur_inner(
+        settings: SolverSettings,
+        preconditioner: Preconditioner,
+        inner: SchurInner,
+    ) -> Self {
+        let schur =
+            (preconditioner == Preconditioner::PressureSchur).then(|| PressureSchur::new(inner));
         NativeCg {
+            r_prev: vec![],
+            schur,
             settings,
             preconditioner,
             inv_diag: vec![],
@@ -60,7 +84,7 @@ impl NativeCg {
                     .expect("velocity system rows always store their diagonal block");
                 let blk = &a.values[p * b2..(p + 1) * b2];
                 out.iter_mut().for_each(|v| *v = 0.0);
-                let inverted = pc == Preconditioner::BlockJacobi && {
+                let inverted = pc != Preconditioner::Jacobi && {
                     let m = nalgebra::DMatrix::from_row_slice(bs, bs, blk);
                     match m.try_inverse() {
                         Some(inv) => {
@@ -83,7 +107,7 @@ impl NativeCg {
             });
     }
 
-    fn apply_preconditioner(inv_diag: &[f64], bs: usize, r: &[f64], z: &mut [f64]) {
+    fn apply_block_diagonal(inv_diag: &[f64], bs: usize, r: &[f64], z: &mut [f64]) {
         let b2 = bs * bs;
         z.par_chunks_mut(bs)
             .zip(r.par_chunks(bs))
@@ -113,16 +137,37 @@ impl LinearSolver for NativeCg {
         "native".into()
     }
 
+    fn needs_pressure_coupling(&self) -> bool {
+        self.schur.is_some()
+    }
+
     fn solve(&mut self, sys: &VelocitySystem, x: &mut [f64]) -> Result<SolveReport, SolverError> {
+        let mut report = self.solve_cg(sys, x)?;
+        if let Some(s) = &self.schur {
+            report.inner_iterations = s.inner_iterations;
+            report.preconditioner = s.name();
+        }
+        Ok(report)
+    }
+}
+
+impl NativeCg {
+    fn solve_cg(
+        &mut self,
+        sys: &VelocitySystem,
+        x: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
         check_finite(sys)?;
         let n = sys.unknowns();
         assert_eq!(x.len(), n, "initial guess has the wrong length");
         let pc_name = match self.preconditioner {
             Preconditioner::Jacobi => "jacobi",
             Preconditioner::BlockJacobi => "block-jacobi",
+            Preconditioner::PressureSchur => "pressure-schur",
         };
         let report = |iterations, rel: f64, converged: bool, reason: &str| SolveReport {
             iterations,
+            inner_iterations: 0,
             relative_residual: rel,
             converged,
             reason: reason.to_string(),
@@ -134,11 +179,32 @@ impl LinearSolver for NativeCg {
             x.iter_mut().for_each(|v| *v = 0.0);
             return Ok(report(0, 0.0, true, "CONVERGED_ATOL"));
         }
-        self.setup_preconditioner(sys);
-        for v in [&mut self.r, &mut self.z, &mut self.p, &mut self.q] {
+        match &mut self.schur {
+            Some(schur) => schur.setup(sys)?,
+            None => self.setup_preconditioner(sys),
+        }
+        for v in [
+            &mut self.r,
+            &mut self.z,
+            &mut self.p,
+            &mut self.q,
+            &mut self.r_prev,
+        ] {
             v.resize(n, 0.0);
         }
         let (r, z, p, q) = (&mut self.r, &mut self.z, &mut self.p, &mut self.q);
+        let flexible = self.schur.is_some();
+        let inv_diag = &self.inv_diag;
+        let schur = &mut self.schur;
+        let mut precondition = |r: &[f64], z: &mut [f64]| -> Result<(), SolverError> {
+            match schur {
+                Some(s) => s.apply(sys, r, z),
+                None => {
+                    Self::apply_block_diagonal(inv_diag, sys.dim, r, z);
+                    Ok(())
+                }
+            }
+        };
         sys.matrix.mul_vec(x, q);
         r.par_iter_mut()
             .zip(sys.rhs.par_iter())
@@ -149,7 +215,7 @@ impl LinearSolver for NativeCg {
         if r_norm <= tol {
             return Ok(report(0, r_norm / b_norm, true, "CONVERGED_RTOL"));
         }
-        Self::apply_preconditioner(&self.inv_diag, sys.dim, r, z);
+        precondition(r, z)?;
         p.copy_from_slice(z);
         let mut rz = dot(r, z);
         for it in 1..=self.settings.max_iterations {
@@ -164,6 +230,9 @@ impl LinearSolver for NativeCg {
                 ));
             }
             let alpha = rz / pq;
+            if flexible {
+                self.r_prev.copy_from_slice(r);
+            }
             x.par_iter_mut()
                 .with_min_len(MIN_LEN)
                 .zip(p.par_iter())
@@ -179,9 +248,13 @@ impl LinearSolver for NativeCg {
             if r_norm <= tol {
                 return Ok(report(it, r_norm / b_norm, true, "CONVERGED_RTOL"));
             }
-            Self::apply_preconditioner(&self.inv_diag, sys.dim, r, z);
+            precondition(r, z)?;
             let rz_new = dot(r, z);
-            let beta = rz_new / rz;
+            let beta = if flexible {
+                (rz_new - dot(&self.r_prev, z)) / rz
+            } else {
+                rz_new / rz
+            };
             rz = rz_new;
             p.par_iter_mut()
                 .with_min_len(MIN_LEN)

@@ -228,6 +228,20 @@ impl<const D: usize> VelocityAssembler<D> {
             });
     }
 
+    /// Keeps `M`, `C` and `Λ` and forms `S = Λ⁻¹ + Cᵀ M⁻¹ C` in `sys.coupling` for the
+    /// pressure-Schur preconditioner. Needs [`Self::explicit_pressure`] first (for `C_kk`).
+    pub fn pressure_coupling(
+        &self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        dt: f64,
+        sys: &mut VelocitySystem,
+    ) {
+        sys.coupling.assemble(k, nl, p, mats, &self.c_self, dt);
+    }
+
     /// Adds the viscous block `K` and its wall right-hand side `Σ_wall c_ij e eᵀ u_j`
     /// (method.md §3.2); `c_ij = C_v μ_ij (-w_v'(r))/r` with the harmonic-mean `μ_ij` and
     /// `C_v = Kernels::viscous_coefficient` (lattice-normalised `2(d+2)` by default).

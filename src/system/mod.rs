@@ -3,11 +3,13 @@
 pub mod assembly;
 pub mod block_csr;
 pub mod energy_flows;
+pub mod pressure_coupling;
 
 pub use assembly::{assemble_velocity_system, SystemTerms, VelocityAssembler};
 
 pub use block_csr::BlockCsr;
 pub use energy_flows::{pairwise_energy_flows, step_energy_flows, EnergyFlows};
+pub use pressure_coupling::PressureCoupling;
 
 /// The assembled system `A U = b` of one time step (method.md §3.2).
 ///
@@ -23,6 +25,9 @@ pub struct VelocitySystem {
     pub matrix: BlockCsr,
     /// `b` (method.md §3.2, right-hand side).
     pub rhs: Vec<f64>,
+    /// `M`, `C`, `Λ` and `S = Λ⁻¹ + Cᵀ M⁻¹ C`, assembled only for the pressure-Schur
+    /// preconditioner (empty otherwise).
+    pub coupling: PressureCoupling,
 }
 
 impl VelocitySystem {

@@ -118,6 +118,7 @@ impl PetscKsp {
     ) -> Result<SolveReport, PetscError> {
         Ok(SolveReport {
             iterations,
+            inner_iterations: 0,
             relative_residual,
             converged: reason.0,
             reason: reason.1,
@@ -229,6 +230,101 @@ impl LinearSolver for PetscKsp {
     }
 }
 
+/// The inner solver of the pressure-Schur preconditioner ([`crate::solver::schur`]): a KSP with
+/// options prefix `schur_` on the scalar pressure matrix `S`. Defaults (measured on
+/// `bubble_rise`, see `docs/studies/`): CG to rtol 1e-6 with GAMG, whose level smoother is
+/// Richardson + SOR; every default yields to `-schur_…` options. The operator and vectors are
+/// replaced each step; the KSP lives for the run.
+pub struct SchurKsp {
+    ksp: Ksp,
+    operator: Option<(Mat, Vector, Vector)>,
+    rows: Option<usize>,
+}
+
+impl SchurKsp {
+    /// A new inner KSP; the scene's `[solver.petsc] options` join the database at lowest
+    /// precedence as for [`PetscKsp::new`]. Needs [`initialize`] first.
+    pub fn new(petsc: &PetscSettings) -> Result<SchurKsp, SolverError> {
+        runtime::ensure_running()?;
+        runtime::insert_with_lowest_precedence(&petsc.options)?;
+        let ksp = Ksp::create()?;
+        let pc = ksp.pc()?;
+        let default = ffi::PETSC_DEFAULT as f64;
+        // SAFETY: valid KSP and PC; prefix and type names are static C strings.
+        unsafe {
+            check(ffi::KSPSetOptionsPrefix(ksp.0, c"schur_".as_ptr()))?;
+            check(ffi::KSPSetType(ksp.0, ffi::KSPCG.as_ptr() as _))?;
+            check(ffi::KSPSetTolerances(ksp.0, 1e-6, default, default, 10_000))?;
+            check(ffi::PCSetType(pc, ffi::PCGAMG.as_ptr() as _))?;
+            check(ffi::KSPSetFromOptions(ksp.0))?;
+        }
+        // GAMG's default Chebyshev/Jacobi smoother needs 1.5 times the iterations on S; the
+        // SOR smoother is set only when GAMG is in use, so no option is left unused otherwise.
+        if ksp.preconditioner()? == "gamg" {
+            runtime::insert_with_lowest_precedence(
+                "-schur_mg_levels_ksp_type richardson -schur_mg_levels_pc_type sor",
+            )?;
+            // SAFETY: valid KSP.
+            check(unsafe { ffi::KSPSetFromOptions(ksp.0) })?;
+        }
+        Ok(SchurKsp {
+            ksp,
+            operator: None,
+            rows: None,
+        })
+    }
+
+    /// `ksp+pc`, e.g. `preonly+hypre`.
+    pub fn name(&self) -> String {
+        match (self.ksp.method(), self.ksp.preconditioner()) {
+            (Ok(m), Ok(p)) => format!("{m}+{p}"),
+            _ => "petsc".into(),
+        }
+    }
+
+    /// Takes this step's `S` (scalar) as operator; the preconditioner is rebuilt at the next
+    /// solve.
+    pub fn setup(&mut self, s: &crate::system::BlockCsr) -> Result<(), SolverError> {
+        let a = Mat::from_block_csr(s)?;
+        let n = s.rows();
+        if self.rows.is_some_and(|m| m != n) {
+            // SAFETY: valid KSP; sizes cannot change on a set-up KSP.
+            check(unsafe { ffi::KSPReset(self.ksp.0) })?;
+        }
+        self.rows = Some(n);
+        let (x, b) = a.create_vecs()?;
+        // SAFETY: valid KSP and Mat; the KSP takes its own reference.
+        check(unsafe { ffi::KSPSetOperators(self.ksp.0, a.0, a.0) })?;
+        self.operator = Some((a, x, b));
+        Ok(())
+    }
+
+    /// `y ≈ S⁻¹ t`; returns the inner iterations (at least 1: `preonly` reports 0).
+    pub fn solve(&mut self, t: &[f64], y: &mut [f64]) -> Result<usize, SolverError> {
+        let Some((_, x, b)) = &mut self.operator else {
+            return Err(PetscError::wrapper("pressure-Schur inner solve before its setup").into());
+        };
+        b.copy_from(t)?;
+        let mut iterations: ffi::PetscInt = 0;
+        let mut reason = ffi::KSPConvergedReason(0);
+        // SAFETY: valid KSP and Vecs of the operator's size; out-pointers are valid.
+        unsafe {
+            check(ffi::KSPSolve(self.ksp.0, b.0, x.0))?;
+            check(ffi::KSPGetIterationNumber(self.ksp.0, &mut iterations))?;
+            check(ffi::KSPGetConvergedReason(self.ksp.0, &mut reason))?;
+        }
+        if reason.0 < 0 {
+            return Err(SolverError::Backend(format!(
+                "the pressure-Schur inner solve ({}) diverged (KSPConvergedReason {}); try -schur_ksp_type preonly or another -schur_pc_type",
+                self.name(),
+                reason.0
+            )));
+        }
+        x.copy_to(y)?;
+        Ok(iterations.max(1) as usize)
+    }
+}
+
 /// Writes `A` then `b` to `dir/stem.bin` in PETSc binary format (plus PETSc's `dir/stem.bin.info`
 /// with the block size), readable by `MatLoad`/`VecLoad` (e.g. KSP tutorial ex10 `-f0`) and by
 /// [`load_system`]. `dir` must exist. Returns the path of the `.bin` file.
@@ -261,5 +357,6 @@ pub fn load_system(path: &Path) -> Result<VelocitySystem, SolverError> {
         n_fluid: matrix.block_rows(),
         matrix,
         rhs,
+        coupling: Default::default(),
     })
 }

@@ -1,0 +1,250 @@
+//! The factors of `A = M + K + C Λ Cᵀ` (method.md §3.2) that the pressure-Schur preconditioner
+//! needs, and the Schur complement `S = Λ⁻¹ + Cᵀ M⁻¹ C` on the pressure carriers.
+//!
+//! By the Sherman–Morrison–Woodbury identity
+//! `(M + C Λ Cᵀ)⁻¹ = M⁻¹ − M⁻¹ C S⁻¹ Cᵀ M⁻¹`, so when the viscous block `K` is small next to
+//! `M` (water: `c_ij ≈ 10 μ/l² ≈ 20` against `ρ/Δt = 10⁷` at `bubble_rise`'s settings), the
+//! velocity system reduces to one scalar, Poisson-like system in `S` per preconditioner
+//! application. `S` has one row per particle `k` with `λ_k > 0` that is a column of `C`: every
+//! such fluid particle and every such wall particle within `R_P` of a fluid particle. Particles
+//! with `λ_k = 0` contribute nothing to `C Λ Cᵀ` and are left out.
+
+use super::BlockCsr;
+use crate::kernel::Kernels;
+use crate::neighbors::NeighborLists;
+use crate::particles::{MaterialTable, Particles};
+use rayon::prelude::*;
+
+/// `M`, `C`, `Λ` and `S` of one time step; empty unless a preconditioner asked for them.
+#[derive(Debug, Clone, Default)]
+pub struct PressureCoupling {
+    /// Spatial dimension.
+    pub dim: usize,
+    /// `ρ_i/Δt` per fluid particle (the diagonal of `M`).
+    pub inertia: Vec<f64>,
+    /// `C` by fluid rows: entries `c_ptr[i]..c_ptr[i+1]` of `c_col` (rows of `S`) and of
+    /// `c_val` (`dim` values each, the vector `C_ik`).
+    pub c_ptr: Vec<usize>,
+    /// Column (row of `S`) of each entry of `C`.
+    pub c_col: Vec<u32>,
+    /// `C_ik`, `dim` values per entry.
+    pub c_val: Vec<f64>,
+    /// `Cᵀ` by rows of `S`: entries `ct_ptr[s]..ct_ptr[s+1]` of `ct_row` (fluid particles) and
+    /// `ct_val`.
+    pub ct_ptr: Vec<usize>,
+    /// Fluid particle of each entry of `Cᵀ`.
+    pub ct_row: Vec<u32>,
+    /// `C_ik`, `dim` values per entry of `Cᵀ`.
+    pub ct_val: Vec<f64>,
+    /// Particle index of each row of `S`.
+    pub particle: Vec<u32>,
+    /// `λ_k` of each row of `S`.
+    pub lambda: Vec<f64>,
+    /// `S = Λ⁻¹ + Cᵀ M⁻¹ C`, scalar (block size 1).
+    pub schur: BlockCsr,
+    /// Row of `S` of each particle (`u32::MAX`: none); scratch.
+    row_of: Vec<u32>,
+}
+
+impl PressureCoupling {
+    /// Rows of `S`.
+    pub fn schur_rows(&self) -> usize {
+        self.lambda.len()
+    }
+
+    /// True when nothing was assembled.
+    pub fn is_empty(&self) -> bool {
+        self.inertia.is_empty()
+    }
+
+    /// `out = C y` (fluid components; `y` indexed by rows of `S`).
+    pub fn apply_c(&self, y: &[f64], out: &mut [f64]) {
+        let d = self.dim;
+        out.par_chunks_mut(d)
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, o)| {
+                o.iter_mut().for_each(|v| *v = 0.0);
+                for p in self.c_ptr[i]..self.c_ptr[i + 1] {
+                    let yk = y[self.c_col[p] as usize];
+                    for (r, v) in o.iter_mut().enumerate() {
+                        *v += self.c_val[p * d + r] * yk;
+                    }
+                }
+            });
+    }
+
+    /// `out = Cᵀ w` (rows of `S`; `w` indexed by fluid components).
+    pub fn apply_ct(&self, w: &[f64], out: &mut [f64]) {
+        let d = self.dim;
+        out.par_iter_mut()
+            .enumerate()
+            .with_min_len(512)
+            .for_each(|(s, o)| {
+                let mut acc = 0.0;
+                for p in self.ct_ptr[s]..self.ct_ptr[s + 1] {
+                    let i = self.ct_row[p] as usize;
+                    for r in 0..d {
+                        acc += self.ct_val[p * d + r] * w[i * d + r];
+                    }
+                }
+                *o = acc;
+            });
+    }
+
+    /// Fills `M`, `C`, `Λ` and `S` from the neighbour lists (method.md §3.2). `c_self[k]` is
+    /// `C_kk = Σ_{m ∈ N_P(k)} g_km e_km`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn assemble<const D: usize>(
+        &mut self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        c_self: &[crate::Vector<D>],
+        dt: f64,
+    ) {
+        let nf = p.n_fluid;
+        let n = p.len();
+        let rp = k.r_p;
+        let lam = |i: usize| mats.bulk_viscosity[p.type_id[i] as usize];
+        self.dim = D;
+        self.inertia.clear();
+        self.inertia
+            .extend((0..nf).map(|i| mats.density[p.type_id[i] as usize] / dt));
+        // Rows of S: fluid particles with λ > 0, then wall particles with λ > 0 near fluid.
+        self.row_of.clear();
+        self.row_of.resize(n, u32::MAX);
+        self.particle.clear();
+        for i in 0..n {
+            let carrier = lam(i) > 0.0
+                && (i < nf
+                    || nl
+                        .within(i, rp)
+                        .iter()
+                        .any(|e| (e.j as usize) < nf && e.r > 0.0));
+            if carrier {
+                self.row_of[i] = self.particle.len() as u32;
+                self.particle.push(i as u32);
+            }
+        }
+        self.lambda.clear();
+        self.lambda
+            .extend(self.particle.iter().map(|&i| lam(i as usize)));
+        // C by fluid rows: C_ii = c_self[i], C_ik = g_ik e_ik = (-w'/r) (x_k - x_i).
+        let row_of = &self.row_of;
+        self.c_ptr.clear();
+        self.c_ptr.push(0);
+        self.c_col.clear();
+        self.c_val.clear();
+        for i in 0..nf {
+            if row_of[i] != u32::MAX {
+                self.c_col.push(row_of[i]);
+                self.c_val.extend(c_self[i].iter());
+            }
+            for e in nl.within(i, rp) {
+                let kk = e.j as usize;
+                if e.r == 0.0 || row_of[kk] == u32::MAX {
+                    continue;
+                }
+                self.c_col.push(row_of[kk]);
+                let c = (-k.dw_q(e.r, rp) / e.r) * e.dx;
+                self.c_val.extend(c.iter());
+            }
+            self.c_ptr.push(self.c_col.len());
+        }
+        // Cᵀ by a counting sort over the columns.
+        let ns = self.particle.len();
+        self.ct_ptr.clear();
+        self.ct_ptr.resize(ns + 1, 0);
+        for &s in &self.c_col {
+            self.ct_ptr[s as usize + 1] += 1;
+        }
+        for s in 0..ns {
+            self.ct_ptr[s + 1] += self.ct_ptr[s];
+        }
+        let mut next = self.ct_ptr[..ns].to_vec();
+        self.ct_row.clear();
+        self.ct_row.resize(self.c_col.len(), 0);
+        self.ct_val.clear();
+        self.ct_val.resize(self.c_val.len(), 0.0);
+        for i in 0..nf {
+            for q in self.c_ptr[i]..self.c_ptr[i + 1] {
+                let s = self.c_col[q] as usize;
+                let at = next[s];
+                next[s] += 1;
+                self.ct_row[at] = i as u32;
+                self.ct_val[at * D..(at + 1) * D].copy_from_slice(&self.c_val[q * D..(q + 1) * D]);
+            }
+        }
+        // S row s: λ_s⁻¹ on the diagonal plus Σ_{i ∈ Cᵀ[s]} Σ_{l ∈ C[i]} C_is · C_il / m_i.
+        // Its columns are the carriers within 2 R_P of particle s (both within R_P of an i).
+        let reach = 2.0 * rp * (1.0 + 1e-12);
+        let row_of = &self.row_of;
+        let particle = &self.particle;
+        let sch = &mut self.schur;
+        sch.bs = 1;
+        sch.row_ptr.clear();
+        sch.row_ptr.push(0);
+        let lengths: Vec<usize> = (0..ns)
+            .into_par_iter()
+            .map(|s| {
+                1 + nl
+                    .of(particle[s] as usize)
+                    .iter()
+                    .filter(|e| e.r < reach && row_of[e.j as usize] != u32::MAX)
+                    .count()
+            })
+            .collect();
+        let mut acc = 0;
+        for l in &lengths {
+            acc += l;
+            sch.row_ptr.push(acc);
+        }
+        sch.col_idx.clear();
+        sch.col_idx.resize(acc, 0);
+        sch.values.clear();
+        sch.values.resize(acc, 0.0);
+        let mut rows: Vec<(&mut [u32], &mut [f64])> = Vec::with_capacity(ns);
+        let (mut cols_rest, mut vals_rest) = (&mut sch.col_idx[..], &mut sch.values[..]);
+        for l in &lengths {
+            let (c, c2) = cols_rest.split_at_mut(*l);
+            let (v, v2) = vals_rest.split_at_mut(*l);
+            rows.push((c, v));
+            cols_rest = c2;
+            vals_rest = v2;
+        }
+        let (c_ptr, c_col, c_val) = (&self.c_ptr, &self.c_col, &self.c_val);
+        let (ct_ptr, ct_row, ct_val) = (&self.ct_ptr, &self.ct_row, &self.ct_val);
+        let (inertia, lambda) = (&self.inertia, &self.lambda);
+        rows.into_par_iter()
+            .enumerate()
+            .for_each(|(s, (cols, vals))| {
+                cols[0] = s as u32;
+                let mut m = 1;
+                for e in nl.of(particle[s] as usize) {
+                    let t = row_of[e.j as usize];
+                    if e.r < reach && t != u32::MAX {
+                        cols[m] = t;
+                        m += 1;
+                    }
+                }
+                cols.sort_unstable();
+                let d = cols.binary_search(&(s as u32)).expect("own column");
+                vals[d] = 1.0 / lambda[s];
+                for q in ct_ptr[s]..ct_ptr[s + 1] {
+                    let i = ct_row[q] as usize;
+                    let c_is = &ct_val[q * D..(q + 1) * D];
+                    let inv_m = 1.0 / inertia[i];
+                    for t in c_ptr[i]..c_ptr[i + 1] {
+                        let c_il = &c_val[t * D..(t + 1) * D];
+                        let dot: f64 = (0..D).map(|r| c_is[r] * c_il[r]).sum();
+                        let at = cols
+                            .binary_search(&c_col[t])
+                            .expect("carriers sharing a fluid neighbour lie within 2 R_P");
+                        vals[at] += dot * inv_m;
+                    }
+                }
+            });
+    }
+}

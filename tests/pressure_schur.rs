@@ -1,0 +1,230 @@
+//! The pressure-Schur preconditioner (`solver::schur`): with no viscosity and an exact inner
+//! solve it is the exact inverse of the velocity system (Sherman–Morrison–Woodbury), and CG
+//! with it solves real scenes to the same answer as block-Jacobi CG.
+
+use mphflow::scene::Scene;
+use mphflow::simulation::{Simulation, SimulationOptions};
+use mphflow::solver::schur::{PressureSchur, SchurInner};
+use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::system::VelocitySystem;
+use std::path::Path;
+
+fn scene(name: &str, overrides: &[&str]) -> Scene {
+    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    o.push("solver.backend=\"native\"".into());
+    Scene::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("cases")
+            .join(name),
+        &o,
+    )
+    .unwrap()
+}
+
+fn schur_solver(rtol: f64, inner_rtol: f64) -> Box<dyn LinearSolver> {
+    Box::new(NativeCg::with_schur_inner(
+        SolverSettings {
+            rtol,
+            max_iterations: 20_000,
+        },
+        Preconditioner::PressureSchur,
+        SchurInner::Native {
+            rtol: inner_rtol,
+            max_iterations: 20_000,
+        },
+    ))
+}
+
+/// The system of the third step, with the pressure coupling assembled.
+fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
+    let mut sim = Simulation::<D>::new(
+        scene,
+        schur_solver(1e-8, 1e-10),
+        SimulationOptions::default(),
+    );
+    for _ in 0..3 {
+        sim.step().unwrap();
+    }
+    sim.system.clone()
+}
+
+fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+}
+
+/// `|B A x − x| / |x|` for a fixed pseudo-random `x`, inner solve to 1e-13.
+fn inverse_error(sys: &VelocitySystem) -> f64 {
+    let n = sys.unknowns();
+    let x: Vec<f64> = (0..n)
+        .map(|i| ((i * 7919) % 1000) as f64 / 1000.0 - 0.5)
+        .collect();
+    let mut ax = vec![0.0; n];
+    sys.matrix.mul_vec(&x, &mut ax);
+    let mut pc = PressureSchur::new(SchurInner::Native {
+        rtol: 1e-13,
+        max_iterations: 100_000,
+    });
+    pc.setup(sys).unwrap();
+    let mut z = vec![0.0; n];
+    pc.apply(sys, &ax, &mut z).unwrap();
+    rel_diff(&z, &x)
+}
+
+const INVISCID: [&str; 3] = [
+    "phase.0.shear_viscosity=0.0",
+    "phase.1.shear_viscosity=0.0",
+    "wall.0.shear_viscosity=0.0",
+];
+
+#[test]
+fn without_viscosity_the_preconditioner_inverts_the_system_2d_two_phase() {
+    let mut o = vec!["spacing=0.04"];
+    o.extend(INVISCID);
+    let e = inverse_error(&system_of::<2>(scene("bubble_rise.toml", &o)));
+    assert!(e < 1e-6, "B A x differs from x by {e:e}");
+}
+
+#[test]
+fn without_viscosity_the_preconditioner_inverts_the_system_3d() {
+    let e = inverse_error(&system_of::<3>(scene(
+        "cube_collapse_3d.toml",
+        &["phase.0.shear_viscosity=0.0", "wall.0.shear_viscosity=0.0"],
+    )));
+    assert!(e < 1e-6, "B A x differs from x by {e:e}");
+}
+
+#[test]
+fn with_viscosity_the_preconditioner_is_not_exact_but_close() {
+    // K is not in B: the error is ‖M⁻¹K‖-sized, small for water, never zero.
+    let e = inverse_error(&system_of::<2>(scene(
+        "bubble_rise.toml",
+        &["spacing=0.04"],
+    )));
+    assert!(e > 1e-12 && e < 0.05, "B A x differs from x by {e:e}");
+}
+
+/// Solves the same system with block-Jacobi CG and pressure-Schur CG at rtol 1e-10.
+fn compare_with_block_jacobi(
+    sys: &VelocitySystem,
+    mut schur: Box<dyn LinearSolver>,
+) -> (f64, usize, usize) {
+    let mut reference = NativeCg::new(
+        SolverSettings {
+            rtol: 1e-10,
+            max_iterations: 50_000,
+        },
+        Preconditioner::BlockJacobi,
+    );
+    let n = sys.unknowns();
+    let mut x_ref = vec![0.0; n];
+    let r_ref = reference.solve(sys, &mut x_ref).unwrap();
+    assert!(r_ref.converged);
+    let mut x = vec![0.0; n];
+    let r = schur.solve(sys, &mut x).unwrap();
+    assert!(r.converged, "{r:?}");
+    assert!(r.relative_residual <= 1e-10, "{r:?}");
+    assert!(r.inner_iterations > 0, "{r:?}");
+    (rel_diff(&x, &x_ref), r.iterations, r_ref.iterations)
+}
+
+#[test]
+fn native_inner_solve_gives_the_block_jacobi_answer_in_few_iterations() {
+    let sys = system_of::<2>(scene("bubble_rise.toml", &["spacing=0.04"]));
+    let (diff, its, its_ref) = compare_with_block_jacobi(&sys, schur_solver(1e-10, 1e-8));
+    assert!(diff < 1e-8, "solutions differ by {diff:e}");
+    assert!(
+        its * 20 < its_ref,
+        "pressure-Schur {its} iterations, block Jacobi {its_ref}"
+    );
+}
+
+#[cfg(feature = "petsc")]
+#[test]
+fn petsc_inner_solve_gives_the_block_jacobi_answer() {
+    use mphflow::scene::PetscSettings;
+    use mphflow::solver::petsc::{self, SchurKsp};
+    petsc::initialize_for_tests().unwrap();
+    let sys = system_of::<2>(scene("bubble_rise.toml", &["spacing=0.04"]));
+    let inner = SchurInner::Petsc(SchurKsp::new(&PetscSettings::default()).unwrap());
+    assert_eq!(inner.name(), "cg+gamg");
+    let solver = NativeCg::with_schur_inner(
+        SolverSettings {
+            rtol: 1e-10,
+            max_iterations: 1000,
+        },
+        Preconditioner::PressureSchur,
+        inner,
+    );
+    let (diff, its, its_ref) = compare_with_block_jacobi(&sys, Box::new(solver));
+    assert!(diff < 1e-8, "solutions differ by {diff:e}");
+    assert!(
+        its * 20 < its_ref,
+        "pressure-Schur {its} iterations, block Jacobi {its_ref}"
+    );
+}
+
+#[test]
+fn a_run_with_pressure_schur_follows_the_block_jacobi_run() {
+    // 30 steps of the two-phase bubble: same particles, velocities within the solver tolerance,
+    // and the mechanical energy of both runs decreases alike (method.md §7).
+    let run = |solver: Box<dyn LinearSolver>| {
+        let mut sim = Simulation::<2>::new(
+            scene("bubble_rise.toml", &["spacing=0.04"]),
+            solver,
+            SimulationOptions::default(),
+        );
+        let mut energy = vec![];
+        for _ in 0..30 {
+            let r = sim.step().unwrap();
+            energy.push(r.total_h);
+        }
+        (sim.particles.u.clone(), energy)
+    };
+    let (u_ref, e_ref) = run(Box::new(NativeCg::new(
+        SolverSettings {
+            rtol: 1e-10,
+            max_iterations: 50_000,
+        },
+        Preconditioner::BlockJacobi,
+    )));
+    let (u, e) = run(schur_solver(1e-10, 1e-8));
+    let flat = |u: &[mphflow::Vector<2>]| u.iter().flat_map(|v| [v[0], v[1]]).collect::<Vec<_>>();
+    let diff = rel_diff(&flat(&u), &flat(&u_ref));
+    assert!(diff < 1e-6, "velocities differ by {diff:e}");
+    for (k, (a, b)) in e.iter().zip(&e_ref).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-9 * b.abs(),
+            "step {k}: H {a} against {b}"
+        );
+    }
+    for (k, w) in e.windows(2).enumerate() {
+        assert!(
+            w[1] <= w[0] + 1e-9 * w[0].abs(),
+            "H grew at step {}: {} → {}",
+            k + 1,
+            w[0],
+            w[1]
+        );
+    }
+}
+
+#[test]
+fn petsc_options_for_a_native_inner_solve_are_refused_with_the_fix() {
+    let mut s = scene("bubble_rise.toml", &["spacing=0.04"]).solver;
+    s.preconditioner = Preconditioner::PressureSchur;
+    s.schur_inner = mphflow::scene::SchurInnerKind::Native;
+    let err = mphflow::solver::solver_for_scene(&s, &["-schur_pc_type".into(), "ml".into()])
+        .err()
+        .expect("refused");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("-schur_pc_type ml") && msg.contains("schur_inner = \"petsc\""),
+        "{msg}"
+    );
+}
