@@ -68,6 +68,23 @@ impl Strategy {
     pub fn is_native(&self) -> bool {
         self.options == "native" || self.options.starts_with("native ")
     }
+
+    /// For a native strategy, its `KEY=VALUE` `[solver]` settings and its PETSc option words
+    /// (`-name [value]`, for the pressure-Schur inner solve).
+    pub fn native_parts(&self) -> (Vec<String>, Vec<String>) {
+        let (mut settings, mut petsc): (Vec<String>, Vec<String>) = (vec![], vec![]);
+        for w in self.options.split_whitespace().skip(1) {
+            let option_value = !w.contains('=')
+                && !w.starts_with('-')
+                && petsc.last().is_some_and(|p| p.starts_with('-'));
+            if w.starts_with('-') || option_value {
+                petsc.push(w.into());
+            } else {
+                settings.push(w.into());
+            }
+        }
+        (settings, petsc)
+    }
 }
 
 /// `solver` with `[solver]` keys set from `KEY=VALUE` words (a value that is not TOML is a
@@ -134,19 +151,9 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
     let words: Vec<&str> = s.options.split_whitespace().collect();
     if s.is_native() {
         solver.backend = "native".into();
-        // `KEY=VALUE` words are [solver] settings; `-name [value]` are PETSc options.
-        let (mut settings, mut petsc) = (vec![], vec![]);
-        for w in &words[1..] {
-            let option_value = !w.contains('=')
-                && petsc
-                    .last()
-                    .is_some_and(|p: &&str| p.starts_with('-') && !w.starts_with('-'));
-            if w.starts_with('-') || option_value {
-                petsc.push(*w);
-            } else {
-                settings.push(*w);
-            }
-        }
+        let (settings, petsc) = s.native_parts();
+        let settings: Vec<&str> = settings.iter().map(String::as_str).collect();
+        let petsc: Vec<&str> = petsc.iter().map(String::as_str).collect();
         if !settings.is_empty() {
             solver = with_settings(&solver, &settings)
                 .with_context(|| format!("strategy `{}`", s.name))?;

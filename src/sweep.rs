@@ -384,8 +384,11 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
         }
         let mut petsc: Vec<String> = vec![];
         let strategy_label = match &strat {
-            Some(s) if s.options == "native" => {
+            Some(s) if s.is_native() => {
                 sets.push("solver.backend=native".into());
+                let (settings, options) = s.native_parts();
+                sets.extend(settings.iter().map(|kv| format!("solver.{kv}")));
+                petsc.extend(options);
                 s.name.clone()
             }
             Some(s) => {
