@@ -140,6 +140,8 @@ pub struct BenchRow {
     pub solve_seconds: f64,
     /// Mean total seconds per step.
     pub step_seconds: f64,
+    /// Mean seconds per step of each timed stage, in the order the step runs them.
+    pub stage_seconds: Vec<(String, f64)>,
     /// `step_seconds` over the baseline's (first strategy).
     pub ratio: f64,
     /// Error, if the strategy failed.
@@ -214,6 +216,7 @@ pub fn bench<const D: usize>(
             inner_iterations: 0.0,
             solve_seconds: 0.0,
             step_seconds: 0.0,
+            stage_seconds: vec![],
             ratio: f64::NAN,
             error: None,
         };
@@ -235,6 +238,12 @@ pub fn bench<const D: usize>(
                                 .map(|s| s.1)
                                 .sum::<f64>();
                             row.method = format!("{}+{}", r.solve.method, r.solve.preconditioner);
+                            for (name, sec) in &r.stage_seconds {
+                                match row.stage_seconds.iter_mut().find(|s| &s.0 == name) {
+                                    Some(s) => s.1 += sec,
+                                    None => row.stage_seconds.push((name.to_string(), *sec)),
+                                }
+                            }
                         }
                         Err(e) => {
                             row.error = Some(e.to_string());
@@ -246,6 +255,7 @@ pub fn bench<const D: usize>(
                 row.step_seconds = t.elapsed().as_secs_f64() / n;
                 row.iterations /= n;
                 row.inner_iterations /= n;
+                row.stage_seconds.iter_mut().for_each(|s| s.1 /= n);
                 row.solve_seconds /= n;
                 drop(sim);
                 clear(&names);
@@ -289,4 +299,39 @@ pub fn markdown(rows: &[BenchRow]) -> String {
         }
     }
     s
+}
+
+/// Seconds per step by stage (rows) and strategy (columns), as Markdown.
+pub fn stage_markdown(rows: &[BenchRow]) -> String {
+    let ok: Vec<&BenchRow> = rows.iter().filter(|r| r.error.is_none()).collect();
+    let mut stages: Vec<&str> = vec![];
+    for r in &ok {
+        for (name, _) in &r.stage_seconds {
+            if !stages.contains(&name.as_str()) {
+                stages.push(name);
+            }
+        }
+    }
+    let mut s = String::from("| stage (s/step) |");
+    for r in &ok {
+        s += &format!(" {} |", r.name);
+    }
+    s += "\n|---|";
+    s += &"---|".repeat(ok.len());
+    s += "\n";
+    for stage in stages {
+        s += &format!("| {stage} |");
+        for r in &ok {
+            match r.stage_seconds.iter().find(|x| x.0 == stage) {
+                Some((_, v)) => s += &format!(" {v:.4} |"),
+                None => s += " – |",
+            }
+        }
+        s += "\n";
+    }
+    s += "| **whole step** |";
+    for r in &ok {
+        s += &format!(" **{:.4}** |", r.step_seconds);
+    }
+    s + "\n"
 }

@@ -88,7 +88,7 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Step a scene with several solver strategies and print a cost table (ratios against the
-    /// first strategy, measured in the same run).
+    /// first strategy, measured in the same run), steps per second and seconds per stage.
     Bench {
         /// Scene file (TOML).
         scene: PathBuf,
@@ -98,7 +98,9 @@ enum Command {
         /// Override a scene key, e.g. `--set spacing=0.04`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// A strategy `NAME=PETSC OPTIONS` or `native` (repeatable; default: the README table's six).
+        /// A strategy `NAME=PETSC OPTIONS`, `native`, or `NAME=native KEY=VALUE.. [-schur_..]`
+        /// (e.g. `ps=native preconditioner=pressure-schur`; repeatable; default: the README
+        /// table's seven).
         #[arg(long = "strategy", value_name = "NAME=OPTIONS")]
         strategies: Vec<String>,
         /// Also write the table as CSV here.
@@ -512,8 +514,13 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             let show = |r: &mphflow::bench::BenchRow| match &r.error {
                 Some(e) => eprintln!("  {:<16} failed: {e}", r.name),
                 None => eprintln!(
-                    "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step  x{:.2}",
-                    r.name, r.iterations, r.solve_seconds, r.step_seconds, r.ratio
+                    "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step ({:.2} steps/s)  x{:.2}",
+                    r.name,
+                    r.iterations,
+                    r.solve_seconds,
+                    r.step_seconds,
+                    1.0 / r.step_seconds,
+                    r.ratio
                 ),
             };
             let rows = match s.dim {
@@ -521,6 +528,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 _ => mphflow::bench::bench::<3>(&s, steps, &strategies, show),
             };
             print!("{}", mphflow::bench::markdown(&rows));
+            print!("\n{}", mphflow::bench::stage_markdown(&rows));
             if let Some(path) = csv {
                 let mut w = csv::Writer::from_path(&path)
                     .with_context(|| format!("creating {}", path.display()))?;

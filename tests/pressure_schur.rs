@@ -228,3 +228,25 @@ fn petsc_options_for_a_native_inner_solve_are_refused_with_the_fix() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_scene_without_bulk_viscosity_has_no_pressure_system_and_still_solves() {
+    // λ = 0 everywhere: S is empty and B = M⁻¹; the CG must still reach the block-Jacobi answer.
+    let sys = system_of::<2>(scene(
+        "bubble_rise.toml",
+        &[
+            "spacing=0.04",
+            "phase.0.bulk_viscosity=0.0",
+            "phase.1.bulk_viscosity=0.0",
+            "wall.0.bulk_viscosity=0.0",
+            "phase.0.bulk_modulus=0.0",
+            "phase.1.bulk_modulus=0.0",
+            "wall.0.bulk_modulus=0.0",
+        ],
+    ));
+    assert_eq!(sys.coupling.schur_rows(), 0);
+    let mut solver = schur_solver(1e-10, 1e-8);
+    let mut x = vec![0.0; sys.unknowns()];
+    let r = solver.solve(&sys, &mut x).unwrap();
+    assert!(r.converged && r.relative_residual <= 1e-10, "{r:?}");
+}

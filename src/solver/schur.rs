@@ -138,7 +138,9 @@ impl PressureSchur {
                 }
             }
             #[cfg(feature = "petsc")]
-            SchurInner::Petsc(k) => k.setup(&c.schur)?,
+            SchurInner::Petsc(k) if ns > 0 => k.setup(&c.schur)?,
+            #[cfg(feature = "petsc")]
+            SchurInner::Petsc(_) => {}
         }
         Ok(())
     }
@@ -153,6 +155,11 @@ impl PressureSchur {
         let c: &PressureCoupling = &sys.coupling;
         let d = sys.dim;
         scale_by_inverse_mass(c, d, r, &mut self.w);
+        if c.schur_rows() == 0 {
+            // no pressure carrier (every λ = 0): A has no C Λ Cᵀ part and B = M⁻¹
+            z.copy_from_slice(&self.w);
+            return Ok(());
+        }
         c.apply_ct(&self.w, &mut self.t);
         match &mut self.inner {
             SchurInner::Native {

@@ -40,6 +40,17 @@ use std::ffi::{c_char, CStr};
 use std::path::{Path, PathBuf};
 use std::ptr;
 
+/// BoomerAMG settings mphflow uses unless the options database says otherwise (decision):
+/// HMIS coarsening, extended+i interpolation with at most 4 entries per row, one level of
+/// aggressive coarsening and strong threshold 0.5 (hypre's advice for 2D/3D systems) instead of
+/// PETSc's Falgout/classical defaults. Measured on `bubble_rise` at spacing 0.01 (20,000 fluid
+/// particles, 2 steps, one thread; `docs/studies/resolution_scaling.md`): GMRES needs the
+/// same 1,004 iterations per step, at 40 s instead of 115 s per step, and the run peaks at
+/// 224 MiB instead of 280–313 MiB (operator complexity 1.07 instead of 2.53).
+pub const BOOMERAMG_DEFAULTS: &str = "-pc_hypre_boomeramg_coarsen_type HMIS \
+     -pc_hypre_boomeramg_interp_type ext+i -pc_hypre_boomeramg_P_max 4 \
+     -pc_hypre_boomeramg_agg_nl 1 -pc_hypre_boomeramg_strong_threshold 0.5";
+
 /// The PETSc solver: one KSP for the whole run, a new AIJ matrix every step.
 pub struct PetscKsp {
     ksp: Ksp,
@@ -80,6 +91,11 @@ impl PetscKsp {
             ))?;
             check(ffi::KSPSetDiagonalScale(ksp.0, ffi::PetscBool::PETSC_TRUE))?;
             check(ffi::KSPSetFromOptions(ksp.0))?;
+        }
+        if ksp.preconditioner()? == "hypre" && !runtime::option_is_set("-pc_hypre_type")? {
+            runtime::insert_with_lowest_precedence(BOOMERAMG_DEFAULTS)?;
+            // SAFETY: valid KSP; reads the BoomerAMG options just added.
+            check(unsafe { ffi::KSPSetFromOptions(ksp.0) })?;
         }
         // GMRES preconditioned from the right monitors the true residual, so `rtol` means
         // ||b - Ax|| / ||b|| as for the native CG; `-ksp_pc_side left` restores PETSc's default.
