@@ -150,7 +150,6 @@ pub struct BenchRow {
 
 fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec<String>)> {
     let mut solver = scene.solver.clone();
-    let words: Vec<&str> = s.options.split_whitespace().collect();
     if s.is_native() {
         solver.backend = "native".into();
         let (settings, petsc) = s.native_parts();
@@ -181,6 +180,7 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
     #[cfg(feature = "petsc")]
     {
         solver.backend = "petsc".into();
+        let words: Vec<&str> = s.options.split_whitespace().collect();
         let names = set_petsc_words(&words)?;
         Ok((solver_for_scene(&solver, &[])?, names))
     }

@@ -180,6 +180,9 @@ pub struct RunDiagnostics {
     /// Mean and largest solver iterations per step.
     pub iterations_mean: f64,
     pub iterations_max: usize,
+    /// Mean inner iterations per step (`solver_inner_iterations`: the pressure-Schur
+    /// preconditioner's solves with `S`; 0 when the column is absent).
+    pub inner_iterations_mean: f64,
     /// `total_h` of the last row.
     pub final_total_h: f64,
     /// Summed `seconds_<stage>` columns, in file order (stage name without `seconds_`).
@@ -222,8 +225,10 @@ pub fn read_diagnostics(run_dir: &Path) -> Result<RunDiagnostics> {
         .collect();
     d.stage_seconds = stages.iter().map(|(_, n)| (n.clone(), 0.0)).collect();
     let (c_ksp, c_pc) = (col("ksp_type"), col("pc_type"));
+    let c_inner = col("solver_inner_iterations");
     let mut rows = 0usize;
     let mut its_sum = 0usize;
+    let mut inner_sum = 0.0;
     for rec in r.records() {
         let rec = rec.with_context(|| format!("reading {}", path.display()))?;
         let num = |c: usize| -> Result<f64> {
@@ -238,6 +243,9 @@ pub fn read_diagnostics(run_dir: &Path) -> Result<RunDiagnostics> {
         let its = num(c_its)? as usize;
         its_sum += its;
         d.iterations_max = d.iterations_max.max(its);
+        if let Some(c) = c_inner {
+            inner_sum += num(c)?;
+        }
         if let (Some(k), Some(p)) = (c_ksp, c_pc) {
             d.method = format!("{}+{}", rec.get(k).unwrap_or(""), rec.get(p).unwrap_or(""));
         }
@@ -248,6 +256,7 @@ pub fn read_diagnostics(run_dir: &Path) -> Result<RunDiagnostics> {
     }
     if rows > 0 {
         d.iterations_mean = its_sum as f64 / rows as f64;
+        d.inner_iterations_mean = inner_sum / rows as f64;
     }
     Ok(d)
 }

@@ -784,7 +784,15 @@ pub fn write_report(dir: &Path, report: &SweepReport) -> Result<Vec<PathBuf>> {
         .map(String::from),
     );
     header.extend(stages.iter().map(|s| format!("seconds_{s}")));
-    header.extend(["iterations_mean", "iterations_max", "peak_rss_mib"].map(String::from));
+    header.extend(
+        [
+            "iterations_mean",
+            "iterations_max",
+            "inner_iterations_mean",
+            "peak_rss_mib",
+        ]
+        .map(String::from),
+    );
     header.extend((0..dim).map(|k| format!("centroid_{}", axes_xyz[k])));
     header.extend((0..dim).map(|k| format!("mean_velocity_{}", axes_xyz[k])));
     header.extend(
@@ -830,6 +838,7 @@ pub fn write_report(dir: &Path, report: &SweepReport) -> Result<Vec<PathBuf>> {
         }
         row.push(format!("{:.3}", d.iterations_mean));
         row.push(d.iterations_max.to_string());
+        row.push(format!("{:.3}", d.inner_iterations_mean));
         row.push(
             r.outcome
                 .as_ref()

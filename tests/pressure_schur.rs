@@ -250,3 +250,34 @@ fn a_scene_without_bulk_viscosity_has_no_pressure_system_and_still_solves() {
     let r = solver.solve(&sys, &mut x).unwrap();
     assert!(r.converged && r.relative_residual <= 1e-10, "{r:?}");
 }
+
+#[test]
+fn c_and_c_transpose_are_adjoint_and_s_is_symmetric() {
+    let sys = system_of::<2>(scene("bubble_rise.toml", &["spacing=0.04"]));
+    let c = &sys.coupling;
+    let (n, ns) = (sys.unknowns(), c.schur_rows());
+    assert!(
+        ns > sys.n_fluid,
+        "walls near the fluid carry pressure too ({ns} rows)"
+    );
+    let w: Vec<f64> = (0..n)
+        .map(|i| ((i * 37) % 101) as f64 / 101.0 - 0.5)
+        .collect();
+    let y: Vec<f64> = (0..ns)
+        .map(|i| ((i * 53) % 97) as f64 / 97.0 - 0.5)
+        .collect();
+    let (mut cy, mut ctw) = (vec![0.0; n], vec![0.0; ns]);
+    c.apply_c(&y, &mut cy);
+    c.apply_ct(&w, &mut ctw);
+    let a: f64 = cy.iter().zip(&w).map(|(p, q)| p * q).sum();
+    let b: f64 = ctw.iter().zip(&y).map(|(p, q)| p * q).sum();
+    assert!(
+        (a - b).abs() <= 1e-12 * a.abs().max(b.abs()),
+        "(Cy)·w = {a}, y·(Cᵀw) = {b}"
+    );
+    assert!(
+        c.schur.asymmetry() < 1e-12,
+        "S asymmetry {}",
+        c.schur.asymmetry()
+    );
+}

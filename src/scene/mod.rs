@@ -508,7 +508,7 @@ impl Default for Solver {
 }
 
 fn d_schur_rtol() -> f64 {
-    1e-6
+    1e-7
 }
 
 /// Who solves the pressure system `S` inside the pressure-Schur preconditioner

@@ -15,7 +15,8 @@
 //! - [`SchurInner::Native`]: Jacobi-preconditioned CG on `S` to a relative tolerance (no
 //!   PETSc needed; the inner iteration count grows with resolution like any Poisson solve).
 //! - `SchurInner::Petsc` (feature `petsc`): a PETSc KSP with options prefix `schur_`, by
-//!   default CG + GAMG to rtol 1e-6; every PETSc option for it is reachable as `-schur_…`.
+//!   default CG + GAMG (one SOR sweep per level) to rtol 1e-7; every PETSc option for it is
+//!   reachable as `-schur_…`.
 //!
 //! The inner solve must be accurate: `B r` is the difference of `M⁻¹ r` and a correction of
 //! nearly the same size (for the pressure-dominated components `A⁻¹ r` is about `λ`-ratio times
@@ -45,10 +46,10 @@ pub enum SchurInner {
 }
 
 impl SchurInner {
-    /// The native inner solve with its defaults: rtol 1e-6, at most 10000 iterations.
+    /// The native inner solve with its defaults: rtol 1e-7, at most 10000 iterations.
     pub fn default_native() -> SchurInner {
         SchurInner::Native {
-            rtol: 1e-6,
+            rtol: 1e-7,
             max_iterations: 10_000,
         }
     }

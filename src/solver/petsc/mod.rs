@@ -247,9 +247,11 @@ impl LinearSolver for PetscKsp {
 }
 
 /// The inner solver of the pressure-Schur preconditioner ([`crate::solver::schur`]): a KSP with
-/// options prefix `schur_` on the scalar pressure matrix `S`. Defaults (measured on
-/// `bubble_rise`, see `docs/studies/`): CG to rtol 1e-6 with GAMG, whose level smoother is
-/// Richardson + SOR; every default yields to `-schur_…` options. The operator and vectors are
+/// options prefix `schur_` on the scalar pressure matrix `S`. Defaults: CG to rtol 1e-7 with
+/// GAMG, whose level smoother is one Richardson + SOR sweep; every default yields to
+/// `-schur_…` options. Measured on `bubble_rise` (README, Performance) against rtol 1e-6 with two
+/// sweeps: 0.74 instead of 1.03 s per step at spacing 0.01 (2 outer iterations instead of 3),
+/// 5.7 instead of 7.4 s at 0.005, and 5 % slower at 0.02. The operator and vectors are
 /// replaced each step; the KSP lives for the run.
 pub struct SchurKsp {
     ksp: Ksp,
@@ -270,7 +272,7 @@ impl SchurKsp {
         unsafe {
             check(ffi::KSPSetOptionsPrefix(ksp.0, c"schur_".as_ptr()))?;
             check(ffi::KSPSetType(ksp.0, ffi::KSPCG.as_ptr() as _))?;
-            check(ffi::KSPSetTolerances(ksp.0, 1e-6, default, default, 10_000))?;
+            check(ffi::KSPSetTolerances(ksp.0, 1e-7, default, default, 10_000))?;
             check(ffi::PCSetType(pc, ffi::PCGAMG.as_ptr() as _))?;
             check(ffi::KSPSetFromOptions(ksp.0))?;
         }
@@ -278,7 +280,8 @@ impl SchurKsp {
         // SOR smoother is set only when GAMG is in use, so no option is left unused otherwise.
         if ksp.preconditioner()? == "gamg" {
             runtime::insert_with_lowest_precedence(
-                "-schur_mg_levels_ksp_type richardson -schur_mg_levels_pc_type sor",
+                "-schur_mg_levels_ksp_type richardson -schur_mg_levels_pc_type sor \
+                 -schur_mg_levels_ksp_max_it 1",
             )?;
             // SAFETY: valid KSP.
             check(unsafe { ffi::KSPSetFromOptions(ksp.0) })?;
