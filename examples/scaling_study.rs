@@ -90,6 +90,19 @@ fn main() -> anyhow::Result<()> {
     }
     println!("| scene, strategy | points | particles | time/step exponent | iterations exponent |");
     println!("|---|---|---|---|---|");
+    for (name, t, i) in &groups {
+        let (pt, pi) = if t.len() >= 2 {
+            (format!("{:.2}", slope(t)), format!("{:.2}", slope(i)))
+        } else {
+            ("–".into(), "–".into())
+        };
+        let range = format!(
+            "{:.0}–{:.0}",
+            10f64.powf(t.first().map_or(0.0, |p| p.0)),
+            10f64.powf(t.last().map_or(0.0, |p| p.0))
+        );
+        println!("| {name} | {} | {range} | {pt} | {pi} |", t.len());
+    }
     let mut labels: Vec<&str> = vec![];
     for spec in &args[1..] {
         let label = spec.split_once('=').map_or("", |s| s.0);
