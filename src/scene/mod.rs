@@ -880,6 +880,7 @@ impl Scene {
             }
         }
         pos("solver.rtol", self.solver.rtol)?;
+        pos("solver.schur_rtol", self.solver.schur_rtol)?;
         if self.solver.max_iterations == 0 {
             return Err(bad("solver.max_iterations", "must be at least 1".into()));
         }
