@@ -27,7 +27,30 @@ fn settings() -> SolverSettings {
 }
 
 /// `case` at `spacing`, advanced 5 steps so that the state is not the perfect lattice.
+/// The pressure-Schur CG (its inner solve PETSc's when built with it).
+fn pressure_schur() -> Box<dyn LinearSolver> {
+    let mut solver = mphflow::scene::Solver {
+        backend: "native".into(),
+        rtol: settings().rtol,
+        max_iterations: settings().max_iterations,
+        preconditioner: Preconditioner::PressureSchur,
+        ..Default::default()
+    };
+    if !cfg!(feature = "petsc") {
+        solver.schur_inner = mphflow::scene::SchurInnerKind::Native;
+    }
+    mphflow::solver::solver_for_scene(&solver, &[]).unwrap()
+}
+
 fn scene_at(case: &str, spacing: f64) -> Simulation<2> {
+    scene_with(
+        case,
+        spacing,
+        Box::new(NativeCg::new(settings(), Preconditioner::BlockJacobi)),
+    )
+}
+
+fn scene_with(case: &str, spacing: f64, solver: Box<dyn LinearSolver>) -> Simulation<2> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("cases")
         .join(case);
@@ -39,8 +62,7 @@ fn scene_at(case: &str, spacing: f64) -> Simulation<2> {
         ],
     )
     .unwrap();
-    let solver = NativeCg::new(settings(), Preconditioner::BlockJacobi);
-    let mut sim = Simulation::<2>::new(scene, Box::new(solver), SimulationOptions::default());
+    let mut sim = Simulation::<2>::new(scene, solver, SimulationOptions::default());
     for _ in 0..5 {
         sim.step().unwrap();
     }
@@ -50,6 +72,7 @@ fn scene_at(case: &str, spacing: f64) -> Simulation<2> {
 fn bench_scene(
     g: &mut BenchmarkGroup<'_, criterion::measurement::WallTime>,
     sim: &mut Simulation<2>,
+    schur_sim: &Simulation<2>,
 ) {
     let (geom, x, r) = (sim.geometry, sim.particles.x.clone(), sim.kernels.r_max);
     g.bench_function("neighbour_search", |b| {
@@ -130,6 +153,15 @@ fn bench_scene(
             solution = x;
         })
     });
+    // the same step's system with the pressure coupling assembled
+    let schur_sys = schur_sim.system.clone();
+    g.bench_function("solve_pressure_schur", |b| {
+        let mut cg = pressure_schur();
+        b.iter(|| {
+            let mut x = vec![0.0; schur_sys.unknowns()];
+            cg.solve(&schur_sys, &mut x).unwrap()
+        })
+    });
     #[cfg(feature = "petsc")]
     for (name, options) in [
         ("solve_petsc_gmres_hypre", ""),
@@ -176,7 +208,10 @@ fn stages(c: &mut Criterion) {
         ("validation/hydrostatic.toml", [0.05, 0.025]),
     ] {
         for spacing in spacings {
+            #[cfg(feature = "petsc")]
+            mphflow::solver::petsc::initialize_for_tests().unwrap();
             let mut sim = scene_at(case, spacing);
+            let schur_sim = scene_with(case, spacing, pressure_schur());
             let name = format!(
                 "{}_{spacing}_{}particles",
                 case.trim_start_matches("validation/")
@@ -185,7 +220,7 @@ fn stages(c: &mut Criterion) {
             );
             let mut g = c.benchmark_group(name);
             g.sample_size(10);
-            bench_scene(&mut g, &mut sim);
+            bench_scene(&mut g, &mut sim, &schur_sim);
             g.finish();
         }
     }

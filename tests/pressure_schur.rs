@@ -285,9 +285,7 @@ fn c_and_c_transpose_are_adjoint_and_s_is_symmetric() {
 #[test]
 fn a_non_positive_inner_tolerance_is_refused_naming_the_key() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/bubble_rise.toml");
-    let err = Scene::load(&path, &["solver.schur_rtol=-1e-6".to_string()])
-        .err()
-        .expect("refused");
+    let err = Scene::load(&path, &["solver.schur_rtol=-1e-6".to_string()]).expect_err("refused");
     let msg = err.to_string();
     assert!(
         msg.contains("solver.schur_rtol") && msg.contains("bubble_rise.toml"),
