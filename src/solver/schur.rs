@@ -26,6 +26,7 @@
 //! An inexact inner solve makes `B` vary slightly from call to call, which the outer CG absorbs
 //! with the flexible `β` (see [`super::native_cg`]).
 
+use super::native_cg::dot;
 use super::SolverError;
 use crate::system::{BlockCsr, PressureCoupling, VelocitySystem};
 use rayon::prelude::*;
@@ -206,13 +207,6 @@ fn scale_by_inverse_mass(c: &PressureCoupling, d: usize, r: &[f64], w: &mut [f64
                 *v = inv_m * ri[a];
             }
         });
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_chunks(4096)
-        .zip(b.par_chunks(4096))
-        .map(|(x, y)| x.iter().zip(y).map(|(x, y)| x * y).sum::<f64>())
-        .sum()
 }
 
 /// Jacobi-preconditioned CG on the scalar `s` from `y = 0`; returns the iterations taken.
