@@ -15,6 +15,32 @@ pub struct Particles<const D: usize> {
     pub n_fluid: usize,
     /// Fluid positions never wrapped (for the gravity potential and angular momentum).
     pub x_unwrapped: Vec<Vector<D>>,
+    /// Surface frame of each wall particle (index `i - n_fluid`), for the mirrored no-slip
+    /// viscous term ([`crate::scene::ViscousBoundary`]).
+    pub wall_frame: Vec<WallFrame<D>>,
+}
+
+/// Where a wall particle sits below its wall's surface.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallFrame<const D: usize> {
+    /// Unit normal of the nearest wall surface, pointing out of the wall (into the fluid).
+    pub normal: Vector<D>,
+    /// Distance `d_j > 0` below that surface; NaN where the wall is `plain` or has no surface
+    /// facing the inside of the domain.
+    pub depth: f64,
+    /// Least fluid distance `d_i` used in the mirror: half a spacing.
+    pub min_gap: f64,
+}
+
+impl<const D: usize> WallFrame<D> {
+    /// A frame that leaves the viscous pair coefficient as it is.
+    pub fn none() -> Self {
+        WallFrame {
+            normal: Vector::<D>::zeros(),
+            depth: f64::NAN,
+            min_gap: f64::NAN,
+        }
+    }
 }
 
 impl<const D: usize> Particles<D> {
@@ -37,6 +63,22 @@ impl<const D: usize> Particles<D> {
     #[inline]
     pub fn is_wall(&self, i: usize) -> bool {
         i >= self.n_fluid
+    }
+
+    /// Factor on the viscous coefficient `c_ij` of fluid `i` and wall `j` (`x_ij = x_j - x_i`):
+    /// `1 + d_j/d_i` from the mirrored wall velocity `u_j = V_w - (d_j/d_i)(u_i - V_w)`, so that
+    /// `u_i - u_j = (1 + d_j/d_i)(u_i - V_w)` ([`crate::scene::ViscousBoundary`]).
+    /// `d_i = (x_i - x_j)·n_j - d_j` is the fluid particle's distance to the surface plane at `j`,
+    /// held at no less than half a spacing (the lattice's first fluid row), so the factor stays
+    /// below `1 + 2 R_V / l`. 1 for `plain` walls.
+    #[inline]
+    pub fn no_slip_factor(&self, j: usize, x_ij: &Vector<D>) -> f64 {
+        let f = &self.wall_frame[j - self.n_fluid];
+        if !f.depth.is_finite() {
+            return 1.0;
+        }
+        let d_i = (-x_ij.dot(&f.normal) - f.depth).max(f.min_gap);
+        1.0 + f.depth / d_i
     }
 }
 

@@ -367,6 +367,7 @@ impl<const D: usize> Simulation<D> {
             for (w, c) in w.walls.iter_mut().zip(&s.wall_centers) {
                 w.center = *c;
             }
+            w.rotate_normals(&mut self.particles, s.time - self.time);
         }
         self.step = s.step;
         self.time = s.time;
@@ -526,8 +527,7 @@ impl<const D: usize> Simulation<D> {
         lap(&mut stages, "convection");
         // 3. moving walls
         if let Some(w) = &mut self.wall_motion {
-            let p = &mut self.particles;
-            w.apply(&mut p.x, &mut p.u, &p.type_id, nf, dt);
+            w.apply(&mut self.particles, dt);
             lap(&mut stages, "wall_motion");
         }
         // 4. periodic wrap

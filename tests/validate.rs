@@ -132,6 +132,73 @@ fn couette_start_up_matches_the_series_at_full_resolution() {
     }
 }
 
+/// The mirrored no-slip wall (`viscous_boundary = "mirror"`, the default) against the
+/// reference's plain wall particles at 20 particles across (quick E1 and E2, about 10 s): the
+/// mirror meets validation.md's ±0.02 (E2, in u/U) and 2 % of u_max (E1) at every τ; plain walls
+/// let the first rows slip and miss E1 (measured 5.6–11 % of u_max).
+#[test]
+fn mirrored_walls_hold_the_no_slip_condition() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| -> Vec<csv::StringRecord> {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "validate",
+            "couette",
+            "poiseuille",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = mphflow(&args);
+        assert!(
+            out.join("results.csv").exists(),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
+        csv.records().map(Result::unwrap).collect()
+    };
+    let err = |r: &csv::StringRecord| -> f64 {
+        let (expected, measured): (f64, f64) = (r[2].parse().unwrap(), r[3].parse().unwrap());
+        (measured - expected).abs()
+    };
+    let mirror = run("mirror", &[]);
+    assert_eq!(mirror.len(), 11, "{mirror:?}");
+    for r in &mirror {
+        assert!(err(r) <= 0.02, "{r:?}");
+        assert_eq!(&r[5], "true", "{r:?}");
+    }
+    let plain = run(
+        "plain",
+        &[
+            "--set",
+            "wall.floor.viscous_boundary=\"plain\"",
+            "--set",
+            "wall.lid.viscous_boundary=\"plain\"",
+        ],
+    );
+    let e1_plain: Vec<f64> = plain
+        .iter()
+        .filter(|r| &r[0] == "poiseuille")
+        .map(err)
+        .collect();
+    assert_eq!(e1_plain.len(), 4);
+    assert!(e1_plain.iter().all(|e| *e > 0.02), "{e1_plain:?}");
+    // E2 at τ = 0.1: the plain wall's centre lags the series by more than the mirror's
+    let e2 = |rows: &[csv::StringRecord]| {
+        err(rows
+            .iter()
+            .find(|r| &r[1] == "E2 u(L/2)/U at τ = 0.1")
+            .unwrap())
+    };
+    assert!(
+        e2(&plain) > 4.0 * e2(&mirror),
+        "{} {}",
+        e2(&plain),
+        e2(&mirror)
+    );
+}
+
 /// E3 hydrostatic tank at quick resolution (20 particles per depth, about 45 s): the
 /// neighbourhood-mean pressure error within rms 1 % and max 3 % of ρgH and the residual speed
 /// below 1e-3 √(gH) (validation.md E3); the single-particle figures are reported, not gated.

@@ -4,6 +4,7 @@
 //! about the unit axis `ω/|ω|`, and the rotation is applied to a copy of `r`, not in place.
 //! In 2D `ω` is the scalar angular velocity about z. Translation-only walls are unaffected.
 
+use crate::particles::Particles;
 use crate::scene::fill::{rotation_velocity, to_vector};
 use crate::scene::Scene;
 use crate::{Matrix, Vector};
@@ -95,24 +96,42 @@ impl<const D: usize> WallMotion<D> {
 
     /// Moves wall particles `[n_fluid, len)` by one step and sets their velocities
     /// (method.md §6: `r' = R r`, `u = ω × r' + V`, `x = c + r' + V Δt`; then `c += V Δt`).
-    pub fn apply(
-        &mut self,
-        x: &mut [Vector<D>],
-        u: &mut [Vector<D>],
-        types: &[u16],
-        n_fluid: usize,
-        dt: f64,
-    ) {
+    /// The wall surface normals turn with their wall.
+    pub fn apply(&mut self, p: &mut Particles<D>, dt: f64) {
+        let nf = p.n_fluid;
         for w in &mut self.walls {
-            for i in n_fluid..x.len() {
-                if types[i] != w.type_id {
+            let rotates = w.omega.iter().any(|c| *c != 0.0);
+            for i in nf..p.x.len() {
+                if p.type_id[i] != w.type_id {
                     continue;
                 }
-                let r = w.rotation * (x[i] - w.center);
-                u[i] = rotation_velocity(&w.omega, &r) + w.velocity;
-                x[i] = w.center + r + w.velocity * dt;
+                let r = w.rotation * (p.x[i] - w.center);
+                p.u[i] = rotation_velocity(&w.omega, &r) + w.velocity;
+                p.x[i] = w.center + r + w.velocity * dt;
+                if rotates {
+                    let n = &mut p.wall_frame[i - nf].normal;
+                    *n = w.rotation * *n;
+                }
             }
             w.center += w.velocity * dt;
+        }
+    }
+
+    /// Turns the wall normals of rotating groups by their rotation over `elapsed` seconds (a
+    /// restored state's time minus the current one).
+    pub fn rotate_normals(&self, p: &mut Particles<D>, elapsed: f64) {
+        let nf = p.n_fluid;
+        for w in &self.walls {
+            if w.omega.iter().all(|c| *c == 0.0) {
+                continue;
+            }
+            let rot = rotation_matrix::<D>(&w.omega, elapsed);
+            for i in nf..p.x.len() {
+                if p.type_id[i] == w.type_id {
+                    let n = &mut p.wall_frame[i - nf].normal;
+                    *n = rot * *n;
+                }
+            }
         }
     }
 }

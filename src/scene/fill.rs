@@ -4,8 +4,8 @@
 //! Every particle sits at `domain.min + (m + 1/2) l` for integer `m`, so regions and walls share
 //! one lattice and never overlap.
 
-use super::{Scene, Shape};
-use crate::particles::Particles;
+use super::{Scene, Shape, ViscousBoundary};
+use crate::particles::{Particles, WallFrame};
 use crate::Vector;
 use std::collections::BTreeMap;
 
@@ -53,6 +53,80 @@ struct Slot<const D: usize> {
     type_id: u16,
     velocity: Vector<D>,
     wall: bool,
+    frame: WallFrame<D>,
+}
+
+/// The nearest surface of a wall `shape` that faces the inside of the domain `[dmin, dmax]`, seen
+/// from the wall particle at `p` inside it: `(normal out of the wall, depth)`. Box and cylinder
+/// faces on the domain's boundary face nothing and are skipped (a box wall spanning a periodic
+/// axis has no surface across it).
+fn surface_frame<const D: usize>(
+    shape: &Shape,
+    p: &Vector<D>,
+    dmin: &Vector<D>,
+    dmax: &Vector<D>,
+    min_gap: f64,
+) -> Option<WallFrame<D>> {
+    let tol = 1e-9 * (dmax - dmin).amax();
+    let unit = |k: usize, sign: f64| Vector::<D>::from_fn(|a, _| if a == k { sign } else { 0.0 });
+    let mut best: Option<WallFrame<D>> = None;
+    let mut offer = |normal: Vector<D>, depth: f64| {
+        if best.is_none_or(|b| depth < b.depth) {
+            best = Some(WallFrame {
+                normal,
+                depth,
+                min_gap,
+            });
+        }
+    };
+    // axis-aligned faces at `lo` / `hi` on axis k, skipped on the domain boundary
+    let faces = |k: usize, lo: f64, hi: f64, offer: &mut dyn FnMut(Vector<D>, f64)| {
+        if lo > dmin[k] + tol {
+            offer(unit(k, -1.0), p[k] - lo);
+        }
+        if hi < dmax[k] - tol {
+            offer(unit(k, 1.0), hi - p[k]);
+        }
+    };
+    match shape {
+        Shape::Box { min, max } => {
+            for k in 0..D {
+                faces(k, min[k], max[k], &mut offer);
+            }
+        }
+        Shape::Tank { min, max, .. } => {
+            // the surface is the inner box: from p to its nearest point
+            let q = Vector::<D>::from_fn(|k, _| p[k].clamp(min[k], max[k]));
+            let d = q - p;
+            let depth = d.norm();
+            if depth > 0.0 {
+                offer(d / depth, depth);
+            }
+        }
+        Shape::Circle { center, radius } => {
+            let r = p - to_vector::<D>(center);
+            if r.norm() > 0.0 {
+                offer(r.normalize(), radius - r.norm());
+            }
+        }
+        Shape::Cylinder {
+            center,
+            radius,
+            axis,
+            start,
+            end,
+        } => {
+            let mut r = p - to_vector::<D>(center);
+            if D == 3 {
+                r[*axis] = 0.0;
+                faces(*axis, start.min(*end), start.max(*end), &mut offer);
+            }
+            if r.norm() > 0.0 {
+                offer(r.normalize(), radius - r.norm());
+            }
+        }
+    }
+    best.filter(|b| b.depth > 0.0)
 }
 
 fn inside<const D: usize>(shape: &Shape, p: &Vector<D>, layers_thickness: f64) -> bool {
@@ -223,6 +297,7 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
                     type_id,
                     velocity: v,
                     wall: false,
+                    frame: WallFrame::none(),
                 },
             );
         });
@@ -241,17 +316,23 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
             .unwrap_or_else(Vector::<D>::zeros);
         let omega = wall.angular_velocity.clone();
         let thickness = wall.layers as f64 * l;
+        let dmax = to_vector::<D>(&scene.domain.max);
         visit(&wall.geometry, thickness, &mut |m, p| {
             let mut v = v0;
             if let Some(w) = &omega {
                 v += rotation_velocity(w, &(p - c));
             }
+            let frame = match wall.viscous_boundary {
+                ViscousBoundary::Mirror => surface_frame(&wall.geometry, &p, &dmin, &dmax, 0.5 * l),
+                ViscousBoundary::Plain => None,
+            };
             slots.insert(
                 m,
                 Slot {
                     type_id,
                     velocity: v,
                     wall: true,
+                    frame: frame.unwrap_or_else(WallFrame::none),
                 },
             );
         });
@@ -259,12 +340,16 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
     let mut x = Vec::with_capacity(slots.len());
     let mut u = Vec::with_capacity(slots.len());
     let mut type_id = Vec::with_capacity(slots.len());
+    let mut wall_frame = Vec::new();
     for pass_wall in [false, true] {
         for (m, s) in &slots {
             if s.wall == pass_wall {
                 x.push(point(m));
                 u.push(s.velocity);
                 type_id.push(s.type_id);
+                if s.wall {
+                    wall_frame.push(s.frame);
+                }
             }
         }
     }
@@ -276,5 +361,97 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
         type_id,
         n_fluid,
         x_unwrapped,
+        wall_frame,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tank's wall particles face its inside at depths l/2, 3l/2, ...; the corners face the
+    /// corner point; a box wall on the domain's edge faces only its inner side; `plain` walls and
+    /// the mirror's factor 1 + d_j/d_i.
+    #[test]
+    fn wall_frames_face_the_fluid() {
+        let text = r#"
+dim = 2
+spacing = 0.1
+dt = 1e-3
+end_time = 0.1
+[domain]
+min = [-0.4, -0.4]
+max = [1.4, 1.4]
+[[phase]]
+name = "water"
+density = 1000.0
+[[wall]]
+name = "tank"
+density = 1000.0
+shear_viscosity = 1.0
+layers = 4
+geometry = { shape = "tank", min = [0.0, 0.0], max = [1.0, 1.0] }
+[[region]]
+phase = "water"
+geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
+"#;
+        let scene = Scene::from_toml_str(text, "t.toml", &[]).unwrap();
+        let p = fill::<2>(&scene);
+        assert_eq!(p.wall_frame.len(), p.n_wall());
+        let l = 0.1;
+        for (k, f) in p.wall_frame.iter().enumerate() {
+            let x = p.x[p.n_fluid + k];
+            let q = Vector::<2>::new(x[0].clamp(0.0, 1.0), x[1].clamp(0.0, 1.0));
+            assert!(((q - x).norm() - f.depth).abs() < 1e-12, "{x:?} {f:?}");
+            assert!((f.normal - (q - x) / f.depth).norm() < 1e-12);
+            assert_eq!(f.min_gap, 0.5 * l);
+        }
+        // a particle under the floor at depth 3l/2, and the first fluid row above it
+        let k = (0..p.n_wall())
+            .find(|&k| {
+                let x = p.x[p.n_fluid + k];
+                (x[0] - 0.45).abs() < 1e-9 && (x[1] + 0.15).abs() < 1e-9
+            })
+            .unwrap();
+        let f = p.wall_frame[k];
+        assert!(
+            (f.depth - 1.5 * l).abs() < 1e-12
+                && (f.normal - Vector::<2>::new(0.0, 1.0)).norm() < 1e-12
+        );
+        let j = p.n_fluid + k;
+        // fluid at (0.45, 0.05): d_i = l/2, factor 1 + 3 = 4; at (0.45, 0.25): 1 + 1.5/2.5
+        let factor = |y: f64| p.no_slip_factor(j, &(p.x[j] - Vector::<2>::new(0.45, y)));
+        assert!((factor(0.05) - 4.0).abs() < 1e-12);
+        assert!((factor(0.25) - 1.6).abs() < 1e-12);
+        // closer than l/2 (or behind the surface) counts as l/2
+        assert!((factor(-0.01) - 4.0).abs() < 1e-12);
+
+        // a floor box on the domain's lower edge: every particle faces up, never down
+        let text_box = text
+            .replace(
+                r#"geometry = { shape = "tank", min = [0.0, 0.0], max = [1.0, 1.0] }"#,
+                r#"geometry = { shape = "box", min = [-0.4, -0.4], max = [1.4, 0.0] }"#,
+            )
+            .replace("layers = 4\n", "");
+        let scene = Scene::from_toml_str(&text_box, "t.toml", &[]).unwrap();
+        let p = fill::<2>(&scene);
+        for (k, f) in p.wall_frame.iter().enumerate() {
+            let x = p.x[p.n_fluid + k];
+            assert!(
+                (f.normal - Vector::<2>::new(0.0, 1.0)).norm() < 1e-12,
+                "{x:?} {f:?}"
+            );
+            assert!((f.depth + x[1]).abs() < 1e-12);
+        }
+        // `plain` leaves the coefficient alone
+        let plain = text_box.replace(
+            "shear_viscosity = 1.0\n",
+            "shear_viscosity = 1.0\nviscous_boundary = \"plain\"\n",
+        );
+        let scene = Scene::from_toml_str(&plain, "t.toml", &[]).unwrap();
+        let p = fill::<2>(&scene);
+        let j = p.n_fluid;
+        assert!(p.wall_frame.iter().all(|f| f.depth.is_nan()));
+        assert_eq!(p.no_slip_factor(j, &Vector::<2>::new(0.0, -0.1)), 1.0);
     }
 }

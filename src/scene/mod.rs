@@ -224,6 +224,30 @@ pub enum Shape {
     },
 }
 
+/// How wall particles enter the viscous term (method.md §3.1, §6).
+///
+/// Decision: `mirror` is the default. With `plain` (the reference's choice) a wall particle enters
+/// `c_ij (e·u_ij)²` with its own velocity, so a fluid layer next to a wall at rest is pulled back
+/// only by wall particles that do not move, not by the negative extrapolated velocity a linear
+/// profile would have there: the no-slip point sits inside the wall and the first fluid rows slip
+/// (E1 Poiseuille was 5–11 % of `u_max` off at 20 particles across, validation.md §5.1).
+/// `mirror` uses Morris, Fox & Zhu 1997's extrapolated wall velocity
+/// `u_j = V_w - (d_j/d_i)(u_i - V_w)` (`d`: distance to the wall surface), which scales the pair
+/// coefficient by `1 + d_j/d_i`, with `d_i` held at no less than `l/2`. Morris caps the factor at
+/// 1.5 for his explicit scheme; the implicit solve needs no cap, and with it E1's start-up error at
+/// 20 particles across stays at 1.1–1.7 % against 0.4 % without (validation report). The factor is
+/// positive, so `K` stays symmetric positive semi-definite and the dissipation function
+/// (method.md §7) keeps its form with the scaled coefficient: the energy cannot grow.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ViscousBoundary {
+    /// Extrapolated (mirrored) wall velocity: no slip at the wall surface.
+    #[default]
+    Mirror,
+    /// The wall particle's own velocity (the reference MPH-I).
+    Plain,
+}
+
 /// A named wall group: material, geometry, layers and motion.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -249,6 +273,9 @@ pub struct Wall {
     /// Layers of particles for a `tank` geometry; `check` warns if `layers * l < max(R_A, R_P)`.
     #[serde(default = "d_layers")]
     pub layers: usize,
+    /// How the wall's particles enter the viscous term: `mirror` (default) or `plain`.
+    #[serde(default)]
+    pub viscous_boundary: ViscousBoundary,
     /// Translation velocity (m/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity: Option<Vec<f64>>,

@@ -244,7 +244,8 @@ impl<const D: usize> VelocityAssembler<D> {
 
     /// Adds the viscous block `K` and its wall right-hand side `Σ_wall c_ij e eᵀ u_j`
     /// (method.md §3.2); `c_ij = C_v μ_ij (-w_v'(r))/r` with the harmonic-mean `μ_ij` and
-    /// `C_v = Kernels::viscous_coefficient` (lattice-normalised `2(d+2)` by default).
+    /// `C_v = Kernels::viscous_coefficient` (lattice-normalised `2(d+2)` by default). A wall pair's
+    /// `c_ij` carries [`Particles::no_slip_factor`] (mirrored wall velocity).
     pub fn viscosity(
         &self,
         k: &Kernels,
@@ -278,8 +279,11 @@ impl<const D: usize> VelocityAssembler<D> {
                     if mu == 0.0 {
                         continue;
                     }
-                    // c_ij e eᵀ = c_ij / r² x xᵀ
-                    let c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
+                    // c_ij e eᵀ = c_ij / r² x xᵀ; wall pairs scaled by the no-slip factor
+                    let mut c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
+                    if j >= nf {
+                        c *= p.no_slip_factor(j, &e.dx);
+                    }
                     add_outer(&mut vals[di * b2..(di + 1) * b2], c, &e.dx, &e.dx);
                     if j < nf {
                         let q = pos(j);

@@ -203,7 +203,8 @@ pub fn step_energy_flows<const D: usize>(
                     }
                     let mu = mats.mu_pair(ti, p.type_id[j]);
                     // c_ij (e·a)(e·b) = c_ij/r² (x·a)(x·b), as the assembler builds K
-                    let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r);
+                    let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r)
+                        * p.no_slip_factor(j, &e.dx);
                     let x_w = e.dx.dot(&p.u[j]);
                     ww += c * x_w * x_w;
                     uw += c * x_w * e.dx.dot(&ui);
@@ -264,7 +265,10 @@ pub fn pairwise_energy_flows<const D: usize>(
             if e.r == 0.0 || mu == 0.0 {
                 continue;
             }
-            let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r);
+            let mut c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r);
+            if j >= nf {
+                c *= p.no_slip_factor(j, &e.dx);
+            }
             let uj = velocity(j);
             let x_du = e.dx.dot(&(uj - ui));
             if j < nf {
