@@ -7,7 +7,8 @@
 //!   `tests/cli.rs::a_folder_that_is_not_a_run_is_refused_unless_forced`;
 //! - a `--set` override that cannot be applied: `tests/cli.rs::bad_override_is_reported`.
 
-use std::process::Command;
+mod common;
+use common::run_mphflow as mphflow;
 
 /// A small valid 2D scene: one phase in an open tank (30 fluid, 152 wall particles).
 const GOOD: &str = r#"dim = 2
@@ -46,20 +47,6 @@ fields = ["velocity", "pressure"]
 [solver]
 backend = "native"
 "#;
-
-/// Runs the binary; returns (success, stdout, stderr). Fails the test on a panic.
-fn mphflow(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
-        .args(args)
-        .output()
-        .expect("run mphflow");
-    assert_ne!(out.status.code(), Some(101), "mphflow panicked: {args:?}");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 /// `text` with `from` replaced once by `to`; fails if `from` is absent (a stale edit).
 fn edit(text: &str, from: &str, to: &str) -> String {

@@ -4,6 +4,9 @@
 use std::path::Path;
 use std::process::Command;
 
+mod common;
+use common::{run_mphflow as mphflow, write_scene};
+
 const GOOD: &str = r#"dim = 2
 spacing = 0.1
 dt = 1e-3
@@ -40,25 +43,6 @@ fields = ["velocity", "pressure", "type", "wall"]
 [solver]
 backend = "native"
 "#;
-
-fn mphflow(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
-        .args(args)
-        .output()
-        .expect("run mphflow");
-    assert_ne!(out.status.code(), Some(101), "mphflow panicked: {args:?}");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn write_scene(dir: &Path, name: &str, text: &str) -> String {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p.display().to_string()
-}
 
 fn expect_error(text: &str, needles: &[&str]) {
     let dir = tempfile::tempdir().unwrap();

@@ -10,6 +10,9 @@
 //! * after SIGKILL at random moments every file is readable and the run resumes to the end.
 
 use mphflow::checkpoint::{self, Checkpoint};
+
+mod common;
+use common::write_scene;
 use mphflow::output::{read_pvd, read_vtu, FieldData};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
@@ -90,12 +93,6 @@ fn ok(args: &[&str]) {
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn write_scene(dir: &Path, name: &str, text: &str) -> String {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p.display().to_string()
 }
 
 fn s(p: &Path) -> &str {

@@ -1,7 +1,8 @@
 //! `mphflow batch` and `mphflow sweep` through the binary, on tiny scenes (a few steps each).
 
 use std::path::Path;
-use std::process::Command;
+
+mod common;
 
 /// Water with a gas bubble in a small open tank; 0.1 spacing: a few dozen particles.
 const TINY: &str = r#"dim = 2
@@ -51,16 +52,10 @@ interval = 0.0
 backend = "native"
 "#;
 
+/// Runs the binary; returns (success, stderr).
 fn mphflow(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
-        .args(args)
-        .output()
-        .expect("run mphflow");
-    assert_ne!(out.status.code(), Some(101), "mphflow panicked: {args:?}");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let (ok, _, err) = common::run_mphflow(args);
+    (ok, err)
 }
 
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {

@@ -4,6 +4,8 @@
 use mphflow::scene::Scene;
 use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::{NativeCg, Preconditioner, SolverSettings};
+use std::path::Path;
+use std::process::Command;
 
 /// Parses a scene from TOML text (panics with the scene error).
 pub fn scene(text: &str) -> Scene {
@@ -53,3 +55,24 @@ bulk_modulus = 1.0e3
 bulk_viscosity = 1.0e1
 surface_tension = 0.0
 "#;
+
+/// Runs the `mphflow` binary; returns (success, stdout, stderr). Fails the test on a panic.
+pub fn run_mphflow(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
+        .args(args)
+        .output()
+        .expect("run mphflow");
+    assert_ne!(out.status.code(), Some(101), "mphflow panicked: {args:?}");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Writes `text` to `dir/name`; returns the path as a string.
+pub fn write_scene(dir: &Path, name: &str, text: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
