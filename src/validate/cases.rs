@@ -976,7 +976,7 @@ fn hysing1(opts: &ValidateOptions) -> Result<CaseRunOutput> {
 }
 
 /// What is known about case 1's slow rise (measured, `--set end_time=0.5`).
-const HYSING1_VISCOUS_NOTE: &str = "Open question, the slow rise: the missing speed is viscous and grows with resolution. At t = 0.5 (λ = 1e6 liquid and walls, 1e5 gas) v_c is 0.190 at 12 particles per diameter and 0.164 at 25 with μ as given, and 0.212 and 0.203 with μ = 0 in both fluids, against Hysing's 0.1963: the viscous loss doubles from 12 to 25 particles per diameter. Halving the time step changes v_c(0.5) by 0.5 %, σ = 0 by 0.5 %. Raising λ from the stability bound (κΔt/λ = 0.5) to κΔt/λ = 0.1 (this scene) took v_c(0.5) from 0.146 to 0.161 at 25 per diameter.";
+const HYSING1_VISCOUS_NOTE: &str = "Open question, the slow rise: the missing speed is viscous and grows with resolution. At t = 0.5 (λ = 1e6 liquid and walls, 1e5 gas) v_c is 0.190 at 12 particles per diameter and 0.164 at 25 with μ as given, and 0.212 and 0.203 with μ = 0 in both fluids, against Hysing's 0.1963: the viscous loss doubles from 12 to 25 particles per diameter. Halving the time step changes v_c(0.5) by 0.5 %; σ = 0 makes the bubble slower, not faster (v_c(1) 0.146 against 0.160 at 12 per diameter). Raising λ from the stability bound (κΔt/λ = 0.5) to κΔt/λ = 0.1 (this scene) took v_c(0.5) from 0.146 to 0.161 at 25 per diameter.";
 
 /// Hysing test case 2: no reference numbers (validation.md); it must reach t = 3 with every
 /// particle inside the domain. Reported: v_c, y_c, circularity curves and the energy figure.
