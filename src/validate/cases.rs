@@ -720,7 +720,7 @@ fn shear_drop_run(opts: &ValidateOptions, ca: f64, ratio: f64) -> Result<ShearDr
         format!("phase.drop.shear_viscosity={}", ratio * mu_c),
     ];
     // Full: R/l = 10, half validation.md's R/dx >= 20. At R/l = 20 (`--set spacing=0.005`,
-    // 25,600 particles) each of the five runs takes over ten minutes on the 2-core machine.
+    // 25,600 particles) each of the five runs is estimated at 15 min here (200 s at R/l = 10).
     o.push(match opts.level {
         Level::Quick => "spacing=0.0125".into(),
         Level::Full => "spacing=0.01".into(),
