@@ -511,11 +511,11 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 scene.display(),
                 s.solver.rtol
             );
-            let show = |r: &mphflow::bench::BenchRow| {
-                match &r.error {
+            let show = |r: &mphflow::bench::BenchRow| match &r.error {
                 Some(e) => eprintln!("  {:<16} failed: {e}", r.name),
                 None => eprintln!(
-                    "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step ({:.2} steps/s)  x{:.2}",
+                    "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step \
+                     ({:.2} steps/s)  x{:.2}",
                     r.name,
                     r.iterations,
                     r.solve_seconds,
@@ -523,7 +523,6 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                     1.0 / r.step_seconds,
                     r.ratio
                 ),
-            }
             };
             let rows = match s.dim {
                 2 => mphflow::bench::bench::<2>(&s, steps, &strategies, show),

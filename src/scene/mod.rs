@@ -234,8 +234,9 @@ pub enum Shape {
 /// `mirror` uses Morris, Fox & Zhu 1997's extrapolated wall velocity
 /// `u_j = V_w - (d_j/d_i)(u_i - V_w)` (`d`: distance to the wall surface), which scales the pair
 /// coefficient by `1 + d_j/d_i`, with `d_i` held at no less than `l/2`. Morris caps the factor at
-/// 1.5 for his explicit scheme; the implicit solve needs no cap, and with it E1's start-up error at
-/// 20 particles across stays at 1.1–1.7 % against 0.4 % without (validation report). The factor is
+/// 1.5 for his explicit scheme; the implicit solve needs no cap. Measured on quick E1 (20
+/// particles across, τ ≤ 0.2): 2.6–4.7 % of `u_max` with Morris's cap, 1.1–1.7 % with a cap of 2,
+/// 0.4 % without. The factor is
 /// positive, so `K` stays symmetric positive semi-definite and the dissipation function
 /// (method.md §7) keeps its form with the scaled coefficient: the energy cannot grow.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
