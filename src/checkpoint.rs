@@ -202,13 +202,18 @@ pub fn list(dir: &Path) -> Vec<(usize, PathBuf)> {
     v
 }
 
-/// Removes all but the newest `keep` checkpoints, and every one after step `after` if given.
+/// Removes all but the newest `keep` checkpoints (`usize::MAX` keeps all), and every one after
+/// step `after` if given. A file that is already gone is no error.
 pub fn prune(dir: &Path, keep: usize, after: Option<usize>) -> std::io::Result<()> {
     let all = list(dir);
-    let n = all.len();
+    // the oldest `n - keep` go; `saturating_sub`, since `i + keep` wraps for keep = usize::MAX
+    let drop_oldest = all.len().saturating_sub(keep);
     for (i, (step, path)) in all.into_iter().enumerate() {
-        if i + keep < n || after.is_some_and(|a| step > a) {
-            std::fs::remove_file(path)?;
+        if i < drop_oldest || after.is_some_and(|a| step > a) {
+            match std::fs::remove_file(path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+                _ => {}
+            }
         }
     }
     Ok(())
@@ -511,6 +516,27 @@ mod tests {
             type_id: vec![0, 3],
             path: PathBuf::new(),
         }
+    }
+
+    #[test]
+    fn prune_keeps_what_it_is_asked_to_keep() {
+        let d = tempfile::tempdir().unwrap();
+        let steps = [10, 20, 30, 40];
+        let c = sample();
+        for s in steps {
+            c.write(&checkpoint_path(d.path(), s)).unwrap();
+        }
+        let left = |d: &Path| list(d).into_iter().map(|(s, _)| s).collect::<Vec<_>>();
+        // a resume at step 30 drops only the newer one (this wrapped around in release builds
+        // and removed every checkpoint but the oldest)
+        prune(d.path(), usize::MAX, Some(30)).unwrap();
+        assert_eq!(left(d.path()), [10, 20, 30]);
+        prune(d.path(), KEEP, None).unwrap();
+        assert_eq!(left(d.path()), [20, 30]);
+        prune(d.path(), 5, None).unwrap();
+        assert_eq!(left(d.path()), [20, 30]);
+        prune(d.path(), 0, None).unwrap();
+        assert!(left(d.path()).is_empty());
     }
 
     #[test]

@@ -82,73 +82,74 @@ impl DiagnosticsWriter {
         })
     }
 
-    /// Reopens `diagnostics.csv` for a run resumed after step `through`: drops a truncated last
-    /// line and every row after `through`, checks that rows `1..=through` are all there once,
-    /// rewrites the file atomically and appends from there. Returns the writer and the kept rows
-    /// (the header first).
-    pub fn resume(path: &std::path::Path, through: usize) -> Result<(Self, Vec<String>), String> {
+    /// Checks `diagnostics.csv` for a run resumed after step `through`, reading only: rows
+    /// `1..=through` must all be there once, in order (a last line cut by a crash and rows after
+    /// `through` are dropped later). Returns the byte length of the header and rows kept. The
+    /// file is streamed, so memory does not grow with the number of steps.
+    pub fn plan_resume(path: &std::path::Path, through: usize) -> Result<u64, String> {
+        use std::io::BufRead;
         let name = path.display();
-        let text = match std::fs::read(path) {
-            Ok(b) => String::from_utf8_lossy(&b).into_owned(),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound && through == 0 => String::new(),
+        let file = match std::fs::File::open(path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && through == 0 => return Ok(0),
             Err(e) => return Err(format!("{name}: {e}")),
         };
-        // a line without its newline was cut by a crash mid-write
-        let complete = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
-        let mut lines = complete.lines();
-        let mut kept: Vec<String> = vec![];
-        if let Some(h) = lines.next() {
-            kept.push(h.to_string());
-        }
-        let mut expect = 1;
-        for line in lines {
-            let step: usize = line
-                .split(',')
-                .next()
-                .and_then(|s| s.parse().ok())
-                .ok_or_else(|| format!("{name}: row `{line}` has no step number"))?;
-            if step > through {
+        let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
+        let mut line = Vec::new();
+        let mut kept: u64 = 0;
+        let mut expect = 0usize; // 0: the header
+        loop {
+            line.clear();
+            let n = reader
+                .read_until(b'\n', &mut line)
+                .map_err(|e| format!("{name}: {e}"))?;
+            // a line without its newline was cut by a crash mid-write
+            if n == 0 || line.last() != Some(&b'\n') {
                 break;
             }
-            if step != expect {
-                return Err(format!(
-                    "{name}: expected the row of step {expect}, found step {step}; the file does not match the checkpoint"
-                ));
+            if expect > 0 {
+                let text = String::from_utf8_lossy(&line);
+                let step: usize = text
+                    .split(',')
+                    .next()
+                    .and_then(|s| s.trim().parse().ok())
+                    .ok_or_else(|| {
+                        format!("{name}: row `{}` has no step number", text.trim_end())
+                    })?;
+                if step > through {
+                    break;
+                }
+                if step != expect {
+                    return Err(format!(
+                        "{name}: expected the row of step {expect}, found step {step}; the file does not match the checkpoint"
+                    ));
+                }
             }
-            kept.push(line.to_string());
+            kept += n as u64;
             expect += 1;
         }
-        if expect != through + 1 {
+        if expect.max(1) != through + 1 {
             return Err(format!(
                 "{name}: has rows up to step {} but the checkpoint is at step {through}; cannot continue it without a gap",
-                expect - 1
+                expect.saturating_sub(1)
             ));
         }
-        if kept.is_empty() {
-            return Ok((
-                Self::create(path).map_err(|e| format!("{name}: {e}"))?,
-                kept,
-            ));
+        Ok(kept)
+    }
+
+    /// Reopens `diagnostics.csv` after [`DiagnosticsWriter::plan_resume`]: cuts it to `keep`
+    /// bytes (one `ftruncate`, so a crash leaves either the old or the cut file) and appends.
+    pub fn resume(path: &std::path::Path, keep: u64) -> std::io::Result<Self> {
+        if keep == 0 {
+            return Self::create(path);
         }
-        crate::output::write_atomic(path, |w| {
-            use std::io::Write;
-            for l in &kept {
-                writeln!(w, "{l}")?;
-            }
-            Ok(())
+        let file = std::fs::OpenOptions::new().append(true).open(path)?;
+        file.set_len(keep)?;
+        file.sync_all()?;
+        Ok(DiagnosticsWriter {
+            csv: csv::Writer::from_writer(file),
+            header_written: true,
         })
-        .map_err(|e| format!("{name}: {e}"))?;
-        let file = std::fs::OpenOptions::new()
-            .append(true)
-            .open(path)
-            .map_err(|e| format!("{name}: {e}"))?;
-        Ok((
-            DiagnosticsWriter {
-                csv: csv::Writer::from_writer(file),
-                header_written: true,
-            },
-            kept,
-        ))
     }
 
     /// Appends one row (the header comes from the first row's shape).

@@ -43,6 +43,7 @@ pub mod kernel;
 pub mod neighbors;
 pub mod output;
 pub mod particles;
+pub mod run_folder;
 pub mod runner;
 pub mod scene;
 pub mod simulation;

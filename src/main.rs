@@ -2,12 +2,13 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use mphflow::run_folder::RunFolder;
 use mphflow::runner::{run, RunOptions};
 use mphflow::scene::Scene;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, AtomicUsize};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
 /// MPH-I particle simulator for incompressible single- and multi-phase flow.
@@ -381,6 +382,15 @@ fn refuse_warnings(scene: &std::path::Path, warnings: &[String]) -> Result<()> {
     )
 }
 
+/// `check`'s warnings of a scene, printed at the start of `run`; `--strict` refuses them.
+fn start_warnings(s: &Scene, name: &std::path::Path, strict: bool) -> Result<Vec<String>> {
+    let warnings = mphflow::check::check(s).warnings;
+    if strict {
+        refuse_warnings(name, &warnings)?;
+    }
+    Ok(warnings)
+}
+
 /// Ranks of an MPI launch (`mpirun -n N`), from the launcher's environment.
 fn mpi_launch_size() -> usize {
     ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]
@@ -404,6 +414,16 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     let (clap_args, petsc_options) = mphflow::solver::split_petsc_args(args);
     let cli = Cli::parse_from(clap_args);
+    if !matches!(cli.command, Command::Run { .. }) {
+        // `mphflow check x.toml | head`: end quietly, as other command-line tools do, instead
+        // of panicking on the closed pipe. `run` keeps ignoring SIGPIPE: it prints no results to
+        // stdout, and a closed terminal must not kill it before its checkpoint (SIGHUP does that).
+        // SAFETY: restoring a signal's default disposition installs no handler code.
+        #[cfg(unix)]
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     match real_main(cli, petsc_options) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -682,42 +702,6 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             if let Some(n) = pc_lag {
                 set.push(format!("solver.petsc.pc_lag={n}"));
             }
-            let (s, checkpoint) = match &resume {
-                Some(dir) => {
-                    let (ck, warnings) = mphflow::checkpoint::latest(dir)?;
-                    for w in warnings {
-                        eprintln!("mphflow: warning: skipping a damaged checkpoint: {w}");
-                    }
-                    let s = match &scene {
-                        Some(path) => load(path, &set)?,
-                        None => Scene::from_toml_str(
-                            &ck.header.scene,
-                            &format!("the scene of {}", ck.path.display()),
-                            &set,
-                        )?,
-                    };
-                    ck.check_scene(&s)?;
-                    (s, Some(ck))
-                }
-                None => (
-                    load(
-                        scene
-                            .as_deref()
-                            .expect("clap requires SCENE without --resume"),
-                        &set,
-                    )?,
-                    None,
-                ),
-            };
-            // a resumed run reuses the first run's PETSc options unless new ones are given
-            let petsc_options = match &checkpoint {
-                Some(ck) if petsc_options.is_empty() => ck.header.petsc_options.clone(),
-                _ => petsc_options,
-            };
-            if strict {
-                let name = scene.clone().or_else(|| resume.clone()).unwrap_or_default();
-                refuse_warnings(&name, &mphflow::check::check(&s).warnings)?;
-            }
             let out = resume.clone().or(out).unwrap_or_else(|| {
                 PathBuf::from("runs").join(
                     scene
@@ -727,6 +711,49 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                         .unwrap_or_else(|| "run".into()),
                 )
             });
+            // The scene is checked before the folder is touched; the folder is locked before
+            // its checkpoint is chosen, so no other process can change it meanwhile.
+            let given = match &scene {
+                Some(path) => Some(load(path, &set)?),
+                None => None,
+            };
+            let (folder, s, checkpoint, warnings) = match &resume {
+                Some(dir) => {
+                    if !dir.is_dir() {
+                        // the checkpoint module names what is wrong with DIR
+                        mphflow::checkpoint::latest(dir)?;
+                    }
+                    let folder = RunFolder::lock(dir)?;
+                    let (ck, warnings) = folder.latest_checkpoint()?;
+                    for w in warnings {
+                        eprintln!("mphflow: warning: skipping a damaged checkpoint: {w}");
+                    }
+                    let s = match given {
+                        Some(s) => s,
+                        None => Scene::from_toml_str(
+                            &ck.header.scene,
+                            &format!("the scene of {}", ck.path.display()),
+                            &set,
+                        )?,
+                    };
+                    ck.check_scene(&s)?;
+                    let warnings = start_warnings(&s, dir, strict)?;
+                    (folder, s, Some(ck), warnings)
+                }
+                None => {
+                    let s = given.expect("clap requires SCENE without --resume");
+                    let warnings = start_warnings(&s, scene.as_deref().unwrap_or(&out), strict)?;
+                    (RunFolder::claim_fresh(&out, force)?, s, None, warnings)
+                }
+            };
+            for w in &warnings {
+                eprintln!("mphflow: warning: {w}");
+            }
+            // a resumed run reuses the first run's PETSc options unless new ones are given
+            let petsc_options = match &checkpoint {
+                Some(ck) if petsc_options.is_empty() => ck.header.petsc_options.clone(),
+                _ => petsc_options,
+            };
             let uses_petsc = s.solver.uses_petsc();
             // PETSc's own SIGINT/SIGTERM handler would abort before the checkpoint
             let mut petsc_init = petsc_options.clone();
@@ -742,7 +769,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 },
             )
             .context("setting up the linear solver")?;
-            let stop = register_stop_signals()?;
+            let stop = StopSignals::register(out.clone())?;
             let opts = RunOptions {
                 out,
                 progress: !quiet && std::io::stderr().is_terminal(),
@@ -750,8 +777,9 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 dump_steps: dump_system.clone(),
                 force,
                 resume: checkpoint,
-                stop: Some(stop),
+                stop: Some(stop.flag()),
                 petsc_options: petsc_options.clone(),
+                folder: Some(Arc::new(folder)),
             };
             let scene_path = scene
                 .as_deref()
@@ -769,21 +797,80 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
     }
 }
 
-/// SIGINT and SIGTERM set the returned number to the signal, which the run loop checks after
-/// each step; a second signal exits at once with 128 + signal (no checkpoint).
-fn register_stop_signals() -> Result<Arc<AtomicUsize>> {
-    use signal_hook::consts::{SIGINT, SIGTERM};
-    let stop = Arc::new(AtomicUsize::new(0));
-    let seen = Arc::new(AtomicBool::new(false));
-    for sig in [SIGINT, SIGTERM] {
-        // in registration order: exit if a signal came before, then remember this one
-        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, seen.clone())
+/// The stop signals of `mphflow run`. SIGINT, SIGTERM and SIGHUP (a closed terminal or ssh
+/// connection) set the stop flag to the signal, which the run loop checks after each step; a
+/// second one exits at once with 128 + signal, after printing what the folder keeps. SIGXFSZ
+/// (a file-size limit, `ulimit -f`) is ignored, so the write that hit the limit fails with an
+/// error the run reports, after writing a checkpoint if one still fits.
+struct StopSignals {
+    flag: Arc<AtomicUsize>,
+}
+
+impl StopSignals {
+    fn register(out: PathBuf) -> Result<Self> {
+        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+        // SAFETY: setting a signal's disposition to SIG_IGN installs no handler code.
+        #[cfg(unix)]
+        unsafe {
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+        }
+        let flag = Arc::new(AtomicUsize::new(0));
+        let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])
             .context("installing the signal handlers")?;
-        signal_hook::flag::register(sig, seen.clone()).context("installing the signal handlers")?;
-        signal_hook::flag::register_usize(sig, stop.clone(), sig as usize)
-            .context("installing the signal handlers")?;
+        let seen = flag.clone();
+        std::thread::Builder::new()
+            .name("stop-signals".into())
+            .spawn(move || {
+                for sig in signals.forever() {
+                    if seen.load(Ordering::SeqCst) == 0 {
+                        seen.store(sig as usize, Ordering::SeqCst);
+                        eprintln!(
+                            "\nmphflow: {}: finishing the step, then writing a checkpoint (send it again to stop at once)",
+                            signal_name(sig)
+                        );
+                        continue;
+                    }
+                    eprintln!(
+                        "\nmphflow: second {}: stopping at once, without a new checkpoint. {}",
+                        signal_name(sig),
+                        kept(&out)
+                    );
+                    std::process::exit(128 + sig);
+                }
+            })
+            .context("starting the signal thread")?;
+        Ok(StopSignals { flag })
     }
-    Ok(stop)
+
+    fn flag(&self) -> Arc<AtomicUsize> {
+        self.flag.clone()
+    }
+}
+
+fn signal_name(sig: i32) -> &'static str {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    match sig {
+        SIGINT => "SIGINT",
+        SIGTERM => "SIGTERM",
+        SIGHUP => "SIGHUP",
+        _ => "signal",
+    }
+}
+
+/// What a run folder keeps, for a run that stops at once: its newest checkpoint and rows.
+fn kept(out: &std::path::Path) -> String {
+    let resume = format!("resume with `mphflow run --resume {}`", out.display());
+    match mphflow::checkpoint::list(out).last() {
+        Some((step, path)) => format!(
+            "{} keeps checkpoint {} (step {step}); {resume}, which drops the rows and frames after it",
+            out.display(),
+            path.display()
+        ),
+        None => format!(
+            "{} has no checkpoint yet; its frames and diagnostics.csv rows so far are readable",
+            out.display()
+        ),
+    }
 }
 
 /// A progress bar of `n` runs that prints one line per finished run (plain lines when hidden).

@@ -18,7 +18,8 @@
 
 use crate::checkpoint::{self, Checkpoint};
 use crate::diagnostics::{DiagnosticsWriter, StepRecord};
-use crate::output::{plot_series, PointField, PvdWriter, Timings, VtuWriter};
+use crate::output::{PointField, PvdWriter, Timings, VtuWriter};
+use crate::run_folder::{self, RunFolder};
 use crate::scene::Scene;
 use crate::simulation::{SimState, Simulation, SimulationOptions, StepError};
 use crate::solver::LinearSolver;
@@ -49,6 +50,9 @@ pub struct RunOptions {
     pub stop: Option<Arc<AtomicUsize>>,
     /// PETSc command-line options, recorded in checkpoints.
     pub petsc_options: Vec<String>,
+    /// The claimed run folder (its lock), if the caller took it before choosing the checkpoint;
+    /// otherwise the run claims `out` itself.
+    pub folder: Option<Arc<RunFolder>>,
 }
 
 impl RunOptions {
@@ -63,6 +67,7 @@ impl RunOptions {
             resume: None,
             stop: None,
             petsc_options: vec![],
+            folder: None,
         }
     }
 }
@@ -81,34 +86,6 @@ pub struct Interrupted {
     pub checkpoint: PathBuf,
     /// The run folder.
     pub out: PathBuf,
-}
-
-/// Files whose presence marks a folder as an mphflow run folder.
-const RUN_FOLDER_MARKERS: [&str; 3] = ["scene.resolved.toml", "diagnostics.csv", "frames.pvd"];
-
-/// Refuses an existing, non-empty `out` that holds none of [`RUN_FOLDER_MARKERS`] (so a typo in
-/// `--out` cannot scatter frames over a folder of other files), unless `force`.
-pub fn check_run_folder(out: &Path, force: bool) -> Result<()> {
-    if force || !out.exists() {
-        return Ok(());
-    }
-    anyhow::ensure!(
-        out.is_dir(),
-        "--out {} exists and is not a folder; choose another --out",
-        out.display()
-    );
-    let empty = std::fs::read_dir(out)
-        .with_context(|| format!("cannot read the run folder {}", out.display()))?
-        .next()
-        .is_none();
-    let is_run = RUN_FOLDER_MARKERS.iter().any(|m| out.join(m).exists());
-    anyhow::ensure!(
-        empty || is_run,
-        "--out {} exists and is not an mphflow run folder (none of {}); choose another --out, or pass --force to write into it",
-        out.display(),
-        RUN_FOLDER_MARKERS.join(", ")
-    );
-    Ok(())
 }
 
 /// What a finished run reports.
@@ -266,72 +243,66 @@ fn write_checkpoint<const D: usize>(
     Ok(path)
 }
 
-/// Energy history `(time, kinetic, potential, H)` of the rows kept from a resumed
-/// `diagnostics.csv` (header first).
-fn history_from_rows(rows: &[String]) -> Vec<(f64, f64, f64, f64)> {
-    let Some((header, rows)) = rows.split_first() else {
-        return vec![];
-    };
-    let cols: Vec<&str> = header.split(',').collect();
-    let at = |name: &str| cols.iter().position(|c| *c == name);
-    let idx: Option<Vec<usize>> = [
-        "time",
-        "kinetic",
-        "elastic",
-        "surface",
-        "gravity_potential",
-        "total_h",
-    ]
-    .iter()
-    .map(|c| at(c))
-    .collect();
-    let Some(idx) = idx else {
-        return vec![];
-    };
-    rows.iter()
-        .filter_map(|r| {
-            let f: Vec<&str> = r.split(',').collect();
-            let v = |k: usize| f.get(idx[k])?.parse::<f64>().ok();
-            Some((v(0)?, v(1)?, v(2)? + v(3)? + v(4)?, v(5)?))
-        })
-        .collect()
+/// What a resume drops, found before anything is written ([`ResumePlan::apply`] writes).
+struct ResumePlan {
+    /// Bytes of `diagnostics.csv` kept (header and rows through the checkpoint's step).
+    csv_keep: u64,
+    /// The PVD with the frames through the checkpoint's time.
+    pvd: PvdWriter,
+    /// Frames to delete: listed after the checkpoint, or written after it but never listed.
+    frames: Vec<PathBuf>,
+    step: usize,
 }
 
-/// Prepares `out` for a resumed run at checkpoint `ck`: drops newer checkpoints, stale
-/// temporary files, `diagnostics.csv` rows and `frames.pvd` entries (and their frames) after
-/// it. Returns the frame writer, the diagnostics writer and the energy history kept.
-#[allow(clippy::type_complexity)]
-fn reopen_outputs(
-    out: &Path,
-    ck: &Checkpoint,
-) -> Result<(PvdWriter, DiagnosticsWriter, Vec<(f64, f64, f64, f64)>)> {
-    crate::output::remove_stale_temporaries(out)
-        .with_context(|| format!("cleaning {}", out.display()))?;
-    checkpoint::prune(out, usize::MAX, Some(ck.step()))
-        .with_context(|| format!("removing checkpoints after step {}", ck.step()))?;
-    let (diag, rows) = DiagnosticsWriter::resume(&out.join("diagnostics.csv"), ck.step())
-        .map_err(|e| anyhow::anyhow!("cannot resume diagnostics: {e}"))?;
-    let (pvd, dropped) = PvdWriter::resume(out.join("frames.pvd"), ck.time)
-        .with_context(|| format!("cannot resume {}", out.join("frames.pvd").display()))?;
-    for (_, f) in dropped {
+impl ResumePlan {
+    /// Reads and checks `out`'s diagnostics and frames against checkpoint `ck`, changing nothing.
+    fn new(out: &Path, ck: &Checkpoint) -> Result<Self> {
+        let csv_keep = DiagnosticsWriter::plan_resume(&out.join("diagnostics.csv"), ck.step())
+            .map_err(|e| anyhow::anyhow!("cannot resume diagnostics: {e}"))?;
+        let (pvd, dropped) = PvdWriter::resume(out.join("frames.pvd"), ck.time)
+            .with_context(|| format!("cannot resume {}", out.join("frames.pvd").display()))?;
         // only plain names in the run folder: a hand-edited PVD cannot delete elsewhere
-        if !f.contains('/') && !f.contains('\\') && f.ends_with(".vtu") {
-            let _ = std::fs::remove_file(out.join(f));
-        }
+        let mut frames: Vec<PathBuf> = dropped
+            .into_iter()
+            .filter(|(_, f)| !f.contains('/') && !f.contains('\\') && f.ends_with(".vtu"))
+            .map(|(_, f)| out.join(f))
+            .collect();
+        frames.extend(
+            run_folder::frame_files(out)
+                .into_iter()
+                .filter(|(k, _)| *k > ck.step())
+                .map(|(_, p)| p),
+        );
+        Ok(ResumePlan {
+            csv_keep,
+            pvd,
+            frames,
+            step: ck.step(),
+        })
     }
-    // frames after the checkpoint that a kill left out of the PVD
-    for e in std::fs::read_dir(out)?.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let step = name
-            .strip_prefix("frame_")
-            .and_then(|n| n.strip_suffix(".vtu"))
-            .and_then(|n| n.parse::<usize>().ok());
-        if step.is_some_and(|k| k > ck.step()) {
-            std::fs::remove_file(e.path())
-                .with_context(|| format!("removing {}", e.path().display()))?;
+
+    /// Drops newer checkpoints, stale temporaries, rows, PVD entries and frames after the
+    /// checkpoint; returns the frame collection and the diagnostics writer.
+    fn apply(self, out: &Path) -> Result<(PvdWriter, DiagnosticsWriter)> {
+        crate::output::remove_stale_temporaries(out)
+            .with_context(|| format!("cleaning {}", out.display()))?;
+        checkpoint::prune(out, usize::MAX, Some(self.step))
+            .with_context(|| format!("removing checkpoints after step {}", self.step))?;
+        let diag = DiagnosticsWriter::resume(&out.join("diagnostics.csv"), self.csv_keep)
+            .with_context(|| format!("cannot resume {}", out.join("diagnostics.csv").display()))?;
+        self.pvd
+            .save()
+            .with_context(|| format!("updating {}", self.pvd.path().display()))?;
+        for f in &self.frames {
+            match std::fs::remove_file(f) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("removing {}", f.display()))
+                }
+                _ => {}
+            }
         }
+        Ok((self.pvd, diag))
     }
-    Ok((pvd, diag, history_from_rows(&rows)))
 }
 
 fn run_dim<const D: usize>(
@@ -341,30 +312,28 @@ fn run_dim<const D: usize>(
     mut dump: Option<SystemDump>,
 ) -> Result<RunSummary> {
     let out = &opts.out;
+    // Every check comes before the first write into the folder.
+    let folder = match &opts.folder {
+        Some(f) => f.clone(),
+        None if opts.resume.is_some() => {
+            anyhow::ensure!(
+                out.is_dir(),
+                "--resume {}: the run folder does not exist",
+                out.display()
+            );
+            Arc::new(RunFolder::lock(out)?)
+        }
+        None => Arc::new(RunFolder::claim_fresh(out, opts.force)?),
+    };
     if let Some(ck) = &opts.resume {
-        anyhow::ensure!(
-            out.is_dir(),
-            "--resume {}: the run folder does not exist",
-            out.display()
-        );
+        folder.check_checkpoint(ck)?;
         ck.check_scene(&scene)?;
-    } else {
-        check_run_folder(out, opts.force)?;
-        // a fresh run into an old run folder: its checkpoints would be taken for this run's
-        checkpoint::prune(out, 0, None)
-            .with_context(|| format!("removing old checkpoints in {}", out.display()))?;
     }
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create the run folder {}", out.display()))?;
-    crate::output::write_atomic(&out.join("scene.resolved.toml"), |w| {
-        std::io::Write::write_all(w, scene.to_toml().as_bytes())
-    })
-    .context("writing scene.resolved.toml")?;
     let mut timings = Timings::new();
     let t_setup = Instant::now();
     let n_steps = step_count(&scene);
     let mut sim = Simulation::<D>::new(scene, solver, SimulationOptions::default());
-    let reopened = match &opts.resume {
+    let plan = match &opts.resume {
         Some(ck) => {
             anyhow::ensure!(
                 ck.header.dim == D
@@ -381,10 +350,40 @@ fn run_dim<const D: usize>(
             );
             sim.restore_state(&ck.state::<D>())
                 .map_err(|e| anyhow::anyhow!("{}: {e}", ck.path.display()))?;
-            Some(reopen_outputs(out, ck)?)
+            let plan = ResumePlan::new(out, ck)?;
+            if ck.step() >= n_steps {
+                // nothing to do: the folder is left as it is
+                if opts.verbose {
+                    eprintln!(
+                        "mphflow: {} had already finished: its checkpoint is at step {} (t = {} s), the scene ends at step {n_steps}; give a later --end-time to continue it",
+                        out.display(),
+                        ck.step(),
+                        ck.time
+                    );
+                }
+                return Ok(RunSummary {
+                    steps: sim.step,
+                    time: sim.time,
+                    wall: Duration::ZERO,
+                    mean_iterations: 0.0,
+                    frames: 0,
+                    timings,
+                });
+            }
+            Some(plan)
         }
         None => None,
     };
+    // The first writes.
+    if opts.resume.is_none() && run_folder::is_run_folder(out) {
+        // --force into an earlier run's folder: none of its files may pass for this run's
+        folder.clear_earlier_run()?;
+    }
+    folder.record_owner()?;
+    crate::output::write_atomic(&out.join("scene.resolved.toml"), |w| {
+        std::io::Write::write_all(w, sim.scene.to_toml().as_bytes())
+    })
+    .context("writing scene.resolved.toml")?;
     timings.add("run/setup", t_setup.elapsed());
     if opts.verbose {
         eprintln!(
@@ -410,13 +409,12 @@ fn run_dim<const D: usize>(
         }
     }
     let stem = "frame".to_string();
-    let (pvd, mut diag, mut history) = match reopened {
-        Some(r) => r,
+    let (pvd, mut diag) = match plan {
+        Some(p) => p.apply(out)?,
         None => (
             PvdWriter::new(out.join("frames.pvd")).context("creating frames.pvd")?,
             DiagnosticsWriter::create(&out.join("diagnostics.csv"))
                 .context("creating diagnostics.csv")?,
-            Vec::with_capacity(n_steps),
         ),
     };
     let mut frames = FrameWriter {
@@ -439,10 +437,11 @@ fn run_dim<const D: usize>(
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(n_steps as u64);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  ETA {eta}")
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}")
                 .expect("valid template"),
         );
         b.set_position(sim.step as u64);
+        b.set_message(format!("t = {:.4} s  first step  ETA ?", sim.time));
         b
     } else {
         indicatif::ProgressBar::hidden()
@@ -515,36 +514,63 @@ fn run_dim<const D: usize>(
             timings.add(&format!("run/step/{q}"), Duration::from_secs_f64(acc));
         }
         total_iterations += record.solve.iterations;
-        history.push((
-            record.time,
-            record.kinetic,
-            record.elastic + record.surface + record.gravity,
-            record.total_h,
-        ));
-        diag.write(&record).context("writing diagnostics.csv")?;
-        timings.add("run/step", t_step.elapsed());
-        if sim.time + 1e-5 * dt >= next_output {
-            let t_out = Instant::now();
-            frames.write(&sim, None)?;
-            timings.add("run/output", t_out.elapsed());
-            while next_output <= sim.time + 1e-5 * dt {
-                next_output += interval;
+        let mut write_outputs = || -> Result<()> {
+            diag.write(&record).context("writing diagnostics.csv")?;
+            timings.add("run/step", t_step.elapsed());
+            if sim.time + 1e-5 * dt >= next_output {
+                let t_out = Instant::now();
+                frames.write(&sim, None)?;
+                timings.add("run/output", t_out.elapsed());
+                while next_output <= sim.time + 1e-5 * dt {
+                    next_output += interval;
+                }
             }
-        }
-        if sim.time + 1e-5 * dt >= next_checkpoint {
-            let t_out = Instant::now();
-            write_checkpoint(&sim, &sim.state(), opts)?;
-            timings.add("run/checkpoint", t_out.elapsed());
-            while next_checkpoint <= sim.time + 1e-5 * dt {
-                next_checkpoint += checkpoint_every;
+            if sim.time + 1e-5 * dt >= next_checkpoint {
+                let t_out = Instant::now();
+                write_checkpoint(&sim, &sim.state(), opts)?;
+                timings.add("run/checkpoint", t_out.elapsed());
+                while next_checkpoint <= sim.time + 1e-5 * dt {
+                    next_checkpoint += checkpoint_every;
+                }
             }
+            Ok(())
+        };
+        if let Err(e) = write_outputs() {
+            bar.abandon();
+            // A disk or file-size limit (SIGXFSZ is ignored, so it arrives here as an error).
+            // The step's row may be cut, so the checkpoint is of the step before: a resume
+            // drops the cut row and takes this step again.
+            let kept = match write_checkpoint(&sim, &snapshot, opts) {
+                Ok(c) => format!(
+                    "checkpoint {} of step {} is written; resume with `mphflow run --resume {}` once there is room",
+                    c.display(),
+                    snapshot.step,
+                    out.display()
+                ),
+                Err(c) => format!(
+                    "a checkpoint could not be written either ({c:#}); the newest one in {} is the one to resume from",
+                    out.display()
+                ),
+            };
+            return Err(e.context(format!(
+                "writing the output of step {} failed; {kept}",
+                sim.step
+            )));
         }
         bar.inc(1);
-        if last_bar.elapsed() > Duration::from_millis(200) {
-            let rate = (sim.step - first_step) as f64 / t_loop.elapsed().as_secs_f64();
+        let done = sim.step - first_step;
+        let elapsed = t_loop.elapsed().as_secs_f64();
+        if last_bar.elapsed() > Duration::from_millis(100) || sim.step == n_steps {
+            let per_step = elapsed / done.max(1) as f64;
             bar.set_message(format!(
-                "t = {:.4} s  {:.1} steps/s  {} its  max|u| {:.3} m/s",
-                sim.time, rate, record.solve.iterations, record.max_speed
+                "t = {:.4} s  {:.2} steps/s  {} its  max|u| {:.3} m/s  ETA {}",
+                sim.time,
+                1.0 / per_step.max(1e-12),
+                record.solve.iterations,
+                record.max_speed,
+                indicatif::HumanDuration(Duration::from_secs_f64(
+                    per_step * (n_steps - sim.step) as f64
+                ))
             ));
             last_bar = Instant::now();
         }
@@ -555,7 +581,7 @@ fn run_dim<const D: usize>(
             if frames.last_time() != Some(sim.time) {
                 frames.write(&sim, None)?;
             }
-            finish_files(out, &mut timings, t_loop.elapsed(), &history)?;
+            finish_files(out, &mut timings, t_loop.elapsed())?;
             return Err(anyhow::Error::new(Interrupted {
                 signal: signal as i32,
                 step: sim.step,
@@ -571,7 +597,7 @@ fn run_dim<const D: usize>(
         frames.write(&sim, None)?;
     }
     write_checkpoint(&sim, &sim.state(), opts)?;
-    finish_files(out, &mut timings, wall, &history)?;
+    finish_files(out, &mut timings, wall)?;
     let steps = sim.step - first_step;
     let summary = RunSummary {
         steps: sim.step,
@@ -601,30 +627,13 @@ fn run_dim<const D: usize>(
     Ok(summary)
 }
 
-/// `timings.txt` and `energy.svg`.
-fn finish_files(
-    out: &Path,
-    timings: &mut Timings,
-    wall: Duration,
-    history: &[(f64, f64, f64, f64)],
-) -> Result<()> {
+/// `timings.txt` and `energy.svg` (drawn from `diagnostics.csv`, so the run keeps no per-step
+/// history in memory).
+fn finish_files(out: &Path, timings: &mut Timings, wall: Duration) -> Result<()> {
     timings.add("run", wall + timings.total("run/setup"));
     timings
         .write(&out.join("timings.txt"))
         .context("writing timings.txt")?;
-    if history.len() >= 2 {
-        let t: Vec<f64> = history.iter().map(|h| h.0).collect();
-        let k: Vec<f64> = history.iter().map(|h| h.1).collect();
-        let u: Vec<f64> = history.iter().map(|h| h.2 - history[0].2).collect();
-        let h: Vec<f64> = history.iter().map(|h| h.3 - history[0].3).collect();
-        plot_series(
-            &out.join("energy.svg"),
-            "Energy budget (potential and H relative to step 1)",
-            "time [s]",
-            &t,
-            &[("kinetic", &k), ("potential - U(1)", &u), ("H - H(1)", &h)],
-        )
-        .map_err(|e| anyhow::anyhow!("writing energy.svg: {e}"))?;
-    }
+    crate::output::plot_energy(out)?;
     Ok(())
 }

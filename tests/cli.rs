@@ -493,9 +493,16 @@ fn a_folder_that_is_not_a_run_is_refused_unless_forced() {
         std::fs::read_to_string(out.join("chapter1.tex")).unwrap(),
         "keep me"
     );
-    // Now it is a run folder: a second run may write into it without --force.
+    // Now it is a run folder: a second run is refused (tests/run_folder.rs has the rest), and
+    // --force replaces the run's files only.
     let (ok, _, err) = mphflow(&["run", &file, "--out", o, "-q"]);
+    assert!(!ok && err.contains("--resume"), "{err}");
+    let (ok, _, err) = mphflow(&["run", &file, "--out", o, "-q", "--force"]);
     assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("chapter1.tex")).unwrap(),
+        "keep me"
+    );
 }
 
 #[test]

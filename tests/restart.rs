@@ -12,11 +12,11 @@
 use mphflow::checkpoint::{self, Checkpoint};
 
 mod common;
-use common::write_scene;
+use common::{csv_steps, pvd_times, wait_for_rows, write_scene};
 use mphflow::output::{read_pvd, read_vtu, FieldData};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A tank with a paddle that translates and rotates (method.md §6), gravity, all of κ, λ, μ.
 const PADDLE: &str = r#"dim = 2
@@ -97,33 +97,6 @@ fn stderr(o: &Output) -> String {
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-/// Step numbers of diagnostics.csv, checking every row has the header's field count and ends
-/// with a newline.
-fn csv_steps(dir: &Path) -> Vec<usize> {
-    let text = std::fs::read_to_string(dir.join("diagnostics.csv")).unwrap();
-    assert!(text.is_empty() || text.ends_with('\n'), "cut last row");
-    let mut lines = text.lines();
-    let Some(header) = lines.next() else {
-        return vec![];
-    };
-    let n = header.split(',').count();
-    lines
-        .map(|l| {
-            assert_eq!(l.split(',').count(), n, "incomplete row `{l}`");
-            l.split(',').next().unwrap().parse().unwrap()
-        })
-        .collect()
-}
-
-/// Frame times of frames.pvd, checking each listed frame parses.
-fn pvd_times(dir: &Path) -> Vec<f64> {
-    let entries = read_pvd(&dir.join("frames.pvd")).unwrap();
-    for (_, f) in &entries {
-        read_vtu(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
-    }
-    entries.iter().map(|e| e.0).collect()
 }
 
 fn assert_continuous(dir: &Path, n_steps: usize) {
@@ -355,19 +328,7 @@ fn interrupt(args: &[&str], dir: &Path, rows: usize, signal: i32) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    let csv = dir.join("diagnostics.csv");
-    while std::fs::read_to_string(&csv)
-        .map(|t| t.lines().count())
-        .unwrap_or(0)
-        <= rows
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "the run never got going"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_rows(dir, rows);
     // SAFETY: kill(2) on our own child's pid.
     assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
     child.wait_with_output().unwrap()
@@ -588,6 +549,7 @@ fn files_survive_sigkill_at_random_moments_and_the_run_resumes() {
                 "--out",
                 s(&run),
                 "-q",
+                "--force",
                 "--checkpoint-every",
                 "0.005",
             ]);
@@ -625,12 +587,14 @@ fn files_survive_sigkill_at_random_moments_and_the_run_resumes() {
         f.write_all(b"999,1.0e-3,").unwrap();
     }
     if checkpoint::list(&run).is_empty() {
+        // killed before its first checkpoint: start again (--force: the folder is a run's)
         ok(&[
             "run",
             &scene,
             "--out",
             s(&run),
             "-q",
+            "--force",
             "--checkpoint-every",
             "0.005",
         ]);

@@ -18,7 +18,7 @@ pub mod vtu;
 
 pub use plot::{plot_series, write_charts, write_heatmap, Chart, HeatMap, Series, SeriesStyle};
 pub use pvd::{read_pvd, PvdWriter};
-pub use run_plot::{plot_run, RunPlotError};
+pub use run_plot::{plot_energy, plot_run, RunPlotError};
 pub use timing::{Stopwatch, Timings};
 pub use vtu::{
     read_vtu, write_vtu, FieldData, FieldValues, PointField, VtuData, VtuField, VtuWriter,

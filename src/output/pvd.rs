@@ -23,9 +23,9 @@ impl PvdWriter {
         Ok(writer)
     }
 
-    /// Reopens the collection at `path` for a resumed run: keeps the frames at times `<= until`
-    /// (each time once), rewrites the file and returns the frames it dropped. A missing file
-    /// starts an empty collection.
+    /// Reopens the collection at `path` for a resumed run, reading only: keeps the frames at
+    /// times `<= until` (each time once) and returns the frames it dropped. A missing file
+    /// starts an empty collection. [`PvdWriter::save`] writes the kept list.
     pub fn resume(path: impl Into<PathBuf>, until: f64) -> io::Result<(Self, Vec<(f64, String)>)> {
         let path = path.into();
         let entries = if path.exists() {
@@ -40,8 +40,12 @@ impl PvdWriter {
             path,
             entries: kept,
         };
-        writer.rewrite()?;
         Ok((writer, dropped))
+    }
+
+    /// Rewrites the file with the current entries.
+    pub fn save(&self) -> io::Result<()> {
+        self.rewrite()
     }
 
     /// Adds the frame `relative_file` (relative to the `.pvd`'s folder, `/`-separated) at

@@ -45,8 +45,10 @@ struct Table {
 }
 
 impl Table {
-    /// Reads the numeric columns `wanted` that exist (by name); text columns are skipped.
-    fn read(path: &Path, wanted: &[String]) -> Result<Table, RunPlotError> {
+    /// Reads the numeric columns `wanted` that exist (by name); text columns are skipped. At
+    /// most `2 max_rows` rows are kept: every k-th row, k doubling as the file goes on, plus the
+    /// last, so memory does not grow with the number of steps.
+    fn read(path: &Path, wanted: &[String], max_rows: usize) -> Result<Table, RunPlotError> {
         let malformed = |message: String| RunPlotError::Malformed {
             path: path.to_path_buf(),
             message,
@@ -69,17 +71,42 @@ impl Table {
             .filter_map(|w| header.iter().position(|h| h == w).map(|i| (w.clone(), i)))
             .collect();
         let mut columns = vec![Vec::new(); found.len()];
-        for record in reader.records() {
+        let max_rows = max_rows.max(1);
+        let mut stride = 1usize;
+        let mut last: Option<Vec<f64>> = None;
+        for (row, record) in reader.records().enumerate() {
             let record = record.map_err(|e| malformed(e.to_string()))?;
             let line = record.position().map_or(0, |p| p.line());
-            for ((name, i), column) in found.iter().zip(&mut columns) {
+            let mut values = Vec::with_capacity(found.len());
+            for (name, i) in &found {
                 let text = record.get(*i).unwrap_or("").trim();
                 let value = text.parse::<f64>().map_err(|_| {
                     malformed(format!(
                         "line {line}: column `{name}`: `{text}` is not a number"
                     ))
                 })?;
-                column.push(value);
+                values.push(value);
+            }
+            if row % stride == 0 {
+                for (column, v) in columns.iter_mut().zip(&values) {
+                    column.push(*v);
+                }
+                last = None;
+                if columns.first().is_some_and(|c| c.len() >= 2 * max_rows) {
+                    // keep every other kept row: rows 0, 2k, 4k, ...
+                    for column in &mut columns {
+                        let thinned: Vec<f64> = column.iter().step_by(2).copied().collect();
+                        *column = thinned;
+                    }
+                    stride *= 2;
+                }
+            } else {
+                last = Some(values);
+            }
+        }
+        if let Some(values) = last {
+            for (column, v) in columns.iter_mut().zip(values) {
+                column.push(v);
             }
         }
         if columns.first().is_none_or(Vec::is_empty) {
@@ -179,6 +206,9 @@ fn charts(t: &Table) -> Vec<Chart> {
     ]
 }
 
+/// Rows plotted at most (about; see [`Table::read`]).
+const MAX_ROWS: usize = 20_000;
+
 /// Budget columns (absent in runs written before they existed).
 const BUDGET: [&str; 5] = [
     "dissipated_viscous",
@@ -213,9 +243,44 @@ pub fn plot_run(run_dir: &Path, out: Option<&Path>) -> Result<PathBuf, RunPlotEr
             wanted.push(name.to_string());
         }
     }
-    let table = Table::read(&csv, &wanted)?;
+    let table = Table::read(&csv, &wanted, MAX_ROWS)?;
     let out = out.map_or_else(|| run_dir.join("summary.png"), Path::to_path_buf);
     write_charts(&out, &charts(&table))
         .map_err(|e| RunPlotError::Write(format!("plotting {}: {e}", table.path.display())))?;
     Ok(out)
+}
+
+/// Writes `run_dir/energy.svg` (kinetic energy, potential and H relative to the first row)
+/// from `diagnostics.csv`, and returns its path; `None` for fewer than two rows.
+pub fn plot_energy(run_dir: &Path) -> Result<Option<PathBuf>, RunPlotError> {
+    let csv = run_dir.join("diagnostics.csv");
+    let wanted: Vec<String> = REQUIRED[..6].iter().map(|s| s.to_string()).collect();
+    let t = match Table::read(&csv, &wanted, MAX_ROWS) {
+        Ok(t) if t.require("time").len() >= 2 => t,
+        Ok(_) => return Ok(None),
+        Err(RunPlotError::Malformed { message, .. }) if message == "no data rows" => {
+            return Ok(None)
+        }
+        Err(e) => return Err(e),
+    };
+    let potential: Vec<f64> = (0..t.require("time").len())
+        .map(|i| {
+            t.require("elastic")[i] + t.require("surface")[i] + t.require("gravity_potential")[i]
+        })
+        .collect();
+    let relative = |y: &[f64]| y.iter().map(|v| v - y[0]).collect::<Vec<f64>>();
+    let out = run_dir.join("energy.svg");
+    super::plot_series(
+        &out,
+        "Energy budget (potential and H relative to step 1)",
+        "time [s]",
+        t.require("time"),
+        &[
+            ("kinetic", t.require("kinetic")),
+            ("potential - U(1)", &relative(&potential)),
+            ("H - H(1)", &relative(t.require("total_h"))),
+        ],
+    )
+    .map_err(|e| RunPlotError::Write(format!("writing {}: {e}", out.display())))?;
+    Ok(Some(out))
 }

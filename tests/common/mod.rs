@@ -76,3 +76,107 @@ pub fn write_scene(dir: &Path, name: &str, text: &str) -> String {
     std::fs::write(&p, text).unwrap();
     p.display().to_string()
 }
+
+/// A small 2D tank (a few hundred particles, native solver) for tests of the run folder;
+/// `end_time` is meant to be overridden.
+pub const TINY_TANK: &str = r#"dim = 2
+spacing = 0.1
+dt = 1e-3
+end_time = 0.02
+gravity = [0.0, -9.8]
+
+[domain]
+min = [-0.4, -0.4]
+max = [1.4, 1.4]
+
+[[phase]]
+name = "water"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+
+[[wall]]
+name = "tank"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+geometry = { shape = "tank", min = [0.0, 0.0], max = [1.0, 1.0], open = ["+y"] }
+
+[[region]]
+phase = "water"
+geometry = { shape = "box", min = [0.0, 0.0], max = [0.5, 0.6] }
+
+[output]
+interval = 0.005
+fields = ["velocity", "pressure", "type"]
+
+[solver]
+backend = "native"
+"#;
+
+/// Step numbers of `dir/diagnostics.csv`, checking that every row has the header's field count
+/// and that the file ends with a newline.
+pub fn csv_steps(dir: &Path) -> Vec<usize> {
+    let text = std::fs::read_to_string(dir.join("diagnostics.csv")).unwrap();
+    assert!(text.is_empty() || text.ends_with('\n'), "cut last row");
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return vec![];
+    };
+    let n = header.split(',').count();
+    lines
+        .map(|l| {
+            assert_eq!(l.split(',').count(), n, "incomplete row `{l}`");
+            l.split(',').next().unwrap().parse().unwrap()
+        })
+        .collect()
+}
+
+/// Frame times of `dir/frames.pvd`, checking that each listed frame exists and parses.
+pub fn pvd_times(dir: &Path) -> Vec<f64> {
+    let entries = mphflow::output::read_pvd(&dir.join("frames.pvd")).unwrap();
+    for (_, f) in &entries {
+        mphflow::output::read_vtu(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
+    entries.iter().map(|e| e.0).collect()
+}
+
+/// Every file of `dir` (not recursive) with its bytes, sorted by name: equal before and after
+/// an operation that must change nothing.
+pub fn folder_contents(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .map(|r| {
+            r.flatten()
+                .filter(|e| e.path().is_file())
+                .map(|e| {
+                    (
+                        e.file_name().to_string_lossy().into_owned(),
+                        std::fs::read(e.path()).unwrap(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Waits until `dir/diagnostics.csv` has more than `rows` rows (header included) or panics
+/// after a minute.
+pub fn wait_for_rows(dir: &Path, rows: usize) {
+    let start = std::time::Instant::now();
+    let csv = dir.join("diagnostics.csv");
+    while std::fs::read_to_string(&csv)
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+        <= rows
+    {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "the run never got to {rows} rows"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+}
