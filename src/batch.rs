@@ -21,6 +21,8 @@ pub struct BatchOptions {
     pub set: Vec<String>,
     /// `--solver` for every scene.
     pub solver: Option<String>,
+    /// Rerun into an existing `out` (passed to every run as `--force`).
+    pub force: bool,
     /// PETSc options for every scene.
     pub petsc_options: Vec<String>,
     /// Show a progress bar (otherwise one line per finished scene).
@@ -94,6 +96,7 @@ fn stem(p: &Path) -> String {
 /// Runs every scene and returns the rows in scene order (also writes nothing; see
 /// [`write_summary`]). `done` sees each row as it finishes.
 pub fn run_batch(opts: &BatchOptions, mut done: impl FnMut(&BatchRow)) -> Result<Vec<BatchRow>> {
+    crate::run_folder::check_batch_folder(&opts.out, "batch", opts.force)?;
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let exe = std::env::current_exe().context("cannot locate the mphflow executable")?;
@@ -102,6 +105,9 @@ pub fn run_batch(opts: &BatchOptions, mut done: impl FnMut(&BatchRow)) -> Result
         let run_dir = opts.out.join(&name);
         let mut args: Vec<OsString> = vec!["run".into(), scene.into(), "--out".into()];
         args.push(run_dir.clone().into());
+        if opts.force {
+            args.push("--force".into());
+        }
         for s in &opts.set {
             args.push("--set".into());
             args.push(s.into());

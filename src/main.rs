@@ -180,6 +180,9 @@ enum Command {
         /// Linear solver backend for every scene.
         #[arg(long, value_name = "native|petsc")]
         solver: Option<String>,
+        /// Rerun into an existing --out folder; each run gets --force and replaces its folder.
+        #[arg(long)]
+        force: bool,
     },
     /// Run one scene over the cartesian product of parameter values and solver strategies
     /// (`strategy` = native, gmres+hypre, cg+hypre, cg+gamg, cg+jacobi, cholesky+mumps or
@@ -205,6 +208,9 @@ enum Command {
         /// Override a key in every run, e.g. `--set end_time=0.01`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// Rerun into an existing --out folder; each run gets --force and replaces its folder.
+        #[arg(long)]
+        force: bool,
         /// What errors are measured against.
         #[arg(long, value_enum, default_value = "finest")]
         reference: ReferenceChoice,
@@ -448,7 +454,8 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             out,
             set,
             solver,
-        } => batch(scenes, jobs, out, set, solver, petsc_options),
+            force,
+        } => batch(scenes, jobs, out, set, solver, force, petsc_options),
         Command::Sweep {
             scene,
             grid,
@@ -457,6 +464,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             timing,
             out,
             set,
+            force,
             reference,
             quiet,
         } => {
@@ -474,6 +482,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 jobs: jobs.unwrap_or_else(mphflow::batch::default_jobs),
                 timing,
                 out,
+                force,
                 reference: match reference {
                     ReferenceChoice::Finest => mphflow::sweep::Reference::Finest,
                     ReferenceChoice::Analytical => mphflow::sweep::Reference::Analytical,
@@ -902,6 +911,7 @@ fn batch(
     out: PathBuf,
     set: Vec<String>,
     solver: Option<String>,
+    force: bool,
     petsc_options: Vec<String>,
 ) -> Result<()> {
     let scenes = mphflow::batch::expand_scenes(&inputs)?;
@@ -911,6 +921,7 @@ fn batch(
         out,
         set,
         solver,
+        force,
         petsc_options,
         progress: std::io::stderr().is_terminal(),
     };

@@ -324,6 +324,18 @@ impl Drop for RunFolder {
     }
 }
 
+/// Refuses an existing, non-empty output folder of `batch` or `sweep` (`what`) unless `force`:
+/// its runs would be refused one by one, or with `--force` replaced.
+pub fn check_batch_folder(out: &Path, what: &str, force: bool) -> Result<()> {
+    let used = std::fs::read_dir(out).is_ok_and(|mut r| r.next().is_some());
+    anyhow::ensure!(
+        force || !used,
+        "--out {} already holds files (an earlier {what}?); choose another --out, or pass --force to rerun into it (every run's folder is then replaced: --force is passed to each `mphflow run`)",
+        out.display()
+    );
+    Ok(())
+}
+
 /// Whether `dir` holds any of [`MARKERS`].
 pub fn is_run_folder(dir: &Path) -> bool {
     MARKERS.iter().any(|m| dir.join(m).exists())

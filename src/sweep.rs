@@ -231,6 +231,8 @@ pub struct SweepOptions {
     /// Timing mode: one run at a time (set `jobs` to 1).
     pub timing: bool,
     pub out: PathBuf,
+    /// Rerun into an existing `out` (passed to every run as `--force`).
+    pub force: bool,
     pub reference: Reference,
     /// PETSc options for every PETSc run (after the strategy's).
     pub petsc_options: Vec<String>,
@@ -458,6 +460,9 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
             "--out".into(),
             run_dir.into(),
         ];
+        if opts.force {
+            args.push("--force".into());
+        }
         for s in &sets {
             args.push("--set".into());
             args.push(s.into());
@@ -558,6 +563,7 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
     let base = Scene::load(&opts.scene, &opts.set)?;
     let (type_id, phase) = lightest_phase(&base)?;
     let dim = base.dim;
+    crate::run_folder::check_batch_folder(&opts.out, "sweep", opts.force)?;
     std::fs::create_dir_all(opts.out.join("runs"))
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let exe = std::env::current_exe().context("cannot locate the mphflow executable")?;

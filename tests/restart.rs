@@ -193,8 +193,17 @@ fn half_run_plus_resume_is_bitwise_identical_with_a_moving_wall() {
     ok(&["run", "--resume", s(&b), "--end-time", "0.05", "-q"]);
     assert_continuous(&b, 50);
     assert_eq!(*pvd_times(&b).last().unwrap(), 0.05);
-    // a fresh run into the folder drops the old run's checkpoints
-    ok(&["run", &scene, "--out", s(&b), "-q", "--end-time", "0.01"]);
+    // a fresh run into the folder (--force) drops the old run's checkpoints
+    ok(&[
+        "run",
+        &scene,
+        "--out",
+        s(&b),
+        "-q",
+        "--end-time",
+        "0.01",
+        "--force",
+    ]);
     let kept: Vec<usize> = checkpoint::list(&b).iter().map(|c| c.0).collect();
     assert_eq!(kept, vec![10]);
 }

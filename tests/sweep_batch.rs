@@ -136,6 +136,39 @@ fn batch_runs_every_scene_and_reports_the_failed_one() {
         assert!(good.join(f).is_file(), "missing {f} in the good run");
     }
     assert!(out.join("broken.log").is_file());
+
+    // a rerun into the batch folder is refused, and --force reruns every scene into it
+    let rows_of = |run: &Path| {
+        std::fs::read_to_string(run.join("diagnostics.csv"))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    let good_scene = scenes.join("good.toml");
+    let args = |extra: &[&'static str]| {
+        let mut a = vec![
+            "batch".to_string(),
+            good_scene.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+            "--set".into(),
+            "end_time=0.003".into(),
+        ];
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let a = args(&[]);
+    let (ok, err) = mphflow(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!ok && err.contains("--force"), "{err}");
+    assert_eq!(rows_of(&good), 6, "the refused batch changed a run");
+    let a = args(&["--force"]);
+    let (ok, err) = mphflow(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{err}");
+    assert_eq!(
+        rows_of(&good),
+        4,
+        "--force reran the scene (header + 3 steps)"
+    );
 }
 
 #[test]
