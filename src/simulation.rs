@@ -42,19 +42,22 @@ pub enum StepError {
         particles: Vec<usize>,
     },
     /// The linear solve did not converge.
-    #[error("step {step}: the velocity solve did not converge ({}: {} iterations, relative residual {:.3e}, {}+{}; largest residuals at fluid particles {}); raise [solver] max_iterations, loosen rtol, or try another preconditioner", report.reason, report.iterations, report.relative_residual, report.method, report.preconditioner, list_ids(particles))]
+    #[error("step {step}: the velocity solve did not converge ({}: {} iterations, relative residual {:.3e}, {}+{}; largest residuals at fluid particles {}); {hint}", report.reason, report.iterations, report.relative_residual, report.method, report.preconditioner, list_ids(particles))]
     NotConverged {
         step: usize,
+        /// What to change: the iteration limit that stopped it, or the tolerance or method.
+        hint: String,
         /// The solver's report (boxed: it is large and errors are rare).
         report: Box<SolveReport>,
         /// Fluid particles with the largest residual `|b - A U|` (at most [`MAX_LISTED`]).
         particles: Vec<usize>,
     },
     /// The solver backend failed.
-    #[error("step {step}: {source}")]
+    #[error("step {step}: {error}")]
     Solver {
         step: usize,
-        source: SolverError,
+        /// Printed in the message, so not a `source` (an error chain would print it twice).
+        error: SolverError,
         /// Particles involved, when the backend's failure points at some.
         particles: Vec<usize>,
     },
@@ -615,16 +618,27 @@ impl<const D: usize> Simulation<D> {
                     what: format!("velocity system: {what}"),
                     particles: non_finite_rows(&self.system),
                 },
-                source => StepError::Solver {
+                error => StepError::Solver {
                     step,
-                    source,
+                    error,
                     particles: vec![],
                 },
             })?;
         lap(&mut stages, "solve");
         if !report.converged {
+            let limit = self.scene.solver.max_iterations;
+            let hint = if report.reason == "DIVERGED_ITS" && report.iterations < limit {
+                // the KSP stopped below [solver] max_iterations: an option set its own limit
+                format!(
+                    "the solver stopped at an iteration limit of {} set by a PETSc option (-ksp_max_it, below [solver] max_iterations = {limit}): raise or drop that option, loosen rtol, or try another preconditioner",
+                    report.iterations
+                )
+            } else {
+                "raise [solver] max_iterations, loosen rtol, or try another preconditioner".into()
+            };
             return Err(StepError::NotConverged {
                 step,
+                hint,
                 report: Box::new(report),
                 particles: largest_residuals(&self.system, &self.solution, &mut self.product),
             });

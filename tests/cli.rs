@@ -426,6 +426,12 @@ mod petsc_cli {
                 && err.contains("relative residual"),
             "{err}"
         );
+        // the limit came from -ksp_max_it, not from [solver] max_iterations
+        assert!(
+            err.contains("set by a PETSc option (-ksp_max_it")
+                && !err.contains("raise [solver] max_iterations"),
+            "{err}"
+        );
         let pvd = std::fs::read_to_string(out.join("frames.pvd")).unwrap();
         assert_eq!(
             pvd.matches("<DataSet").count(),
@@ -433,6 +439,64 @@ mod petsc_cli {
             "the initial frame is the last good one: {pvd}"
         );
         assert!(mphflow::output::read_vtu(&out.join("frame_000000.vtu")).is_ok());
+    }
+
+    #[test]
+    fn petsc_out_of_memory_names_the_strategy_once() {
+        use std::os::unix::process::CommandExt;
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_mphflow"));
+        // 37,500 unknowns and an LU factorization in natural order, in 600 MB of address space
+        cmd.args([
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            "--set",
+            "spacing=0.004",
+            "--set",
+            "domain.min=[-0.1,-0.1]",
+            "--set",
+            "domain.max=[1.1,1.1]",
+            "--set",
+            "dt=1e-4",
+            "--end-time",
+            "1e-4",
+            "-pc_type",
+            "lu",
+            "-pc_factor_mat_ordering_type",
+            "natural",
+        ]);
+        // SAFETY: setrlimit in the child before exec; no allocation, no locks.
+        unsafe {
+            cmd.pre_exec(|| {
+                let r = libc::rlimit {
+                    rlim_cur: 600 << 20,
+                    rlim_max: 600 << 20,
+                };
+                if libc::setrlimit(libc::RLIMIT_AS, &r) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(3), "{err}");
+        assert!(
+            err.contains("out of memory")
+                && err.contains("-pc_type lu")
+                && err.contains("37500 unknowns"),
+            "{err}"
+        );
+        assert_eq!(
+            err.matches("PetscMallocAlign").count(),
+            1,
+            "printed once: {err}"
+        );
     }
 
     #[test]

@@ -242,9 +242,27 @@ impl LinearSolver for PetscKsp {
         x: &mut [f64],
     ) -> Result<SolveReport, SolverError> {
         check_finite(system)?;
-        Ok(self.solve_checked(system, x)?)
+        self.solve_checked(system, x).map_err(|e| {
+            // PetscMallocAlign's failures arrive with other codes too (4008 seen here)
+            let oom = e.code == PETSC_ERR_MEM || e.message.starts_with("PetscMallocAlign()");
+            if !oom {
+                return e.into();
+            }
+            let strategy = match (self.ksp.method(), self.ksp.preconditioner()) {
+                (Ok(k), Ok(p)) => format!("-ksp_type {k} -pc_type {p}"),
+                _ => "this KSP and PC".into(),
+            };
+            SolverError::Backend(format!(
+                "out of memory: PETSc could not allocate what {strategy} needs for {} unknowns ({}); a direct factorization (-pc_type lu or cholesky) grows much faster than the system, so choose an iterative preconditioner (e.g. -pc_type hypre or gamg) or a coarser spacing",
+                system.unknowns(),
+                e.message
+            ))
+        })
     }
 }
+
+/// PETSc's `PETSC_ERR_MEM` (petscerror.h): unable to allocate requested memory.
+const PETSC_ERR_MEM: i32 = 55;
 
 /// The inner solver of the pressure-Schur preconditioner ([`crate::solver::schur`]): a KSP with
 /// options prefix `schur_` on the scalar pressure matrix `S`. Defaults: CG to rtol 1e-7 with
