@@ -437,13 +437,26 @@ impl Checkpoint {
         if d != 2 && d != 3 {
             return Err(corrupt(&format!("dim = {d}")));
         }
-        let n_f64 = 6 + d * (header.n_moving_walls + 2 * header.n_particles + header.n_unwrapped);
+        // checked: a damaged header must not wrap around to a plausible size
+        let sizes = || -> Option<(usize, usize)> {
+            let per_dim = header
+                .n_particles
+                .checked_mul(2)?
+                .checked_add(header.n_moving_walls)?
+                .checked_add(header.n_unwrapped)?;
+            let n_f64 = d.checked_mul(per_dim)?.checked_add(6)?;
+            let bytes = n_f64
+                .checked_mul(8)?
+                .checked_add(header.n_particles.checked_mul(2)?)?;
+            Some((n_f64, bytes))
+        };
+        let (n_f64, expected) =
+            sizes().ok_or_else(|| corrupt("the header's counts overflow the address space"))?;
         let payload = &body[header_end..];
-        if payload.len() != 8 * n_f64 + 2 * header.n_particles {
+        if payload.len() != expected {
             return Err(corrupt(&format!(
-                "the payload has {} bytes, the header announces {}",
+                "the payload has {} bytes, the header announces {expected}",
                 payload.len(),
-                8 * n_f64 + 2 * header.n_particles
             )));
         }
         let (floats, types) = payload.split_at(8 * n_f64);
@@ -561,6 +574,11 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("checksum"), "{e}");
+        // counts that would wrap around the address space
+        let mut huge = sample();
+        huge.header.n_particles = usize::MAX / 2 + 1;
+        let e = Checkpoint::from_bytes(&huge.to_bytes(), "t").unwrap_err();
+        assert!(e.to_string().contains("overflow"), "{e}");
         let mut v2 = b;
         v2[8] = 2;
         let e = Checkpoint::from_bytes(&v2, "t").unwrap_err().to_string();

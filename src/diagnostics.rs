@@ -128,7 +128,7 @@ impl DiagnosticsWriter {
             kept += n as u64;
             expect += 1;
         }
-        if expect.max(1) != through + 1 {
+        if Some(expect.max(1)) != through.checked_add(1) {
             return Err(format!(
                 "{name}: has rows up to step {} but the checkpoint is at step {through}; cannot continue it without a gap",
                 expect.saturating_sub(1)
