@@ -37,10 +37,13 @@ enum Command {
     },
     /// Run a scene and write frames, diagnostics, timings and checkpoints into a run folder.
     ///
-    /// SIGINT/SIGTERM finish the current step, write a checkpoint and the last frame and exit
-    /// with status 130/143 (a second signal exits at once); a fault (diverged or unconverged
-    /// solve, non-finite value, particle out of the domain) writes a checkpoint and a frame of
-    /// the last good step and exits with status 3; other errors exit with 1.
+    /// A run folder belongs to one run: an existing one is refused unless --force (continue it
+    /// with --resume), and a folder another process writes is refused with its PID.
+    /// SIGINT/SIGTERM/SIGHUP finish the current step, write a checkpoint and the last frame and
+    /// exit with status 130/143/129 (a second signal exits at once, saying what is kept); a
+    /// fault (diverged or unconverged solve, non-finite value, particle out of the domain)
+    /// writes a checkpoint and a frame of the last good step and exits with status 3; other
+    /// errors (a full disk or file-size limit included) exit with 1.
     Run {
         /// Scene file (TOML); optional with --resume, which takes the checkpoint's scene.
         #[arg(required_unless_present = "resume")]
@@ -73,7 +76,8 @@ enum Command {
         /// No progress bar and no summary.
         #[arg(long, short)]
         quiet: bool,
-        /// Write into an existing --out folder even if it is not an mphflow run folder.
+        /// Write into an existing --out folder: an earlier run's checkpoints, frames and
+        /// diagnostics there are deleted first; other files are left alone.
         #[arg(long)]
         force: bool,
         /// Refuse to start if `mphflow check` would warn (thin walls, CFL, kappa*dt > 2*lambda, ...).

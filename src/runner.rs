@@ -15,6 +15,10 @@
 //!
 //! [`RunOptions::resume`] continues a run folder from a checkpoint: rows of `diagnostics.csv`
 //! and `frames.pvd` entries after it are dropped, then the run appends.
+//!
+//! The run holds its folder ([`crate::run_folder`]) from before its first check to its end, and
+//! every check (folder, checkpoint, scene, particles, rows) comes before the first write. Nothing
+//! is kept per step in memory.
 
 use crate::checkpoint::{self, Checkpoint};
 use crate::diagnostics::{DiagnosticsWriter, StepRecord};
@@ -41,7 +45,7 @@ pub struct RunOptions {
     pub verbose: bool,
     /// Steps whose velocity system is handed to `dump` before the solve's result is used.
     pub dump_steps: Vec<usize>,
-    /// Write into an existing folder even if it is not an mphflow run folder.
+    /// Claim an existing folder: an earlier run there is replaced, other files stay.
     pub force: bool,
     /// Continue `out` from this checkpoint (see [`checkpoint::latest`]).
     pub resume: Option<Checkpoint>,
