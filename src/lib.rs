@@ -22,6 +22,7 @@
 //! * [`diagnostics`]: energy budget, momenta, per-step CSV rows.
 //! * [`output`]: VTU/PVD frames, the timing tree.
 //! * [`simulation`]: the step pipeline composed from the scene.
+//! * [`reduce`]: parallel sums with the same bits for any thread count.
 //! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`]:
 //!   `mphflow bench` (solver strategies compared in one process); [`validate`]: `mphflow validate`
 //!   (validation cases against references, with a report); [`batch`] and [`sweep`]: `mphflow
@@ -43,6 +44,7 @@ pub mod kernel;
 pub mod neighbors;
 pub mod output;
 pub mod particles;
+pub mod reduce;
 pub mod runner;
 pub mod scene;
 pub mod simulation;
