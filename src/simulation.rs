@@ -11,6 +11,7 @@ use crate::effects::{Gravity, PeriodicWrap, SurfaceTension, WallMotion};
 use crate::kernel::{cof_k, Kernels};
 use crate::neighbors::{BoxGeometry, NeighborLists};
 use crate::particles::{MaterialTable, Particles};
+use crate::reduce;
 use crate::scene::fill::{fill, to_vector};
 use crate::scene::Scene;
 use crate::solver::{LinearSolver, SolveReport, SolverError};
@@ -407,12 +408,8 @@ impl<const D: usize> Simulation<D> {
 
     /// Kinetic energy `Σ ½ m |u|²` of the fluid.
     pub fn kinetic_energy(&self) -> f64 {
-        let nf = self.particles.n_fluid;
-        self.particles.u[..nf]
-            .par_iter()
-            .zip(self.masses.par_iter())
-            .map(|(u, m)| 0.5 * m * u.norm_squared())
-            .sum()
+        let (u, m) = (&self.particles.u, &self.masses);
+        reduce::sum(self.particles.n_fluid, |i| 0.5 * m[i] * u[i].norm_squared())
     }
 
     /// Fluid masses.
@@ -424,11 +421,10 @@ impl<const D: usize> Simulation<D> {
     pub fn elastic_energy(&self) -> f64 {
         let v = self.kernels.volume;
         let (t, k) = (&self.particles.type_id, &self.materials.bulk_modulus);
-        self.strain
-            .par_iter()
-            .enumerate()
-            .map(|(i, e)| 0.5 * k[t[i] as usize] * e.max(0.0).powi(2) * v)
-            .sum()
+        let e = &self.strain;
+        reduce::sum(e.len(), |i| {
+            0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
+        })
     }
 
     /// Surface energy `U_A + U_G` (0 without surface tension).

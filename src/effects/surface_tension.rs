@@ -93,13 +93,10 @@ impl SurfaceTension {
     ) -> f64 {
         let l = k.spacing;
         let v = k.volume;
-        (0..types.len())
-            .into_par_iter()
-            .map(|i| {
-                let t = types[i] as usize;
-                let dn = (n_a[i] - k.n0a).min(0.0);
-                (mats.cof_a[t] * dn * dn + mats.a[t] * grad[i].norm_squared()) * v / (2.0 * l)
-            })
-            .sum()
+        crate::reduce::sum(types.len(), |i| {
+            let t = types[i] as usize;
+            let dn = (n_a[i] - k.n0a).min(0.0);
+            (mats.cof_a[t] * dn * dn + mats.a[t] * grad[i].norm_squared()) * v / (2.0 * l)
+        })
     }
 }

@@ -10,6 +10,7 @@
 
 use super::schur::{PressureSchur, SchurInner};
 use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
+use crate::reduce::dot;
 use crate::system::VelocitySystem;
 use rayon::prelude::*;
 
@@ -124,14 +125,6 @@ impl NativeCg {
 
 /// Smallest piece of a vector one rayon task handles (tiny tasks cost more than they save).
 const MIN_LEN: usize = 4096;
-
-/// Parallel dot product (also used by the pressure-Schur inner CG).
-pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_chunks(MIN_LEN)
-        .zip(b.par_chunks(MIN_LEN))
-        .map(|(x, y)| x.iter().zip(y).map(|(x, y)| x * y).sum::<f64>())
-        .sum()
-}
 
 impl LinearSolver for NativeCg {
     fn name(&self) -> String {

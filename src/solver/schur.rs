@@ -26,8 +26,8 @@
 //! An inexact inner solve makes `B` vary slightly from call to call, which the outer CG absorbs
 //! with the flexible `β` (see [`super::native_cg`]).
 
-use super::native_cg::dot;
 use super::SolverError;
+use crate::reduce::dot;
 use crate::system::{BlockCsr, PressureCoupling, VelocitySystem};
 use rayon::prelude::*;
 

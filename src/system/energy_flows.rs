@@ -20,8 +20,8 @@ use super::VelocitySystem;
 use crate::kernel::Kernels;
 use crate::neighbors::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
+use crate::reduce;
 use crate::Vector;
-use rayon::prelude::*;
 
 /// Energy that left or entered the fluid, per step or summed over steps (J, J/m in 2D).
 ///
@@ -93,47 +93,45 @@ fn bulk_terms<const D: usize>(
     let nf = p.n_fluid;
     let weight = PressureWeight::new(k);
     let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
-    (0..p.len())
-        .into_par_iter()
-        .map(|kk| {
-            let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
-            if lam == 0.0 {
-                return (0.0, 0.0, 0.0);
+    let [bulk, wall_bulk, fluid_bulk] = reduce::sums(p.len(), |kk| {
+        let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
+        if lam == 0.0 {
+            return [0.0; 3];
+        }
+        let is_wall = kk >= nf;
+        let (uk_fluid, uk_wall) = if is_wall {
+            (Vector::<D>::zeros(), p.u[kk])
+        } else {
+            (fluid_new(kk), Vector::<D>::zeros())
+        };
+        let (mut d_fluid, mut d_wall, mut touches_fluid) = (0.0, 0.0, !is_wall);
+        for e in nl.within(kk, k.r_p) {
+            let j = e.j as usize;
+            // a wall–wall pair of stationary walls adds nothing
+            if e.r == 0.0 || (is_wall && j >= nf && !walls_move) {
+                continue;
             }
-            let is_wall = kk >= nf;
-            let (uk_fluid, uk_wall) = if is_wall {
-                (Vector::<D>::zeros(), p.u[kk])
+            let g = weight.g_over_r(e.r);
+            if j < nf {
+                touches_fluid = true;
+                d_fluid += g * e.dx.dot(&(uk_fluid - fluid_new(j)));
+                if walls_move && is_wall {
+                    d_wall += g * e.dx.dot(&uk_wall);
+                }
             } else {
-                (fluid_new(kk), Vector::<D>::zeros())
-            };
-            let (mut d_fluid, mut d_wall, mut touches_fluid) = (0.0, 0.0, !is_wall);
-            for e in nl.within(kk, k.r_p) {
-                let j = e.j as usize;
-                // a wall–wall pair of stationary walls adds nothing
-                if e.r == 0.0 || (is_wall && j >= nf && !walls_move) {
-                    continue;
-                }
-                let g = weight.g_over_r(e.r);
-                if j < nf {
-                    touches_fluid = true;
-                    d_fluid += g * e.dx.dot(&(uk_fluid - fluid_new(j)));
-                    if walls_move && is_wall {
-                        d_wall += g * e.dx.dot(&uk_wall);
-                    }
-                } else {
-                    d_fluid += g * e.dx.dot(&uk_fluid);
-                    if walls_move {
-                        d_wall += g * e.dx.dot(&(uk_wall - p.u[j]));
-                    }
+                d_fluid += g * e.dx.dot(&uk_fluid);
+                if walls_move {
+                    d_wall += g * e.dx.dot(&(uk_wall - p.u[j]));
                 }
             }
-            if !touches_fluid {
-                return (0.0, 0.0, 0.0);
-            }
-            let d = d_fluid + d_wall;
-            (lam * d * d, lam * d * d_wall, lam * d_fluid * d_fluid)
-        })
-        .reduce(|| (0.0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2))
+        }
+        if !touches_fluid {
+            return [0.0; 3];
+        }
+        let d = d_fluid + d_wall;
+        [lam * d * d, lam * d * d_wall, lam * d_fluid * d_fluid]
+    });
+    (bulk, wall_bulk, fluid_bulk)
 }
 
 /// Computes one step's [`EnergyFlows`] from the solved system.
@@ -164,25 +162,21 @@ pub fn step_energy_flows<const D: usize>(
     let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
 
     // ½ Σ m |U - u^n|² and Uᵀ M U with M = diag(ρ/Δt) as assembled (method.md §3.2)
-    let (damping, u_m_u) = (0..nf)
-        .into_par_iter()
-        .map(|i| {
-            let rho = mats.density[p.type_id[i] as usize];
-            let ui = fluid_new(i);
-            (
-                0.5 * masses[i] * (ui - p.u[i]).norm_squared(),
-                rho / dt * ui.norm_squared(),
-            )
-        })
-        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let [damping, u_m_u] = reduce::sums(nf, |i| {
+        let rho = mats.density[p.type_id[i] as usize];
+        let ui = fluid_new(i);
+        [
+            0.5 * masses[i] * (ui - p.u[i]).norm_squared(),
+            rho / dt * ui.norm_squared(),
+        ]
+    });
 
     // U·AU and the residual term Δt V r·U, r = b - A U (method.md §7)
     scratch.clear();
     scratch.resize(u_new.len(), 0.0);
     sys.matrix.mul_vec(u_new, scratch);
-    let (u_a_u, u_b) = (scratch.par_iter().zip(&sys.rhs).zip(u_new))
-        .map(|((au, b), u)| (au * u, b * u))
-        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let au = &scratch[..];
+    let [u_a_u, u_b] = reduce::sums(u_new.len(), |i| [au[i] * u_new[i], sys.rhs[i] * u_new[i]]);
 
     let (bulk, wall_bulk, u_cc_u) = bulk_terms(k, nl, p, mats, u_new, walls_move);
     // Uᵀ K U of the assembled matrix
@@ -191,27 +185,25 @@ pub fn step_energy_flows<const D: usize>(
     // Wall-velocity terms of the shear part: Σ_fw c (e·W)² and U·K_fw W (method.md §3.2 rhs)
     let (w_k_w, u_k_w) = if walls_move {
         let factor = k.viscous_coefficient;
-        (0..nf)
-            .into_par_iter()
-            .map(|i| {
-                let (ui, ti) = (fluid_new(i), p.type_id[i]);
-                let (mut ww, mut uw) = (0.0, 0.0);
-                for e in nl.within(i, k.r_v) {
-                    let j = e.j as usize;
-                    if j < nf || e.r == 0.0 {
-                        continue;
-                    }
-                    let mu = mats.mu_pair(ti, p.type_id[j]);
-                    // c_ij (e·a)(e·b) = c_ij/r² (x·a)(x·b), as the assembler builds K
-                    let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r)
-                        * p.no_slip_factor(j, &e.dx);
-                    let x_w = e.dx.dot(&p.u[j]);
-                    ww += c * x_w * x_w;
-                    uw += c * x_w * e.dx.dot(&ui);
+        let [ww, uw] = reduce::sums(nf, |i| {
+            let (ui, ti) = (fluid_new(i), p.type_id[i]);
+            let (mut ww, mut uw) = (0.0, 0.0);
+            for e in nl.within(i, k.r_v) {
+                let j = e.j as usize;
+                if j < nf || e.r == 0.0 {
+                    continue;
                 }
-                (ww, uw)
-            })
-            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+                let mu = mats.mu_pair(ti, p.type_id[j]);
+                // c_ij (e·a)(e·b) = c_ij/r² (x·a)(x·b), as the assembler builds K
+                let c = factor * mu * (-k.dw_q(e.r, k.r_v)) / e.r / (e.r * e.r)
+                    * p.no_slip_factor(j, &e.dx);
+                let x_w = e.dx.dot(&p.u[j]);
+                ww += c * x_w * x_w;
+                uw += c * x_w * e.dx.dot(&ui);
+            }
+            [ww, uw]
+        });
+        (ww, uw)
     } else {
         (0.0, 0.0)
     };
