@@ -350,8 +350,7 @@ pub fn run_matrix(
     let liquid = material_of(&base, "liquid", &file)?;
     let (rho_l, mu_l) = (liquid.density, liquid.shear_viscosity);
     material_of(&base, "gas", &file)?;
-    let text = std::fs::read_to_string(&opts.scene)
-        .with_context(|| format!("{file}: cannot read the scene file"))?;
+    let text = crate::scene::read_scene_text(&opts.scene, &file)?;
     let n_cells = opts.backends.len() * opts.density_ratios.len() * opts.viscosity_ratios.len();
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new((n_cells * opts.steps) as u64);

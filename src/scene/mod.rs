@@ -33,6 +33,51 @@ pub enum SceneError {
     /// A `--set key=value` override that cannot be applied.
     #[error("--set {0}")]
     Override(String),
+    /// A file above [`MAX_SCENE_BYTES`] (reading stops there: `/dev/zero` never ends).
+    #[error("{file}: the scene file is larger than the cap of {} MiB; scene files are TOML text of a few KiB: pass the scene file, not a data file or device", MAX_SCENE_BYTES >> 20)]
+    TooLarge { file: String },
+    /// Bytes that are not UTF-8 (TOML is UTF-8 text).
+    #[error("{file}: not UTF-8 text: invalid byte 0x{byte:02x} at line {line}, column {column}; TOML scene files must be UTF-8: re-save the file as UTF-8 (or pass the scene file, not a binary)")]
+    NotUtf8 {
+        file: String,
+        byte: u8,
+        line: usize,
+        column: usize,
+    },
+}
+
+/// Largest scene file [`Scene::load`] reads.
+pub const MAX_SCENE_BYTES: u64 = 16 << 20;
+
+/// The text of a scene file (`file` names it in errors): at most [`MAX_SCENE_BYTES`], UTF-8.
+pub fn read_scene_text(path: &Path, file: &str) -> Result<String, SceneError> {
+    use std::io::Read;
+    let io = |error| SceneError::Io {
+        file: file.into(),
+        error,
+    };
+    let mut bytes = vec![];
+    // `take`: a device or pipe reports length 0 whatever it holds
+    std::fs::File::open(path)
+        .map_err(io)?
+        .take(MAX_SCENE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > MAX_SCENE_BYTES {
+        return Err(SceneError::TooLarge { file: file.into() });
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        let bytes = e.as_bytes();
+        let at = e.utf8_error().valid_up_to();
+        let valid = std::str::from_utf8(&bytes[..at]).unwrap_or_default();
+        let last_line = valid.rsplit('\n').next().unwrap_or_default();
+        SceneError::NotUtf8 {
+            file: file.into(),
+            byte: bytes[at],
+            line: valid.matches('\n').count() + 1,
+            column: last_line.chars().count() + 1,
+        }
+    })
 }
 
 fn d_attraction() -> f64 {
@@ -569,10 +614,7 @@ impl Scene {
     /// Reads, overrides (`key.path=value` strings) and validates a scene file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|error| SceneError::Io {
-            file: file.clone(),
-            error,
-        })?;
+        let text = read_scene_text(path, &file)?;
         Scene::from_toml_str(&text, &file, overrides)
     }
 
@@ -1393,5 +1435,39 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             .unwrap_err()
             .to_string();
         assert!(e.contains("no element named `steam`"), "{e}");
+    }
+
+    #[test]
+    fn scene_files_above_the_cap_or_not_utf8_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let load = |name: &str, bytes: &[u8]| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap();
+            Scene::load(&path, &[]).unwrap_err().to_string()
+        };
+        // a valid scene padded with comment lines to one byte over the cap
+        let mut big = TWO_PHASES.as_bytes().to_vec();
+        let line = format!("# {}\n", "x".repeat(1000));
+        while big.len() + line.len() <= MAX_SCENE_BYTES as usize {
+            big.extend_from_slice(line.as_bytes());
+        }
+        big.resize(MAX_SCENE_BYTES as usize + 1, b'\n');
+        let e = load("big.toml", &big);
+        assert!(
+            e.contains("big.toml: the scene file is larger than the cap of 16 MiB"),
+            "{e}"
+        );
+        // exactly at the cap it is read (and parses)
+        big.truncate(MAX_SCENE_BYTES as usize);
+        let path = dir.path().join("at_cap.toml");
+        std::fs::write(&path, &big).unwrap();
+        assert!(Scene::load(&path, &[]).is_ok());
+        // Latin-1 "é" on line 2, after `name = "`
+        let e = load("latin1.toml", b"dim = 2\nname = \"\xe9\"\n");
+        assert!(
+            e.contains("latin1.toml: not UTF-8 text: invalid byte 0xe9 at line 2, column 9;")
+                && e.contains("re-save the file as UTF-8"),
+            "{e}"
+        );
     }
 }
