@@ -184,12 +184,13 @@ fn domain_counts<const D: usize>(scene: &Scene) -> [i64; D] {
     std::array::from_fn(|k| ((scene.domain.max[k] - scene.domain.min[k]) / l + 1e-9).floor() as i64)
 }
 
-/// Calls `f(m, x)` for every lattice site `m` (position `x`) inside `shape` and the domain.
+/// Calls `f(m, x)` for every lattice site `m` (position `x`) inside `shape` and the domain,
+/// until `f` returns `false`.
 fn visit_lattice<const D: usize>(
     scene: &Scene,
     shape: &Shape,
     thickness: f64,
-    f: &mut dyn FnMut([i64; D], Vector<D>),
+    f: &mut dyn FnMut([i64; D], Vector<D>) -> bool,
 ) {
     let l = scene.spacing;
     let dmin = to_vector::<D>(&scene.domain.min);
@@ -207,8 +208,8 @@ fn visit_lattice<const D: usize>(
     let mut m = m_lo;
     loop {
         let p = point(&m);
-        if inside(shape, &p, thickness) {
-            f(m, p);
+        if inside(shape, &p, thickness) && !f(m, p) {
+            return;
         }
         let mut k = 0;
         loop {
@@ -229,8 +230,56 @@ fn visit_lattice<const D: usize>(
 /// ignoring overlaps with other shapes. The scene needs its shapes' component counts checked.
 pub fn lattice_sites<const D: usize>(scene: &Scene, shape: &Shape, thickness: f64) -> usize {
     let mut n = 0;
-    visit_lattice::<D>(scene, shape, thickness, &mut |_, _| n += 1);
+    visit_lattice::<D>(scene, shape, thickness, &mut |_, _| {
+        n += 1;
+        true
+    });
     n
+}
+
+/// Does `shape` select any lattice site inside the domain? Stops at the first (a box or tank at
+/// once, a circle within its first rows), so it is cheap where [`lattice_sites`] is not.
+pub fn has_lattice_site<const D: usize>(scene: &Scene, shape: &Shape, thickness: f64) -> bool {
+    let mut found = false;
+    visit_lattice::<D>(scene, shape, thickness, &mut |_, _| {
+        found = true;
+        false
+    });
+    found
+}
+
+/// Estimated lattice sites of `shape` inside the domain without visiting them: its volume over
+/// `l^dim` (box and tank clipped to the domain), at most [`bounding_sites`].
+pub fn volume_sites(scene: &Scene, shape: &Shape, thickness: f64) -> f64 {
+    let d = scene.dim;
+    let (dmin, dmax) = (&scene.domain.min, &scene.domain.max);
+    let clipped = |lo: &[f64], hi: &[f64]| -> f64 {
+        (0..d)
+            .map(|k| (hi[k].min(dmax[k]) - lo[k].max(dmin[k])).max(0.0))
+            .product()
+    };
+    let disc = |r: f64| std::f64::consts::PI * r * r;
+    let volume = match shape {
+        Shape::Box { min, max } => clipped(min, max),
+        Shape::Tank { min, max, open } => {
+            let (mut lo, mut hi) = shape.bounds(d, thickness);
+            for o in open {
+                match parse_face(o, d) {
+                    Some((k, false)) => lo[k] = min[k],
+                    Some((k, true)) => hi[k] = max[k],
+                    None => {}
+                }
+            }
+            clipped(&lo, &hi) - clipped(min, max)
+        }
+        Shape::Circle { radius, .. } if d == 2 => disc(*radius),
+        Shape::Circle { radius, .. } => 4.0 / 3.0 * disc(*radius) * radius,
+        Shape::Cylinder { radius, .. } if d == 2 => disc(*radius),
+        Shape::Cylinder {
+            radius, start, end, ..
+        } => disc(*radius) * (end - start).abs(),
+    };
+    (volume / scene.spacing.powi(d as i32)).min(bounding_sites(scene, shape, thickness))
 }
 
 /// Upper bound on the lattice sites `shape` can select: the sites of its bounding box clipped
@@ -264,7 +313,7 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
     let mut slots: BTreeMap<[i64; D], Slot<D>> = BTreeMap::new();
     let n_phases = scene.phases.len();
 
-    let visit = |shape: &Shape, thickness: f64, f: &mut dyn FnMut([i64; D], Vector<D>)| {
+    let visit = |shape: &Shape, thickness: f64, f: &mut dyn FnMut([i64; D], Vector<D>) -> bool| {
         visit_lattice::<D>(scene, shape, thickness, f)
     };
 
@@ -300,6 +349,7 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
                     frame: WallFrame::none(),
                 },
             );
+            true
         });
     }
     for (w_idx, wall) in scene.walls.iter().enumerate() {
@@ -335,6 +385,7 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
                     frame: frame.unwrap_or_else(WallFrame::none),
                 },
             );
+            true
         });
     }
     let mut x = Vec::with_capacity(slots.len());
@@ -453,5 +504,86 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
         let j = p.n_fluid;
         assert!(p.wall_frame.iter().all(|f| f.depth.is_nan()));
         assert_eq!(p.no_slip_factor(j, &Vector::<2>::new(0.0, -0.1)), 1.0);
+    }
+
+    /// The volume estimate is within 3 % of the counted sites for each shape, the first-site
+    /// test agrees with the count, and a shape between lattice rows has none.
+    #[test]
+    fn volume_estimate_matches_the_lattice_count() {
+        // `shape` as the region, and as a 4-layer wall when it is a tank
+        let scene = |dim: usize, spacing: f64, shape: &str| {
+            let (min, max) = if dim == 2 {
+                ("[0.0, 0.0]", "[1.0, 1.0]")
+            } else {
+                ("[0.0, 0.0, 0.0]", "[1.0, 1.0, 1.0]")
+            };
+            let region = if shape.contains("tank") {
+                format!(r#"{{ shape = "box", min = {min}, max = {max} }}"#)
+            } else {
+                shape.to_string()
+            };
+            let mut text = format!(
+                "dim = {dim}\nspacing = {spacing}\ndt = 1e-3\nend_time = 0.1\n[domain]\nmin = {min}\nmax = {max}\n[[phase]]\nname = \"a\"\ndensity = 1.0\n[[region]]\nphase = \"a\"\ngeometry = {region}\n"
+            );
+            if shape.contains("tank") {
+                text += &format!(
+                    "[[wall]]\nname = \"w\"\ndensity = 1.0\nlayers = 4\ngeometry = {shape}\n"
+                );
+            }
+            Scene::from_toml_str(&text, "t.toml", &[])
+        };
+        let count = |s: &Scene, g: &Shape, t: f64| match s.dim {
+            2 => (lattice_sites::<2>(s, g, t), has_lattice_site::<2>(s, g, t)),
+            _ => (lattice_sites::<3>(s, g, t), has_lattice_site::<3>(s, g, t)),
+        };
+        for (dim, shape) in [
+            (
+                2,
+                r#"{ shape = "box", min = [0.1, 0.2], max = [0.7, 0.9] }"#,
+            ),
+            (
+                2,
+                r#"{ shape = "circle", center = [0.5, 0.5], radius = 0.3 }"#,
+            ),
+            (
+                3,
+                r#"{ shape = "circle", center = [0.5, 0.5, 0.5], radius = 0.3 }"#,
+            ),
+            (
+                3,
+                r#"{ shape = "cylinder", center = [0.5, 0.0, 0.5], radius = 0.3, axis = 1, start = 0.1, end = 0.8 }"#,
+            ),
+        ] {
+            let s = scene(dim, 0.01, shape).unwrap();
+            let g = &s.regions[0].geometry;
+            let (n, any) = count(&s, g, 0.0);
+            let est = volume_sites(&s, g, 0.0);
+            assert!(
+                any && (est / n as f64 - 1.0).abs() < 0.03,
+                "{shape}: {est} vs {n}"
+            );
+        }
+        // a tank's shell with an open top: 4 layers around the 0.2..0.8 box
+        let s = scene(
+            2,
+            0.01,
+            r#"{ shape = "tank", min = [0.2, 0.2], max = [0.8, 0.8], open = ["+y"] }"#,
+        )
+        .unwrap();
+        let g = &s.walls[0].geometry;
+        let (n, any) = count(&s, g, 0.04);
+        assert_eq!(n, 60 * 4 + 2 * 64 * 4);
+        let est = volume_sites(&s, g, 0.04);
+        assert!(any && (est / n as f64 - 1.0).abs() < 0.03, "{est} vs {n}");
+        // a thin box between two lattice rows (y = 0.45, 0.55) holds no site: validation
+        // finds that with the first-site test
+        let e = scene(
+            2,
+            0.1,
+            r#"{ shape = "box", min = [0.1, 0.46], max = [0.9, 0.54] }"#,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`region[0].geometry`: holds no particle"), "{e}");
     }
 }

@@ -148,8 +148,41 @@ pub struct Scene {
     pub solver: Solver,
     /// Refuse the scene if it would create more particles (or neighbour-search cells) than
     /// this; default [`DEFAULT_MAX_PARTICLES`].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole_number"
+    )]
     pub max_particles: Option<u64>,
+}
+
+/// A count written as an integer or as a whole float (`max_particles = 1e12`).
+fn whole_number<'de, De: serde::Deserializer<'de>>(d: De) -> Result<Option<u64>, De::Error> {
+    struct Whole;
+    impl serde::de::Visitor<'_> for Whole {
+        type Value = u64;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a whole number, e.g. 50000000 or 5e7")
+        }
+        fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<u64, E> {
+            Ok(v)
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<u64, E> {
+            u64::try_from(v)
+                .map_err(|_| E::custom(format!("must be a whole number of at least 0, got {v}")))
+        }
+        fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<u64, E> {
+            // 2^64 is the first float above u64::MAX
+            if v >= 0.0 && v.fract() == 0.0 && v < 18_446_744_073_709_551_616.0 {
+                Ok(v as u64)
+            } else {
+                Err(E::custom(format!(
+                    "must be a whole number of at least 0, e.g. 50000000 or 5e7, got {v}"
+                )))
+            }
+        }
+    }
+    d.deserialize_any(Whole).map(Some)
 }
 
 /// Kernel radius ratios `R/l` (method.md §1.2).
@@ -1032,11 +1065,12 @@ impl Scene {
                 format!("the domain spans {cells:.3e} neighbour-search cells (of size R_max), above the cap of {cap}; shrink [domain] to the fluid and walls, or raise the cap with `max_particles = N`"),
             ));
         }
-        let count = |shape: &Shape, thickness: f64| {
-            if self.dim == 2 {
-                fill::lattice_sites::<2>(self, shape, thickness)
+        // the first site found will do: counting them all takes minutes for a raised cap
+        let empty = |shape: &Shape, thickness: f64| {
+            !if self.dim == 2 {
+                fill::has_lattice_site::<2>(self, shape, thickness)
             } else {
-                fill::lattice_sites::<3>(self, shape, thickness)
+                fill::has_lattice_site::<3>(self, shape, thickness)
             }
         };
         let hint = format!(
@@ -1044,7 +1078,7 @@ impl Scene {
             self.spacing
         );
         for (i, r) in self.regions.iter().enumerate() {
-            if count(&r.geometry, 0.0) == 0 {
+            if empty(&r.geometry, 0.0) {
                 return Err(bad(
                     format!("region[{i}].geometry"),
                     format!("holds no particle (phase `{}`): {hint}", r.phase),
@@ -1052,7 +1086,7 @@ impl Scene {
             }
         }
         for (i, w) in self.walls.iter().enumerate() {
-            if count(&w.geometry, w.layers as f64 * self.spacing) == 0 {
+            if empty(&w.geometry, w.layers as f64 * self.spacing) {
                 return Err(bad(
                     format!("wall[{i}] ({}).geometry", w.name),
                     format!(
