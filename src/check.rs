@@ -1,6 +1,7 @@
 //! `mphflow check`: what a scene will do, before running it.
 
 use crate::kernel::Kernels;
+use crate::scene::fill::volume_sites;
 use crate::scene::{Scene, Shape};
 use crate::simulation::{scene_kernels, ActiveEffects};
 use std::fmt::Write;
@@ -14,24 +15,69 @@ pub struct CheckReport {
     pub warnings: Vec<String>,
 }
 
-fn count_types<const D: usize>(scene: &Scene) -> (Vec<usize>, usize) {
+/// `check` fills scenes whose bounding-box bound ([`Scene::estimated_particles`]) is at most
+/// this (the fill takes about 1 s per million particles); larger ones get estimated counts.
+pub const FILL_LIMIT: f64 = crate::scene::DEFAULT_MAX_PARTICLES as f64;
+
+fn count_types<const D: usize>(scene: &Scene) -> (Vec<f64>, f64) {
     let p = crate::scene::fill::fill::<D>(scene);
-    let mut c = vec![0usize; scene.phases.len() + scene.walls.len()];
+    let mut c = vec![0.0; scene.phases.len() + scene.walls.len()];
     for t in &p.type_id {
-        c[*t as usize] += 1;
+        c[*t as usize] += 1.0;
     }
-    (c, p.n_fluid)
+    (c, p.n_fluid as f64)
+}
+
+/// Particles per type from the shapes' volumes, overlaps counted twice (no fill).
+fn estimate_types(scene: &Scene) -> (Vec<f64>, f64) {
+    let mut c = vec![0.0; scene.phases.len() + scene.walls.len()];
+    for r in &scene.regions {
+        if let Some(i) = scene.phases.iter().position(|p| p.name == r.phase) {
+            c[i] += volume_sites(scene, &r.geometry, 0.0);
+        }
+    }
+    for (i, w) in scene.walls.iter().enumerate() {
+        c[scene.phases.len() + i] +=
+            volume_sites(scene, &w.geometry, w.layers as f64 * scene.spacing);
+    }
+    let n_fluid = c[..scene.phases.len()].iter().sum();
+    (c, n_fluid)
+}
+
+/// Bytes of particle arrays, neighbour entries, matrix blocks and solver vectors for `n_all`
+/// particles (`n_fluid` fluid) with `nb` lattice neighbours each.
+pub fn memory_bytes(d: usize, n_all: f64, n_fluid: f64, nb: f64) -> f64 {
+    let entry = 16.0 + 8.0 * d as f64;
+    n_all * (12.0 * 8.0 * d as f64 + nb * entry)
+        + n_fluid * (nb + 1.0) * (4.0 + 8.0 * (d * d) as f64)
+        + 8.0 * n_fluid * d as f64 * 8.0
+}
+
+/// This machine's memory in bytes (`MemTotal` of /proc/meminfo; `None` elsewhere).
+fn machine_memory() -> Option<f64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib: f64 = info
+        .lines()
+        .find_map(|l| l.strip_prefix("MemTotal:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kib * 1024.0)
 }
 
 /// Checks a validated scene: particle counts, active effects, memory, CFL and stability rules.
 pub fn check(scene: &Scene) -> CheckReport {
     let k: Kernels = scene_kernels(scene);
-    let (counts, n_fluid) = if scene.dim == 2 {
-        count_types::<2>(scene)
-    } else {
-        count_types::<3>(scene)
+    let bound = scene.estimated_particles();
+    let filled = bound <= FILL_LIMIT;
+    let (counts, n_fluid) = match (filled, scene.dim) {
+        (false, _) => estimate_types(scene),
+        (true, 2) => count_types::<2>(scene),
+        (true, _) => count_types::<3>(scene),
     };
-    let n_all: usize = counts.iter().sum();
+    let n_all: f64 = counts.iter().sum();
     let mut t = String::new();
     let mut warnings = vec![];
     let d = scene.dim;
@@ -44,19 +90,35 @@ pub fn check(scene: &Scene) -> CheckReport {
         scene.end_time,
         crate::runner::step_count(scene)
     );
-    let _ = writeln!(
-        t,
-        "particles: {n_all} ({n_fluid} fluid, {} wall)",
-        n_all - n_fluid
-    );
+    if filled {
+        let _ = writeln!(
+            t,
+            "particles: {n_all} ({n_fluid} fluid, {} wall)",
+            n_all - n_fluid
+        );
+    } else {
+        let _ = writeln!(
+            t,
+            "particles: about {n_all:.3e} ({n_fluid:.3e} fluid, {:.3e} wall), estimated from the shapes' volumes (overlaps counted twice); not filled: the bounding boxes allow {bound:.3e}, above the {FILL_LIMIT:.0} that `check` fills",
+            n_all - n_fluid
+        );
+    }
     for (i, m) in scene.materials().iter().enumerate() {
         let kind = if i < scene.phases.len() {
             "phase"
         } else {
             "wall "
         };
-        let _ = writeln!(t, "  {kind} {:<12} {:>9} particles", m.name, counts[i]);
-        if counts[i] == 0 {
+        if filled {
+            let _ = writeln!(t, "  {kind} {:<12} {:>9} particles", m.name, counts[i]);
+        } else {
+            let _ = writeln!(
+                t,
+                "  {kind} {:<12} about {:.3e} particles",
+                m.name, counts[i]
+            );
+        }
+        if filled && counts[i] == 0.0 {
             warnings.push(format!(
                 "{kind} `{}` has no particles (a later region or a wall covers it?)",
                 m.name
@@ -70,18 +132,26 @@ pub fn check(scene: &Scene) -> CheckReport {
         "radii: R_A = {:.4} m, R_P = {:.4} m, R_V = {:.4} m, neighbour radius {:.4} m; N0a = {:.6}, N0p = {:.6}",
         k.r_a, k.r_p, k.r_v, k.r_max, k.n0a, k.n0p
     );
-    // memory: particle arrays, neighbour entries, matrix blocks, solver vectors
     let nb = k.lattice_neighbours(k.r_max) as f64;
-    let entry = 16.0 + 8.0 * d as f64;
-    let bytes = n_all as f64 * (12.0 * 8.0 * d as f64 + nb * entry)
-        + n_fluid as f64 * (nb + 1.0) * (4.0 + 8.0 * (d * d) as f64)
-        + 8.0 * n_fluid as f64 * d as f64 * 8.0;
+    let bytes = memory_bytes(d, n_all, n_fluid, nb);
+    let gib = bytes / 1073741824.0;
     let _ = writeln!(
         t,
-        "memory estimate: {:.1} MiB (about {:.0} neighbours per particle)",
+        "memory estimate: {:.1} MiB{} (about {nb:.0} neighbours per particle)",
         bytes / 1048576.0,
-        nb
+        if gib >= 1.0 {
+            format!(" = {gib:.1} GiB")
+        } else {
+            String::new()
+        }
     );
+    if let Some(have) = machine_memory().filter(|&m| bytes > m) {
+        warnings.push(format!(
+            "the fill would be {}{n_all:.3e} particles, needing about {gib:.1} GiB, more than this machine's {:.1} GiB: increase `spacing` (memory scales as 1/spacing^{d}) or shrink the shapes",
+            if filled { "" } else { "about " },
+            have / 1073741824.0
+        ));
+    }
     // CFL: initial speeds, and the free-fall speed over the fluid's extent along g
     let u0 = scene
         .regions
