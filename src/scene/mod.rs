@@ -104,6 +104,9 @@ fn d_layers() -> usize {
 /// (e.g. `--set max_particles=50000000`) raises it.
 pub const DEFAULT_MAX_PARTICLES: u64 = 10_000_000;
 
+/// Most time steps a scene may ask for (`end_time / dt`).
+pub const MAX_STEPS: f64 = 1e10;
+
 /// Largest kernel radius ratio `R/l` accepted: neighbour lists grow as `(R/l)^dim`, and the
 /// method is used at 1.75 to 3.5.
 pub const MAX_KERNEL_RATIO: f64 = 20.0;
@@ -424,6 +427,16 @@ fn with_hint(message: String) -> String {
         return message;
     };
     format!("{m}\nfix: {hint}")
+}
+
+/// `v` as Rust prints it when that is short (`0.1`, `2000`), else in exponent form (`1e-300`).
+fn short(v: f64) -> String {
+    let plain = v.to_string();
+    if plain.len() <= 8 {
+        plain
+    } else {
+        format!("{v:e}")
+    }
 }
 
 /// Levenshtein distance (for key suggestions).
@@ -774,6 +787,17 @@ impl Scene {
         pos("spacing", self.spacing)?;
         pos("dt", self.dt)?;
         nonneg("end_time", self.end_time)?;
+        let steps = self.end_time / self.dt;
+        if !(steps <= MAX_STEPS) {
+            return Err(bad(
+                "end_time",
+                format!(
+                    "end_time / dt = {} / {} = {steps:.3e} steps, above the cap of {MAX_STEPS:.0e}; raise `dt` or shorten `end_time`",
+                    short(self.end_time),
+                    short(self.dt)
+                ),
+            ));
+        }
         for (key, ratio) in [
             ("kernel.attraction", self.kernel.attraction),
             ("kernel.pressure", self.kernel.pressure),
@@ -1469,6 +1493,29 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             .unwrap_err()
             .to_string();
         assert!(e.contains("no element named `steam`"), "{e}");
+    }
+
+    #[test]
+    fn step_counts_above_1e10_or_not_finite_are_refused() {
+        // 1e9 steps are allowed
+        let s = Scene::from_toml_str(
+            TWO_PHASES,
+            "t",
+            &["end_time=10000".into(), "dt=1e-5".into()],
+        )
+        .unwrap();
+        assert!((s.end_time / s.dt - 1e9).abs() < 1.0);
+        let e = err(TWO_PHASES, &["dt=1e-300"]);
+        assert_eq!(
+            e,
+            "t.toml: `end_time`: end_time / dt = 0.1 / 1e-300 = 1.000e299 steps, above the cap of 1e10; raise `dt` or shorten `end_time`"
+        );
+        // end_time / dt overflows to inf
+        let e = err(TWO_PHASES, &["dt=1e-300", "end_time=1e300"]);
+        assert!(e.contains("= inf steps, above the cap of 1e10"), "{e}");
+        // just above the cap
+        let e = err(TWO_PHASES, &["end_time=100001", "dt=1e-5"]);
+        assert!(e.contains("= 1.000e10 steps, above"), "{e}");
     }
 
     #[test]
