@@ -788,7 +788,7 @@ impl Scene {
         pos("dt", self.dt)?;
         nonneg("end_time", self.end_time)?;
         let steps = self.end_time / self.dt;
-        if !(steps <= MAX_STEPS) {
+        if steps > MAX_STEPS {
             return Err(bad(
                 "end_time",
                 format!(
