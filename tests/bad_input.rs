@@ -558,3 +558,39 @@ fn unknown_petsc_options_are_reported() {
         "{err}"
     );
 }
+
+/// `run --end-time nan` is an `end_time` error that names the option, before any folder exists;
+/// `--set` syntax errors point into the value; a missing array element lists those there are.
+#[test]
+fn command_line_values_are_named_where_they_fail() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("good.toml");
+    std::fs::write(&file, GOOD).unwrap();
+    let file = file.to_str().unwrap();
+    let out = dir.path().join("run");
+    let (ok, _, err) = mphflow(&[
+        "run",
+        file,
+        "--out",
+        out.to_str().unwrap(),
+        "--end-time",
+        "nan",
+    ]);
+    assert!(!ok && !out.exists(), "{err}");
+    assert!(
+        err.contains("good.toml: `end_time`: must be zero or positive, got NaN")
+            && err.contains("(or --end-time)")
+            && !err.contains("after --set overrides"),
+        "{err}"
+    );
+    let (ok, _, err) = mphflow(&["check", file, "--set", "dt=[1,"]);
+    assert!(
+        !ok && err.contains("--set `dt=[1,`: the value is not valid TOML at column 4"),
+        "{err}"
+    );
+    let (ok, _, err) = mphflow(&["check", file, "--set", "phase.3.density=1"]);
+    assert!(
+        !ok && err.contains("`phase` has element 0 (\"water\")"),
+        "{err}"
+    );
+}

@@ -429,6 +429,15 @@ fn with_hint(message: String) -> String {
     format!("{m}\nfix: {hint}")
 }
 
+/// " (NaN and inf are not numbers a scene takes)" for a non-finite `v`, else "".
+fn not_finite(v: f64) -> &'static str {
+    if v.is_finite() {
+        ""
+    } else {
+        " (NaN and inf are not numbers a scene takes)"
+    }
+}
+
 /// `v` as Rust prints it when that is short (`0.1`, `2000`), else in exponent form (`1e-300`).
 fn short(v: f64) -> String {
     let plain = v.to_string();
@@ -685,12 +694,32 @@ impl Scene {
             }
             toml::Value::Table(value)
                 .try_into()
-                .map_err(|e: toml::de::Error| SceneError::Parse {
-                    file: format!("{file} (after --set overrides)"),
-                    message: with_hint(e.to_string()),
+                .map_err(|e: toml::de::Error| {
+                    let message = e.to_string();
+                    // toml ends the message with "in `key`"
+                    let key = message
+                        .rsplit_once("in `")
+                        .and_then(|(_, k)| k.split_once('`'));
+                    let origin = key.and_then(|(k, _)| override_origin(overrides, k));
+                    SceneError::Parse {
+                        file: match origin {
+                            Some(o) => format!("{file} (with {o})"),
+                            None => format!("{file} (after --set overrides)"),
+                        },
+                        message: with_hint(message),
+                    }
                 })?
         };
-        scene.validate(file)?;
+        scene.validate(file).map_err(|e| match e {
+            SceneError::Invalid { file, key, message } => {
+                let message = match override_origin(overrides, &key) {
+                    Some(o) => format!("{message}; set on the command line by {o}"),
+                    None => message,
+                };
+                SceneError::Invalid { file, key, message }
+            }
+            e => e,
+        })?;
         Ok(scene)
     }
 
@@ -757,14 +786,20 @@ impl Scene {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(bad(key, format!("must be a positive number, got {v}")))
+                Err(bad(
+                    key,
+                    format!("must be a positive number, got {v}{}", not_finite(v)),
+                ))
             }
         };
         let nonneg = |key: &str, v: f64| -> Result<(), SceneError> {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(bad(key, format!("must be zero or positive, got {v}")))
+                Err(bad(
+                    key,
+                    format!("must be zero or positive, got {v}{}", not_finite(v)),
+                ))
             }
         };
         let vec_len = |key: &str, v: &[f64], n: usize| -> Result<(), SceneError> {
@@ -1254,7 +1289,81 @@ impl Scene {
     }
 }
 
-/// Applies `a.b.c=value` to a TOML table; `value` is parsed as TOML, falling back to a string.
+/// Options of `mphflow run` that set a scene key through an override.
+const KEY_OPTIONS: [(&str, &str); 4] = [
+    ("end_time", "--end-time"),
+    ("output.checkpoint_every", "--checkpoint-every"),
+    ("solver.backend", "--solver"),
+    ("solver.petsc.pc_lag", "--pc-lag"),
+];
+
+/// The last override that sets `key`, as `` `--set key=value` `` (and the option that sets the
+/// key, if one does), for messages.
+fn override_origin(overrides: &[String], key: &str) -> Option<String> {
+    let spec = overrides
+        .iter()
+        .rev()
+        .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))?;
+    Some(match KEY_OPTIONS.iter().find(|(k, _)| *k == key) {
+        Some((_, option)) => format!("`--set {spec}` (or {option})"),
+        None => format!("`--set {spec}`"),
+    })
+}
+
+/// The TOML value of an override's `raw` text. A bare word that is not TOML is a string
+/// (`solver.backend=petsc`), a float Rust reads is a float (`NaN`, as `--end-time nan` writes
+/// it); text that starts like an array, table or string must parse, and the error points into it.
+fn override_value(spec: &str, raw: &str) -> Result<toml::Value, SceneError> {
+    const PREFIX: &str = "v = ";
+    let e = match toml::from_str::<toml::Table>(&format!("{PREFIX}{raw}")) {
+        Ok(mut t) if t.len() == 1 => {
+            if let Some(v) = t.remove("v") {
+                return Ok(v);
+            }
+            return Ok(toml::Value::String(raw.to_string()));
+        }
+        Ok(_) => return Ok(toml::Value::String(raw.to_string())),
+        Err(e) => e,
+    };
+    if let Ok(x) = raw.parse::<f64>() {
+        return Ok(toml::Value::Float(x));
+    }
+    if !raw.starts_with(['[', '{', '"', '\'']) {
+        return Ok(toml::Value::String(raw.to_string()));
+    }
+    let at = e
+        .span()
+        .map_or(0, |s| s.start.saturating_sub(PREFIX.len()))
+        .min(raw.len());
+    let column = raw.get(..at).map_or(at, |s| s.chars().count()) + 1;
+    Err(SceneError::Override(format!(
+        "`{spec}`: the value is not valid TOML at column {column}: {}\n  {raw}\n  {}^\nfix: write one complete TOML value, e.g. `gravity=[0.0, -9.8]` or `phase.0.name=\"oil\"`",
+        e.message().replace('\n', ", "),
+        " ".repeat(column - 1)
+    )))
+}
+
+/// `0, 1 and 2 ("liquid", "gas", "oil")`: the indices of an array of tables and its names.
+fn element_list(items: &[toml::Value]) -> String {
+    let mut indices: Vec<String> = (0..items.len()).map(|i| i.to_string()).collect();
+    let last = indices.pop().unwrap_or_default();
+    let indices = match indices.len() {
+        0 => last,
+        _ => format!("{} and {last}", indices.join(", ")),
+    };
+    let names: Vec<String> = items
+        .iter()
+        .filter_map(|v| v.get("name").and_then(toml::Value::as_str))
+        .map(|n| format!("{n:?}"))
+        .collect();
+    if names.is_empty() {
+        indices
+    } else {
+        format!("{indices} ({})", names.join(", "))
+    }
+}
+
+/// Applies `a.b.c=value` to a TOML table; `value` is parsed by [`override_value`].
 ///
 /// A key part after an array of tables (`[[phase]]`, `[[wall]]`, `[[region]]`) picks one
 /// element, by its `name` or by its 0-based index: `phase.gas.density=1.0`, `region.1.phase=gas`.
@@ -1264,12 +1373,7 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
     })?;
     let key = key.trim();
     let raw = raw.trim();
-    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-        Ok(mut t) if t.len() == 1 && t.contains_key("v") => t
-            .remove("v")
-            .unwrap_or(toml::Value::String(raw.to_string())),
-        _ => toml::Value::String(raw.to_string()),
-    };
+    let value = override_value(spec, raw)?;
     let parts: Vec<&str> = key.split('.').collect();
     let mut cur = table;
     let mut n = 0;
@@ -1286,10 +1390,15 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
             toml::Value::Table(t) => t,
             toml::Value::Array(items) if n + 2 < parts.len() => {
                 n += 1;
-                array_element(items, parts[n]).ok_or_else(|| {
+                let listed = match items.len() {
+                    0 => format!("`{part}` has no elements"),
+                    1 => format!("`{part}` has element {}", element_list(items)),
+                    _ => format!("`{part}` has elements {}", element_list(items)),
+                };
+                let selector = parts[n];
+                array_element(items, selector).ok_or_else(|| {
                     SceneError::Override(format!(
-                        "`{spec}`: `{part}` has no element named `{}` (give a name or a 0-based index)",
-                        parts[n]
+                        "`{spec}`: `{part}` has no element named `{selector}`; {listed}: give one of those names or a 0-based index"
                     ))
                 })?
             }
@@ -1493,6 +1602,75 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             .unwrap_err()
             .to_string();
         assert!(e.contains("no element named `steam`"), "{e}");
+    }
+
+    #[test]
+    fn override_parse_errors_point_into_the_value() {
+        let e = err(TWO_PHASES, &["dt=[1,"]);
+        assert_eq!(
+            e,
+            "--set `dt=[1,`: the value is not valid TOML at column 4: invalid array, expected `]`\n  [1,\n     ^\nfix: write one complete TOML value, e.g. `gravity=[0.0, -9.8]` or `phase.0.name=\"oil\"`"
+        );
+        let e = err(TWO_PHASES, &["phase.0.name=\"liq"]);
+        assert!(
+            e.contains("not valid TOML at column 5: invalid basic string"),
+            "{e}"
+        );
+        // bare words stay strings, Rust-spelt floats are floats
+        let s = Scene::from_toml_str(TWO_PHASES, "t", &["solver.backend=native".into()]).unwrap();
+        assert_eq!(s.solver.backend, "native");
+        let e = err(TWO_PHASES, &["dt=NaN"]);
+        assert!(
+            e.contains("`dt`: must be a positive number, got NaN"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn missing_array_elements_list_the_ones_there_are() {
+        let e = err(TWO_PHASES, &["phase.5.density=1"]);
+        assert!(
+            e.ends_with("`phase` has no element named `5`; `phase` has elements 0 and 1 (\"liquid\", \"gas\"): give one of those names or a 0-based index"),
+            "{e}"
+        );
+        // regions have no names
+        let e = err(TWO_PHASES, &["region.1.phase=gas"]);
+        assert!(e.contains("; `region` has element 0: give one"), "{e}");
+    }
+
+    #[test]
+    fn invalid_overridden_values_name_the_key_and_the_override() {
+        // `mphflow run --end-time nan` passes `end_time=NaN`
+        let e = err(TWO_PHASES, &["end_time=NaN"]);
+        assert_eq!(
+            e,
+            "t.toml: `end_time`: must be zero or positive, got NaN (NaN and inf are not numbers a scene takes); set on the command line by `--set end_time=NaN` (or --end-time)"
+        );
+        let e = err(TWO_PHASES, &["dt=1e-3", "dt=-2"]);
+        assert!(
+            e.ends_with("got -2; set on the command line by `--set dt=-2`"),
+            "{e}"
+        );
+        // a type error names the override that set the key
+        let e = err(TWO_PHASES, &["dt=fast"]);
+        assert!(
+            e.starts_with("t.toml (with `--set dt=fast`): invalid type: string \"fast\""),
+            "{e}"
+        );
+        // a key no override set is not blamed on one
+        let e = err(TWO_PHASES, &["spacing=-1", "dt=1e-3"]);
+        assert!(
+            e.ends_with("got -1; set on the command line by `--set spacing=-1`"),
+            "{e}"
+        );
+        let e = err(
+            &TWO_PHASES.replace("dt = 1e-3", "dt = -1.0"),
+            &["spacing=0.1"],
+        );
+        assert!(
+            e.ends_with("`dt`: must be a positive number, got -1"),
+            "{e}"
+        );
     }
 
     #[test]
