@@ -33,6 +33,51 @@ pub enum SceneError {
     /// A `--set key=value` override that cannot be applied.
     #[error("--set {0}")]
     Override(String),
+    /// A file above [`MAX_SCENE_BYTES`] (reading stops there: `/dev/zero` never ends).
+    #[error("{file}: the scene file is larger than the cap of {} MiB; scene files are TOML text of a few KiB: pass the scene file, not a data file or device", MAX_SCENE_BYTES >> 20)]
+    TooLarge { file: String },
+    /// Bytes that are not UTF-8 (TOML is UTF-8 text).
+    #[error("{file}: not UTF-8 text: invalid byte 0x{byte:02x} at line {line}, column {column}; TOML scene files must be UTF-8: re-save the file as UTF-8 (or pass the scene file, not a binary)")]
+    NotUtf8 {
+        file: String,
+        byte: u8,
+        line: usize,
+        column: usize,
+    },
+}
+
+/// Largest scene file [`Scene::load`] reads.
+pub const MAX_SCENE_BYTES: u64 = 16 << 20;
+
+/// The text of a scene file (`file` names it in errors): at most [`MAX_SCENE_BYTES`], UTF-8.
+pub fn read_scene_text(path: &Path, file: &str) -> Result<String, SceneError> {
+    use std::io::Read;
+    let io = |error| SceneError::Io {
+        file: file.into(),
+        error,
+    };
+    let mut bytes = vec![];
+    // `take`: a device or pipe reports length 0 whatever it holds
+    std::fs::File::open(path)
+        .map_err(io)?
+        .take(MAX_SCENE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > MAX_SCENE_BYTES {
+        return Err(SceneError::TooLarge { file: file.into() });
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        let bytes = e.as_bytes();
+        let at = e.utf8_error().valid_up_to();
+        let valid = std::str::from_utf8(&bytes[..at]).unwrap_or_default();
+        let last_line = valid.rsplit('\n').next().unwrap_or_default();
+        SceneError::NotUtf8 {
+            file: file.into(),
+            byte: bytes[at],
+            line: valid.matches('\n').count() + 1,
+            column: last_line.chars().count() + 1,
+        }
+    })
 }
 
 fn d_attraction() -> f64 {
@@ -58,6 +103,9 @@ fn d_layers() -> usize {
 /// from the shapes' bounding boxes before anything is allocated; the scene key `max_particles`
 /// (e.g. `--set max_particles=50000000`) raises it.
 pub const DEFAULT_MAX_PARTICLES: u64 = 10_000_000;
+
+/// Most time steps a scene may ask for (`end_time / dt`).
+pub const MAX_STEPS: f64 = 1e10;
 
 /// Largest kernel radius ratio `R/l` accepted: neighbour lists grow as `(R/l)^dim`, and the
 /// method is used at 1.75 to 3.5.
@@ -103,8 +151,41 @@ pub struct Scene {
     pub solver: Solver,
     /// Refuse the scene if it would create more particles (or neighbour-search cells) than
     /// this; default [`DEFAULT_MAX_PARTICLES`].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole_number"
+    )]
     pub max_particles: Option<u64>,
+}
+
+/// A count written as an integer or as a whole float (`max_particles = 1e12`).
+fn whole_number<'de, De: serde::Deserializer<'de>>(d: De) -> Result<Option<u64>, De::Error> {
+    struct Whole;
+    impl serde::de::Visitor<'_> for Whole {
+        type Value = u64;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a whole number, e.g. 50000000 or 5e7")
+        }
+        fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<u64, E> {
+            Ok(v)
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<u64, E> {
+            u64::try_from(v)
+                .map_err(|_| E::custom(format!("must be a whole number of at least 0, got {v}")))
+        }
+        fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<u64, E> {
+            // 2^64 is the first float above u64::MAX
+            if v >= 0.0 && v.fract() == 0.0 && v < 18_446_744_073_709_551_616.0 {
+                Ok(v as u64)
+            } else {
+                Err(E::custom(format!(
+                    "must be a whole number of at least 0, e.g. 50000000 or 5e7, got {v}"
+                )))
+            }
+        }
+    }
+    d.deserialize_any(Whole).map(Some)
 }
 
 /// Kernel radius ratios `R/l` (method.md §1.2).
@@ -348,6 +429,25 @@ fn with_hint(message: String) -> String {
     format!("{m}\nfix: {hint}")
 }
 
+/// " (NaN and inf are not numbers a scene takes)" for a non-finite `v`, else "".
+fn not_finite(v: f64) -> &'static str {
+    if v.is_finite() {
+        ""
+    } else {
+        " (NaN and inf are not numbers a scene takes)"
+    }
+}
+
+/// `v` as Rust prints it when that is short (`0.1`, `2000`), else in exponent form (`1e-300`).
+fn short(v: f64) -> String {
+    let plain = v.to_string();
+    if plain.len() <= 8 {
+        plain
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// Levenshtein distance (for key suggestions).
 fn edit_distance(a: &str, b: &str) -> usize {
     let b: Vec<char> = b.chars().collect();
@@ -569,10 +669,7 @@ impl Scene {
     /// Reads, overrides (`key.path=value` strings) and validates a scene file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|error| SceneError::Io {
-            file: file.clone(),
-            error,
-        })?;
+        let text = read_scene_text(path, &file)?;
         Scene::from_toml_str(&text, &file, overrides)
     }
 
@@ -597,12 +694,32 @@ impl Scene {
             }
             toml::Value::Table(value)
                 .try_into()
-                .map_err(|e: toml::de::Error| SceneError::Parse {
-                    file: format!("{file} (after --set overrides)"),
-                    message: with_hint(e.to_string()),
+                .map_err(|e: toml::de::Error| {
+                    let message = e.to_string();
+                    // toml ends the message with "in `key`"
+                    let key = message
+                        .rsplit_once("in `")
+                        .and_then(|(_, k)| k.split_once('`'));
+                    let origin = key.and_then(|(k, _)| override_origin(overrides, k));
+                    SceneError::Parse {
+                        file: match origin {
+                            Some(o) => format!("{file} (with {o})"),
+                            None => format!("{file} (after --set overrides)"),
+                        },
+                        message: with_hint(message),
+                    }
                 })?
         };
-        scene.validate(file)?;
+        scene.validate(file).map_err(|e| match e {
+            SceneError::Invalid { file, key, message } => {
+                let message = match override_origin(overrides, &key) {
+                    Some(o) => format!("{message}; set on the command line by {o}"),
+                    None => message,
+                };
+                SceneError::Invalid { file, key, message }
+            }
+            e => e,
+        })?;
         Ok(scene)
     }
 
@@ -669,14 +786,20 @@ impl Scene {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(bad(key, format!("must be a positive number, got {v}")))
+                Err(bad(
+                    key,
+                    format!("must be a positive number, got {v}{}", not_finite(v)),
+                ))
             }
         };
         let nonneg = |key: &str, v: f64| -> Result<(), SceneError> {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(bad(key, format!("must be zero or positive, got {v}")))
+                Err(bad(
+                    key,
+                    format!("must be zero or positive, got {v}{}", not_finite(v)),
+                ))
             }
         };
         let vec_len = |key: &str, v: &[f64], n: usize| -> Result<(), SceneError> {
@@ -699,6 +822,17 @@ impl Scene {
         pos("spacing", self.spacing)?;
         pos("dt", self.dt)?;
         nonneg("end_time", self.end_time)?;
+        let steps = self.end_time / self.dt;
+        if steps > MAX_STEPS {
+            return Err(bad(
+                "end_time",
+                format!(
+                    "end_time / dt = {} / {} = {steps:.3e} steps, above the cap of {MAX_STEPS:.0e}; raise `dt` or shorten `end_time`",
+                    short(self.end_time),
+                    short(self.dt)
+                ),
+            ));
+        }
         for (key, ratio) in [
             ("kernel.attraction", self.kernel.attraction),
             ("kernel.pressure", self.kernel.pressure),
@@ -990,11 +1124,12 @@ impl Scene {
                 format!("the domain spans {cells:.3e} neighbour-search cells (of size R_max), above the cap of {cap}; shrink [domain] to the fluid and walls, or raise the cap with `max_particles = N`"),
             ));
         }
-        let count = |shape: &Shape, thickness: f64| {
-            if self.dim == 2 {
-                fill::lattice_sites::<2>(self, shape, thickness)
+        // the first site found will do: counting them all takes minutes for a raised cap
+        let empty = |shape: &Shape, thickness: f64| {
+            !if self.dim == 2 {
+                fill::has_lattice_site::<2>(self, shape, thickness)
             } else {
-                fill::lattice_sites::<3>(self, shape, thickness)
+                fill::has_lattice_site::<3>(self, shape, thickness)
             }
         };
         let hint = format!(
@@ -1002,7 +1137,7 @@ impl Scene {
             self.spacing
         );
         for (i, r) in self.regions.iter().enumerate() {
-            if count(&r.geometry, 0.0) == 0 {
+            if empty(&r.geometry, 0.0) {
                 return Err(bad(
                     format!("region[{i}].geometry"),
                     format!("holds no particle (phase `{}`): {hint}", r.phase),
@@ -1010,7 +1145,7 @@ impl Scene {
             }
         }
         for (i, w) in self.walls.iter().enumerate() {
-            if count(&w.geometry, w.layers as f64 * self.spacing) == 0 {
+            if empty(&w.geometry, w.layers as f64 * self.spacing) {
                 return Err(bad(
                     format!("wall[{i}] ({}).geometry", w.name),
                     format!(
@@ -1154,7 +1289,81 @@ impl Scene {
     }
 }
 
-/// Applies `a.b.c=value` to a TOML table; `value` is parsed as TOML, falling back to a string.
+/// Options of `mphflow run` that set a scene key through an override.
+const KEY_OPTIONS: [(&str, &str); 4] = [
+    ("end_time", "--end-time"),
+    ("output.checkpoint_every", "--checkpoint-every"),
+    ("solver.backend", "--solver"),
+    ("solver.petsc.pc_lag", "--pc-lag"),
+];
+
+/// The last override that sets `key`, as `` `--set key=value` `` (and the option that sets the
+/// key, if one does), for messages.
+fn override_origin(overrides: &[String], key: &str) -> Option<String> {
+    let spec = overrides
+        .iter()
+        .rev()
+        .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))?;
+    Some(match KEY_OPTIONS.iter().find(|(k, _)| *k == key) {
+        Some((_, option)) => format!("`--set {spec}` (or {option})"),
+        None => format!("`--set {spec}`"),
+    })
+}
+
+/// The TOML value of an override's `raw` text. A bare word that is not TOML is a string
+/// (`solver.backend=petsc`), a float Rust reads is a float (`NaN`, as `--end-time nan` writes
+/// it); text that starts like an array, table or string must parse, and the error points into it.
+fn override_value(spec: &str, raw: &str) -> Result<toml::Value, SceneError> {
+    const PREFIX: &str = "v = ";
+    let e = match toml::from_str::<toml::Table>(&format!("{PREFIX}{raw}")) {
+        Ok(mut t) if t.len() == 1 => {
+            if let Some(v) = t.remove("v") {
+                return Ok(v);
+            }
+            return Ok(toml::Value::String(raw.to_string()));
+        }
+        Ok(_) => return Ok(toml::Value::String(raw.to_string())),
+        Err(e) => e,
+    };
+    if let Ok(x) = raw.parse::<f64>() {
+        return Ok(toml::Value::Float(x));
+    }
+    if !raw.starts_with(['[', '{', '"', '\'']) {
+        return Ok(toml::Value::String(raw.to_string()));
+    }
+    let at = e
+        .span()
+        .map_or(0, |s| s.start.saturating_sub(PREFIX.len()))
+        .min(raw.len());
+    let column = raw.get(..at).map_or(at, |s| s.chars().count()) + 1;
+    Err(SceneError::Override(format!(
+        "`{spec}`: the value is not valid TOML at column {column}: {}\n  {raw}\n  {}^\nfix: write one complete TOML value, e.g. `gravity=[0.0, -9.8]` or `phase.0.name=\"oil\"`",
+        e.message().replace('\n', ", "),
+        " ".repeat(column - 1)
+    )))
+}
+
+/// `0, 1 and 2 ("liquid", "gas", "oil")`: the indices of an array of tables and its names.
+fn element_list(items: &[toml::Value]) -> String {
+    let mut indices: Vec<String> = (0..items.len()).map(|i| i.to_string()).collect();
+    let last = indices.pop().unwrap_or_default();
+    let indices = match indices.len() {
+        0 => last,
+        _ => format!("{} and {last}", indices.join(", ")),
+    };
+    let names: Vec<String> = items
+        .iter()
+        .filter_map(|v| v.get("name").and_then(toml::Value::as_str))
+        .map(|n| format!("{n:?}"))
+        .collect();
+    if names.is_empty() {
+        indices
+    } else {
+        format!("{indices} ({})", names.join(", "))
+    }
+}
+
+/// Applies `a.b.c=value` to a TOML table; `value` is parsed by [`override_value`].
 ///
 /// A key part after an array of tables (`[[phase]]`, `[[wall]]`, `[[region]]`) picks one
 /// element, by its `name` or by its 0-based index: `phase.gas.density=1.0`, `region.1.phase=gas`.
@@ -1164,12 +1373,7 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
     })?;
     let key = key.trim();
     let raw = raw.trim();
-    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-        Ok(mut t) if t.len() == 1 && t.contains_key("v") => t
-            .remove("v")
-            .unwrap_or(toml::Value::String(raw.to_string())),
-        _ => toml::Value::String(raw.to_string()),
-    };
+    let value = override_value(spec, raw)?;
     let parts: Vec<&str> = key.split('.').collect();
     let mut cur = table;
     let mut n = 0;
@@ -1186,10 +1390,15 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), SceneError>
             toml::Value::Table(t) => t,
             toml::Value::Array(items) if n + 2 < parts.len() => {
                 n += 1;
-                array_element(items, parts[n]).ok_or_else(|| {
+                let listed = match items.len() {
+                    0 => format!("`{part}` has no elements"),
+                    1 => format!("`{part}` has element {}", element_list(items)),
+                    _ => format!("`{part}` has elements {}", element_list(items)),
+                };
+                let selector = parts[n];
+                array_element(items, selector).ok_or_else(|| {
                     SceneError::Override(format!(
-                        "`{spec}`: `{part}` has no element named `{}` (give a name or a 0-based index)",
-                        parts[n]
+                        "`{spec}`: `{part}` has no element named `{selector}`; {listed}: give one of those names or a 0-based index"
                     ))
                 })?
             }
@@ -1393,5 +1602,131 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             .unwrap_err()
             .to_string();
         assert!(e.contains("no element named `steam`"), "{e}");
+    }
+
+    #[test]
+    fn override_parse_errors_point_into_the_value() {
+        let e = err(TWO_PHASES, &["dt=[1,"]);
+        assert_eq!(
+            e,
+            "--set `dt=[1,`: the value is not valid TOML at column 4: invalid array, expected `]`\n  [1,\n     ^\nfix: write one complete TOML value, e.g. `gravity=[0.0, -9.8]` or `phase.0.name=\"oil\"`"
+        );
+        let e = err(TWO_PHASES, &["phase.0.name=\"liq"]);
+        assert!(
+            e.contains("not valid TOML at column 5: invalid basic string"),
+            "{e}"
+        );
+        // bare words stay strings, Rust-spelt floats are floats
+        let s = Scene::from_toml_str(TWO_PHASES, "t", &["solver.backend=native".into()]).unwrap();
+        assert_eq!(s.solver.backend, "native");
+        let e = err(TWO_PHASES, &["dt=NaN"]);
+        assert!(
+            e.contains("`dt`: must be a positive number, got NaN"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn missing_array_elements_list_the_ones_there_are() {
+        let e = err(TWO_PHASES, &["phase.5.density=1"]);
+        assert!(
+            e.ends_with("`phase` has no element named `5`; `phase` has elements 0 and 1 (\"liquid\", \"gas\"): give one of those names or a 0-based index"),
+            "{e}"
+        );
+        // regions have no names
+        let e = err(TWO_PHASES, &["region.1.phase=gas"]);
+        assert!(e.contains("; `region` has element 0: give one"), "{e}");
+    }
+
+    #[test]
+    fn invalid_overridden_values_name_the_key_and_the_override() {
+        // `mphflow run --end-time nan` passes `end_time=NaN`
+        let e = err(TWO_PHASES, &["end_time=NaN"]);
+        assert_eq!(
+            e,
+            "t.toml: `end_time`: must be zero or positive, got NaN (NaN and inf are not numbers a scene takes); set on the command line by `--set end_time=NaN` (or --end-time)"
+        );
+        let e = err(TWO_PHASES, &["dt=1e-3", "dt=-2"]);
+        assert!(
+            e.ends_with("got -2; set on the command line by `--set dt=-2`"),
+            "{e}"
+        );
+        // a type error names the override that set the key
+        let e = err(TWO_PHASES, &["dt=fast"]);
+        assert!(
+            e.starts_with("t.toml (with `--set dt=fast`): invalid type: string \"fast\""),
+            "{e}"
+        );
+        // a key no override set is not blamed on one
+        let e = err(TWO_PHASES, &["spacing=-1", "dt=1e-3"]);
+        assert!(
+            e.ends_with("got -1; set on the command line by `--set spacing=-1`"),
+            "{e}"
+        );
+        let e = err(
+            &TWO_PHASES.replace("dt = 1e-3", "dt = -1.0"),
+            &["spacing=0.1"],
+        );
+        assert!(
+            e.ends_with("`dt`: must be a positive number, got -1"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn step_counts_above_1e10_or_not_finite_are_refused() {
+        // 1e9 steps are allowed
+        let s = Scene::from_toml_str(
+            TWO_PHASES,
+            "t",
+            &["end_time=10000".into(), "dt=1e-5".into()],
+        )
+        .unwrap();
+        assert!((s.end_time / s.dt - 1e9).abs() < 1.0);
+        let e = err(TWO_PHASES, &["dt=1e-300"]);
+        assert_eq!(
+            e,
+            "t.toml: `end_time`: end_time / dt = 0.1 / 1e-300 = 1.000e299 steps, above the cap of 1e10; raise `dt` or shorten `end_time`"
+        );
+        // end_time / dt overflows to inf
+        let e = err(TWO_PHASES, &["dt=1e-300", "end_time=1e300"]);
+        assert!(e.contains("= inf steps, above the cap of 1e10"), "{e}");
+        // just above the cap
+        let e = err(TWO_PHASES, &["end_time=100001", "dt=1e-5"]);
+        assert!(e.contains("= 1.000e10 steps, above"), "{e}");
+    }
+
+    #[test]
+    fn scene_files_above_the_cap_or_not_utf8_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let load = |name: &str, bytes: &[u8]| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap();
+            Scene::load(&path, &[]).unwrap_err().to_string()
+        };
+        // a valid scene padded with comment lines to one byte over the cap
+        let mut big = TWO_PHASES.as_bytes().to_vec();
+        let line = format!("# {}\n", "x".repeat(1000));
+        while big.len() + line.len() <= MAX_SCENE_BYTES as usize {
+            big.extend_from_slice(line.as_bytes());
+        }
+        big.resize(MAX_SCENE_BYTES as usize + 1, b'\n');
+        let e = load("big.toml", &big);
+        assert!(
+            e.contains("big.toml: the scene file is larger than the cap of 16 MiB"),
+            "{e}"
+        );
+        // exactly at the cap it is read (and parses)
+        big.truncate(MAX_SCENE_BYTES as usize);
+        let path = dir.path().join("at_cap.toml");
+        std::fs::write(&path, &big).unwrap();
+        assert!(Scene::load(&path, &[]).is_ok());
+        // Latin-1 "é" on line 2, after `name = "`
+        let e = load("latin1.toml", b"dim = 2\nname = \"\xe9\"\n");
+        assert!(
+            e.contains("latin1.toml: not UTF-8 text: invalid byte 0xe9 at line 2, column 9;")
+                && e.contains("re-save the file as UTF-8"),
+            "{e}"
+        );
     }
 }
