@@ -244,8 +244,14 @@ impl RunFolder {
             }
             _ => Ok(()),
         };
-        for (_, p) in checkpoint::list(dir).iter().chain(&frame_files(dir)) {
-            remove(p)?;
+        // In this order, so that a kill midway leaves a consistent folder: no checkpoint first
+        // (nothing to resume from), then no PVD (which would list frames that are gone).
+        for (_, p) in checkpoint::list(dir) {
+            remove(&p)?;
+        }
+        remove(&dir.join("frames.pvd"))?;
+        for (_, p) in frame_files(dir) {
+            remove(&p)?;
         }
         for f in RUN_FILES {
             remove(&dir.join(f))?;
