@@ -125,6 +125,32 @@ pub fn check(scene: &Scene) -> CheckReport {
             ));
         }
     }
+    for n in &scene.notes {
+        let _ = writeln!(t, "note: {n}");
+    }
+    let form = scene.method.form;
+    let departures = scene.form_departures();
+    let other = match form {
+        crate::scene::Form::Mphflow => crate::scene::Form::Published,
+        crate::scene::Form::Published => crate::scene::Form::Mphflow,
+    };
+    let _ = writeln!(
+        t,
+        "method: form {} ([method] form; the {} form sets {}); switches that depart from it: {}",
+        form.name(),
+        other.name(),
+        other
+            .switches()
+            .iter()
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        if departures.is_empty() {
+            "none".to_string()
+        } else {
+            departures.join(", ")
+        }
+    );
     let fx = ActiveEffects::of(scene);
     let _ = writeln!(t, "active effects: {}", fx.names().join(", "));
     let _ = writeln!(

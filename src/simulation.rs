@@ -217,7 +217,7 @@ pub fn scene_kernels(scene: &Scene) -> Kernels {
         scene.kernel.pressure,
         scene.kernel.viscosity,
     );
-    match scene.kernel.viscosity_normalisation {
+    match scene.kernel.viscosity_normalisation() {
         crate::scene::ViscosityNormalisation::Lattice => k,
         crate::scene::ViscosityNormalisation::Continuum => k.with_continuum_viscosity(),
     }

@@ -91,3 +91,39 @@ fn shipped_cases_load_check_clean_and_step() {
         eprintln!("{name}: {STEPS} steps in {:.2?}", t0.elapsed());
     }
 }
+
+/// A spacing sweep (issue 13): every shipped scene loads at spacings 0.04 to 0.005; where a
+/// tank's layers outgrow the domain, the domain grows by whole spacings and `check` says so, and
+/// a scene that fits keeps its domain (bubble_rise's particle set is the reference's).
+#[test]
+fn shipped_cases_load_at_every_sweep_spacing() {
+    for file in case_files() {
+        let name = file.display().to_string();
+        let shipped = Scene::load(&file, &[]).unwrap_or_else(|e| panic!("{e}"));
+        for spacing in [0.04, 0.02, 0.01, 0.005] {
+            let s = Scene::load(&file, &[format!("spacing={spacing}")])
+                .unwrap_or_else(|e| panic!("{name} at spacing {spacing}: {e}"));
+            for k in 0..s.dim {
+                let moved = (shipped.domain.min[k] - s.domain.min[k]) / spacing;
+                assert!(
+                    moved > -1e-9 && (moved - moved.round()).abs() < 1e-6,
+                    "{name}: the lattice moved on axis {k} ({moved} spacings)"
+                );
+            }
+            assert_eq!(s.notes.is_empty(), s.domain == shipped.domain, "{name}");
+        }
+    }
+    let hydrostatic = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/hydrostatic.toml");
+    let s = Scene::load(&hydrostatic, &["spacing=0.04".into()]).unwrap();
+    assert!((s.domain.min[0] - (-0.16)).abs() < 1e-12, "{:?}", s.domain);
+    let report = mphflow::check::check(&s);
+    assert!(
+        report.text.contains("note: [domain] grown"),
+        "{}",
+        report.text
+    );
+    let bubble = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/bubble_rise.toml");
+    let s = Scene::load(&bubble, &[]).unwrap();
+    assert!(s.notes.is_empty());
+    assert_eq!(s.domain.min, [-0.16, -0.16]);
+}

@@ -372,7 +372,7 @@ pub fn fill<const D: usize>(scene: &Scene) -> Particles<D> {
             if let Some(w) = &omega {
                 v += rotation_velocity(w, &(p - c));
             }
-            let frame = match wall.viscous_boundary {
+            let frame = match wall.viscous_boundary() {
                 ViscousBoundary::Mirror => surface_frame(&wall.geometry, &p, &dmin, &dmax, 0.5 * l),
                 ViscousBoundary::Plain => None,
             };

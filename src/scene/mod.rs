@@ -157,6 +157,13 @@ pub struct Scene {
         deserialize_with = "whole_number"
     )]
     pub max_particles: Option<u64>,
+    /// Which form of MPH-I: mphflow's (default) or the published one.
+    #[serde(default, skip_serializing_if = "Method::is_default")]
+    pub method: Method,
+    /// What loading changed on its own (e.g. the domain grown to hold a tank's layers); `check`
+    /// prints these.
+    #[serde(skip)]
+    pub notes: Vec<String>,
 }
 
 /// A count written as an integer or as a whole float (`max_particles = 1e12`).
@@ -201,10 +208,96 @@ pub struct KernelRatios {
     /// Viscosity radius `R_V / l`.
     #[serde(default = "d_viscosity")]
     pub viscosity: f64,
-    /// How the viscous pair coefficient is normalised (`"lattice"`, the default, or
-    /// `"continuum"`, the reference's).
+    /// How the viscous pair coefficient is normalised (`"lattice"`, mphflow's form, or
+    /// `"continuum"`, the published form's); unset, `[method] form` decides.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub viscosity_normalisation: Option<ViscosityNormalisation>,
+}
+
+impl KernelRatios {
+    /// The normalisation in force (resolved from the form at load).
+    pub fn viscosity_normalisation(&self) -> ViscosityNormalisation {
+        self.viscosity_normalisation.unwrap_or_default()
+    }
+}
+
+/// `[method]`: which form of MPH-I a scene runs.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Method {
+    /// `"mphflow"` (default) or `"published"`.
     #[serde(default)]
-    pub viscosity_normalisation: ViscosityNormalisation,
+    pub form: Form,
+}
+
+impl Method {
+    fn is_default(&self) -> bool {
+        *self == Method::default()
+    }
+}
+
+/// The form of MPH-I (issue 12).
+///
+/// `published` is the method as Kondo et al. publish it and as their reference implementation
+/// runs it; `mphflow` (the default) departs from it in the switches [`Form::switches`] lists,
+/// each a scene key of its own that, when set, overrides the form:
+///
+/// | switch | `mphflow` | `published` |
+/// |---|---|---|
+/// | `wall.viscous_boundary` ([`ViscousBoundary`]) | `mirror` | `plain` |
+/// | `kernel.viscosity_normalisation` ([`ViscosityNormalisation`]) | `lattice` | `continuum` |
+///
+/// Both forms keep two corrections of the reference implementation that are defects of the
+/// implementation, not part of the method (method.md §9): the diffuse-interface force uses the
+/// corrected `a_j`, and walls rotate with the corrected rotation. A scene without `[method]` is
+/// the `mphflow` form, and its resolved TOML has no `[method]` table, so scenes and checkpoints
+/// written before the key existed keep their scene hash and resume as the form they ran with.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Form {
+    /// mphflow's corrections of the method (the default).
+    #[default]
+    Mphflow,
+    /// The published MPH-I, as its reference implementation runs it.
+    Published,
+}
+
+impl Form {
+    /// `(key, value in this form)` of every switch that separates the two forms.
+    pub fn switches(self) -> [(&'static str, &'static str); 2] {
+        match self {
+            Form::Mphflow => [
+                ("wall.viscous_boundary", "mirror"),
+                ("kernel.viscosity_normalisation", "lattice"),
+            ],
+            Form::Published => [
+                ("wall.viscous_boundary", "plain"),
+                ("kernel.viscosity_normalisation", "continuum"),
+            ],
+        }
+    }
+
+    fn viscous_boundary(self) -> ViscousBoundary {
+        match self {
+            Form::Mphflow => ViscousBoundary::Mirror,
+            Form::Published => ViscousBoundary::Plain,
+        }
+    }
+
+    fn viscosity_normalisation(self) -> ViscosityNormalisation {
+        match self {
+            Form::Mphflow => ViscosityNormalisation::Lattice,
+            Form::Published => ViscosityNormalisation::Continuum,
+        }
+    }
+
+    /// The name in scenes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Form::Mphflow => "mphflow",
+            Form::Published => "published",
+        }
+    }
 }
 
 /// The constant `C_v` in the viscous pair coefficient `c_ij = C_v μ_ij (-w_v'(r))/r`
@@ -219,7 +312,7 @@ pub struct KernelRatios {
 /// `Kernels::viscous_lattice_moment`). This is one positive constant per scene, so `K` stays
 /// symmetric positive semi-definite and the dissipation function, energy decay and the
 /// conservation laws are untouched. `"continuum"` keeps the reference's constant for
-/// comparisons with it.
+/// comparisons with it; the published form ([`Form`]) sets it.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum ViscosityNormalisation {
@@ -236,7 +329,7 @@ impl Default for KernelRatios {
             attraction: d_attraction(),
             pressure: d_pressure(),
             viscosity: d_viscosity(),
-            viscosity_normalisation: ViscosityNormalisation::default(),
+            viscosity_normalisation: None,
         }
     }
 }
@@ -307,7 +400,8 @@ pub enum Shape {
 
 /// How wall particles enter the viscous term (method.md §3.1, §6).
 ///
-/// Decision: `mirror` is the default. With `plain` (the reference's choice) a wall particle enters
+/// Decision: `mirror` in mphflow's form (the default, [`Form`]), `plain` in the published
+/// form. With `plain` (the reference's choice) a wall particle enters
 /// `c_ij (e·u_ij)²` with its own velocity, so a fluid layer next to a wall at rest is pulled back
 /// only by wall particles that do not move, not by the negative extrapolated velocity a linear
 /// profile would have there: the no-slip point sits inside the wall and the first fluid rows slip
@@ -355,9 +449,10 @@ pub struct Wall {
     /// Layers of particles for a `tank` geometry; `check` warns if `layers * l < max(R_A, R_P)`.
     #[serde(default = "d_layers")]
     pub layers: usize,
-    /// How the wall's particles enter the viscous term: `mirror` (default) or `plain`.
-    #[serde(default)]
-    pub viscous_boundary: ViscousBoundary,
+    /// How the wall's particles enter the viscous term: `mirror` (mphflow's form) or `plain`
+    /// (the published form's); unset, `[method] form` decides.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub viscous_boundary: Option<ViscousBoundary>,
     /// Translation velocity (m/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity: Option<Vec<f64>>,
@@ -498,6 +593,11 @@ impl Shape {
 }
 
 impl Wall {
+    /// The viscous boundary in force (resolved from the form at load).
+    pub fn viscous_boundary(&self) -> ViscousBoundary {
+        self.viscous_boundary.unwrap_or_default()
+    }
+
     /// The wall's five material parameters.
     pub fn material(&self) -> Material {
         Material {
@@ -710,6 +810,9 @@ impl Scene {
                     }
                 })?
         };
+        let mut scene = scene;
+        scene.resolve_form();
+        scene.fit_domain_to_tanks();
         scene.validate(file).map_err(|e| match e {
             SceneError::Invalid { file, key, message } => {
                 let message = match override_origin(overrides, &key) {
@@ -721,6 +824,93 @@ impl Scene {
             e => e,
         })?;
         Ok(scene)
+    }
+
+    /// Fills every switch of [`Form`] that the scene leaves unset with the form's value.
+    fn resolve_form(&mut self) {
+        let form = self.method.form;
+        self.kernel
+            .viscosity_normalisation
+            .get_or_insert(form.viscosity_normalisation());
+        for w in &mut self.walls {
+            w.viscous_boundary.get_or_insert(form.viscous_boundary());
+        }
+    }
+
+    /// The switches whose value departs from the scene's form, as `key = value` (walls named).
+    pub fn form_departures(&self) -> Vec<String> {
+        let form = self.method.form;
+        let mut out = vec![];
+        let n = self.kernel.viscosity_normalisation();
+        if n != form.viscosity_normalisation() {
+            out.push(format!(
+                "kernel.viscosity_normalisation = {:?}",
+                format!("{n:?}").to_lowercase()
+            ));
+        }
+        for w in &self.walls {
+            let v = w.viscous_boundary();
+            if v != form.viscous_boundary() {
+                out.push(format!(
+                    "wall.{}.viscous_boundary = {:?}",
+                    w.name,
+                    format!("{v:?}").to_lowercase()
+                ));
+            }
+        }
+        out
+    }
+
+    /// Grows `[domain]` on non-periodic axes so that every tank's wall layers fit, by whole
+    /// spacings so that the lattice (`domain.min + (m + ½) l`) stays where it is.
+    ///
+    /// Decision (issue 13): a tank's wall thickness is `layers × spacing`, so a sweep to a
+    /// coarser spacing pushes the layers out of a domain sized for the scene's own spacing; the
+    /// domain follows instead of the run failing. Only the layers may grow it: a tank's inner
+    /// box outside the domain is still an error. A scene that fits is left exactly as it is.
+    fn fit_domain_to_tanks(&mut self) {
+        let (d, l) = (self.dim, self.spacing);
+        let sane = |v: &[f64]| v.len() == d && v.iter().all(|x| x.is_finite());
+        if !(l.is_finite() && l > 0.0 && sane(&self.domain.min) && sane(&self.domain.max)) {
+            return; // validate names what is wrong
+        }
+        let mut grown = vec![];
+        let periodic: Vec<bool> = (0..d).map(|k| self.periodic(k)).collect();
+        for w in &self.walls {
+            let Shape::Tank { min, max, .. } = &w.geometry else {
+                continue;
+            };
+            if !sane(min) || !sane(max) {
+                continue;
+            }
+            let t = w.layers as f64 * l;
+            for k in (0..d).filter(|&k| !periodic[k]) {
+                let inside = min[k] >= self.domain.min[k] && max[k] <= self.domain.max[k];
+                if !inside {
+                    continue;
+                }
+                let below = ((self.domain.min[k] - (min[k] - t)) / l - 1e-9).ceil();
+                let above = (((max[k] + t) - self.domain.max[k]) / l - 1e-9).ceil();
+                if below >= 1.0 {
+                    self.domain.min[k] -= below * l;
+                    grown.push(w.name.clone());
+                }
+                if above >= 1.0 {
+                    self.domain.max[k] += above * l;
+                    grown.push(w.name.clone());
+                }
+            }
+        }
+        grown.dedup();
+        if !grown.is_empty() {
+            self.notes.push(format!(
+                "[domain] grown to min = {:?}, max = {:?} to hold the {} layers of tank(s) {} at spacing {l}",
+                self.domain.min,
+                self.domain.max,
+                self.walls.iter().map(|w| w.layers).max().unwrap_or(0),
+                grown.join(", ")
+            ));
+        }
     }
 
     /// The scene with every default filled in, as TOML.
