@@ -71,6 +71,12 @@ pub fn registry() -> Vec<CaseSpec> {
             run: dam_break,
         },
         CaseSpec {
+            name: "reference_trajectory",
+            title: "published form against the reference implementation's seed bubble",
+            in_quick_set: true,
+            run: super::reference_trajectory::reference_trajectory,
+        },
+        CaseSpec {
             name: "shear_drop",
             title: "C1 2D drop in simple shear: D against Ca (viscosity ratio 1)",
             in_quick_set: false,

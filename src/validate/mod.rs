@@ -9,6 +9,7 @@
 
 pub mod cases;
 pub mod measure;
+pub mod reference_trajectory;
 
 use crate::output::plot::{write_charts, Chart};
 use crate::scene::Scene;
