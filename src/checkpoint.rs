@@ -184,20 +184,7 @@ pub fn checkpoint_path(dir: &Path, step: usize) -> PathBuf {
 
 /// Checkpoint files of a run folder as `(step, path)`, oldest first.
 pub fn list(dir: &Path) -> Vec<(usize, PathBuf)> {
-    let mut v: Vec<(usize, PathBuf)> = std::fs::read_dir(dir)
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            let step = name
-                .strip_prefix("checkpoint_")?
-                .strip_suffix(&format!(".{EXTENSION}"))?
-                .parse()
-                .ok()?;
-            Some((step, e.path()))
-        })
-        .collect();
+    let mut v = crate::output::numbered_files(dir, "checkpoint_", &format!(".{EXTENSION}"));
     v.sort();
     v
 }

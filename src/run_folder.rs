@@ -133,20 +133,7 @@ fn describe_earlier_run(dir: &Path) -> String {
 
 /// `frame_NNNNNN.vtu` files of a run folder, as `(step, path)`.
 pub fn frame_files(dir: &Path) -> Vec<(usize, PathBuf)> {
-    std::fs::read_dir(dir)
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            let step = name
-                .strip_prefix("frame_")?
-                .strip_suffix(".vtu")?
-                .parse()
-                .ok()?;
-            Some((step, e.path()))
-        })
-        .collect()
+    crate::output::numbered_files(dir, "frame_", ".vtu")
 }
 
 #[cfg(unix)]

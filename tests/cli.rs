@@ -443,7 +443,6 @@ mod petsc_cli {
 
     #[test]
     fn petsc_out_of_memory_names_the_strategy_once() {
-        use std::os::unix::process::CommandExt;
         let dir = tempfile::tempdir().unwrap();
         let file = petsc_scene(dir.path());
         let out = dir.path().join("run");
@@ -470,19 +469,7 @@ mod petsc_cli {
             "-pc_factor_mat_ordering_type",
             "natural",
         ]);
-        // SAFETY: setrlimit in the child before exec; no allocation, no locks.
-        unsafe {
-            cmd.pre_exec(|| {
-                let r = libc::rlimit {
-                    rlim_cur: 600 << 20,
-                    rlim_max: 600 << 20,
-                };
-                if libc::setrlimit(libc::RLIMIT_AS, &r) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
+        common::limit_child(&mut cmd, libc::RLIMIT_AS, 600 << 20);
         let o = cmd.output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(3), "{err}");

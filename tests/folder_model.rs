@@ -103,10 +103,11 @@ impl Folder {
         c
     }
 
-    /// `run --resume` if the folder has a checkpoint, else a fresh `run --force`.
+    /// `run --resume` if the folder has a checkpoint that passes its checksum, else a fresh
+    /// `run --force`.
     fn continue_args(&self) -> Vec<String> {
         let run = self.run.display().to_string();
-        if checkpoint::list(&self.run).is_empty() {
+        if self.newest_valid().is_none() {
             vec![
                 "run".into(),
                 self.scene.clone(),
@@ -313,20 +314,7 @@ impl Folder {
                 let args = self.continue_args();
                 let args: Vec<&str> = args.iter().map(String::as_str).collect();
                 let mut cmd = self.command(&args);
-                use std::os::unix::process::CommandExt;
-                // SAFETY: setrlimit in the child before exec; no allocation, no locks.
-                unsafe {
-                    cmd.pre_exec(move || {
-                        let r = libc::rlimit {
-                            rlim_cur: limit,
-                            rlim_max: limit,
-                        };
-                        if libc::setrlimit(libc::RLIMIT_FSIZE, &r) != 0 {
-                            return Err(std::io::Error::last_os_error());
-                        }
-                        Ok(())
-                    });
-                }
+                common::limit_child(&mut cmd, libc::RLIMIT_FSIZE, limit);
                 let o = cmd.output().unwrap();
                 let code = o.status.code();
                 assert!(

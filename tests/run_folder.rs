@@ -312,7 +312,6 @@ fn a_second_sigint_stops_at_once_and_says_what_the_folder_keeps() {
 
 #[test]
 fn a_file_size_limit_is_reported_with_a_checkpoint_and_the_run_resumes() {
-    use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().unwrap();
     // frames only at the start, so diagnostics.csv is the file that grows
     let scene = write_scene(
@@ -324,19 +323,7 @@ fn a_file_size_limit_is_reported_with_a_checkpoint_and_the_run_resumes() {
     let limit: u64 = 60_000;
     let mut cmd = bin();
     cmd.args(["run", &scene, "--out", s(&run), "-q", "--end-time", "1000"]);
-    // SAFETY: setrlimit in the child before exec; no allocation, no locks.
-    unsafe {
-        cmd.pre_exec(move || {
-            let r = libc::rlimit {
-                rlim_cur: limit,
-                rlim_max: limit,
-            };
-            if libc::setrlimit(libc::RLIMIT_FSIZE, &r) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
+    common::limit_child(&mut cmd, libc::RLIMIT_FSIZE, limit);
     let o = cmd.output().unwrap();
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{e}");

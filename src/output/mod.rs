@@ -29,6 +29,25 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+/// Files `dir/<prefix><N><suffix>` (run-folder files numbered by step) as `(N, path)`, in no
+/// particular order; other names are left out.
+pub fn numbered_files(dir: &Path, prefix: &str, suffix: &str) -> Vec<(usize, PathBuf)> {
+    fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let n = name
+                .strip_prefix(prefix)?
+                .strip_suffix(suffix)?
+                .parse()
+                .ok()?;
+            Some((n, e.path()))
+        })
+        .collect()
+}
+
 /// Writes `path` atomically: `fill` writes into a temporary file in the same folder, which is
 /// flushed, synced and renamed over `path`; then the folder is synced so the rename is durable
 /// too. On any error the temporary file is removed.

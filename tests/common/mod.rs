@@ -180,3 +180,22 @@ pub fn wait_for_rows(dir: &Path, rows: usize) {
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
 }
+
+/// Sets a resource limit (`libc::RLIMIT_FSIZE`, `RLIMIT_AS`, ...) of `bytes` in the child that
+/// `cmd` starts, before it runs.
+pub fn limit_child(cmd: &mut Command, resource: libc::__rlimit_resource_t, bytes: u64) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: setrlimit in the child before exec; no allocation, no locks.
+    unsafe {
+        cmd.pre_exec(move || {
+            let r = libc::rlimit {
+                rlim_cur: bytes,
+                rlim_max: bytes,
+            };
+            if libc::setrlimit(resource, &r) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+}
