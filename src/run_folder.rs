@@ -194,10 +194,14 @@ impl RunFolder {
                 dir.is_dir(),
                 "--out {name} exists and is not a folder; choose another --out"
             );
+            // what a run killed before its first file leaves counts as empty
             let empty = std::fs::read_dir(dir)
                 .with_context(|| format!("cannot read the run folder {name}"))?
-                .next()
-                .is_none();
+                .flatten()
+                .all(|e| {
+                    let n = e.file_name().to_string_lossy().into_owned();
+                    n == LOCK_FILE || (n.starts_with('.') && n.ends_with(".tmp"))
+                });
             if !empty && !force && !is_run_folder(dir) {
                 return Err(RunFolderError::Foreign { dir: name }.into());
             }
@@ -386,6 +390,10 @@ mod tests {
     #[test]
     fn a_folder_of_other_files_is_refused() {
         let d = tempfile::tempdir().unwrap();
+        // a run killed before its first file left only these
+        std::fs::write(d.path().join(LOCK_FILE), "4194303\n").unwrap();
+        std::fs::write(d.path().join(".scene.resolved.toml.7.0.tmp"), "").unwrap();
+        RunFolder::claim_fresh(d.path(), false).unwrap();
         std::fs::write(d.path().join("notes.txt"), "mine").unwrap();
         let e = RunFolder::claim_fresh(d.path(), false)
             .unwrap_err()

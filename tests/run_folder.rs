@@ -278,7 +278,12 @@ fn sighup_checkpoints_like_sigterm() {
 #[test]
 fn a_second_sigint_stops_at_once_and_says_what_the_folder_keeps() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = write_scene(dir.path(), "tank.toml", TINY_TANK);
+    // 3,000 fluid particles: a step lasts long enough for both signals to land in one
+    let scene = write_scene(
+        dir.path(),
+        "tank.toml",
+        &TINY_TANK.replace("spacing = 0.1", "spacing = 0.01"),
+    );
     let run = dir.path().join("run");
     let child = spawn(&[
         "run",
@@ -289,25 +294,31 @@ fn a_second_sigint_stops_at_once_and_says_what_the_folder_keeps() {
         "--end-time",
         "1000",
         "--checkpoint-every",
-        "0.005",
+        "0.002",
+        "--set",
+        "domain.min=[-0.05,-0.05]",
+        "--set",
+        "domain.max=[1.05,1.05]",
     ]);
-    wait_for_rows(&run, 12);
+    wait_for_rows(&run, 3);
     kill(&child, libc::SIGINT);
+    std::thread::sleep(std::time::Duration::from_millis(2));
     kill(&child, libc::SIGINT);
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
     let e = stderr(&o);
-    // either the second signal came before the step ended, or the run ended on the first
+    // be4232f exited here printing nothing
     assert!(
-        (e.contains("second SIGINT") && e.contains("keeps checkpoint") && e.contains("--resume"))
-            || e.contains("interrupted by signal 2"),
+        e.contains("second SIGINT") && e.contains("keeps checkpoint") && e.contains("--resume"),
         "{e}"
     );
     let k = checkpoint::latest(&run).unwrap().0.step();
-    assert!(k >= 10, "{k}");
-    let o = mphflow(&["run", "--resume", s(&run), "-q", "--end-time", "0.05"]);
+    assert!(k >= 2, "{k}");
+    assert!(e.contains(&format!("(step {k})")), "{e}");
+    let end = format!("{}", (k + 2) as f64 * 1e-3);
+    let o = mphflow(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(csv_steps(&run), (1..=50).collect::<Vec<_>>());
+    assert_eq!(csv_steps(&run), (1..=k + 2).collect::<Vec<_>>());
 }
 
 #[test]
