@@ -356,7 +356,9 @@ fn run_dim<const D: usize>(
                 .map_err(|e| anyhow::anyhow!("{}: {e}", ck.path.display()))?;
             let plan = ResumePlan::new(out, ck)?;
             if ck.step() >= n_steps {
-                // nothing to do: the folder is left as it is
+                // nothing to step; only what a crash left after the end is dropped (a cut last
+                // row, stray frames), so a clean finished folder keeps every byte
+                plan.apply(out)?;
                 if opts.verbose {
                     eprintln!(
                         "mphflow: {} had already finished: its checkpoint is at step {} (t = {} s), the scene ends at step {n_steps}; give a later --end-time to continue it",

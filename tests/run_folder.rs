@@ -388,6 +388,18 @@ fn resuming_a_finished_run_says_so_and_changes_nothing() {
         stderr(&o)
     );
     assert!(folder_contents(&run) == before, "the folder changed");
+    // a row cut by a crash after the end is still dropped
+    use std::io::Write;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(run.join("diagnostics.csv"))
+        .unwrap()
+        .write_all(b"21,2.1e-2,")
+        .unwrap();
+    let o = mphflow(&["run", "--resume", s(&run), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(csv_steps(&run), (1..=20).collect::<Vec<_>>());
+    assert!(folder_contents(&run) == before, "only the cut row may go");
 }
 
 #[test]
