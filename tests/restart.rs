@@ -12,10 +12,10 @@
 use mphflow::checkpoint::{self, Checkpoint};
 
 mod common;
-use common::{csv_steps, pvd_times, wait_for_rows, write_scene};
+use common::{bin, csv_steps, pvd_times, s, stderr, wait_for_rows, write_scene};
 use mphflow::output::{read_pvd, read_vtu, FieldData};
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Output, Stdio};
 use std::time::Duration;
 
 /// A tank with a paddle that translates and rotates (method.md §6), gravity, all of κ, λ, μ.
@@ -67,36 +67,13 @@ fields = ["velocity", "pressure", "type"]
 backend = "native"
 "#;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mphflow"))
-}
-
 fn mphflow(args: &[&str]) -> Output {
-    let out = bin().args(args).output().expect("run mphflow");
-    assert_ne!(
-        out.status.code(),
-        Some(101),
-        "mphflow panicked: {args:?}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    common::output(args)
 }
 
 fn ok(args: &[&str]) {
     let out = mphflow(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+    assert!(out.status.success(), "{args:?}: {}", stderr(&out));
 }
 
 fn assert_continuous(dir: &Path, n_steps: usize) {

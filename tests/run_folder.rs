@@ -13,32 +13,15 @@
 //! * resuming a finished run says so and changes nothing.
 
 mod common;
-use common::{csv_steps, folder_contents, pvd_times, wait_for_rows, write_scene, TINY_TANK};
+use common::{
+    bin, csv_steps, folder_contents, pvd_times, s, stderr, wait_for_rows, write_scene, TINY_TANK,
+};
 use mphflow::checkpoint;
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mphflow"))
-}
+use std::process::{Child, Output, Stdio};
 
 fn mphflow(args: &[&str]) -> Output {
-    let out = bin().args(args).output().expect("run mphflow");
-    assert_ne!(
-        out.status.code(),
-        Some(101),
-        "mphflow panicked: {args:?}\n{}",
-        stderr(&out)
-    );
-    out
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+    common::output(args)
 }
 
 fn spawn(args: &[&str]) -> Child {

@@ -199,3 +199,30 @@ pub fn limit_child(cmd: &mut Command, resource: libc::__rlimit_resource_t, bytes
         });
     }
 }
+
+/// The `mphflow` binary under test, as a command to add arguments to.
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mphflow"))
+}
+
+/// Runs `mphflow` to its end and returns its output; fails the test on a panic.
+pub fn output(args: &[&str]) -> std::process::Output {
+    let out = bin().args(args).output().expect("run mphflow");
+    assert_ne!(
+        out.status.code(),
+        Some(101),
+        "mphflow panicked: {args:?}\n{}",
+        stderr(&out)
+    );
+    out
+}
+
+/// A process's stderr as text.
+pub fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A path as `&str` for an argument list.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
