@@ -77,6 +77,13 @@ pub fn registry() -> Vec<CaseSpec> {
             run: super::reference_trajectory::reference_trajectory,
         },
         CaseSpec {
+            name: "depth_independence",
+            title: "Hysing 1 bubble under 2 and 4 m of liquid, closed and open tanks",
+            // joins the quick set once the default form passes it (issue 14)
+            in_quick_set: false,
+            run: depth_independence,
+        },
+        CaseSpec {
             name: "shear_drop",
             title: "C1 2D drop in simple shear: D against Ca (viscosity ratio 1)",
             in_quick_set: false,
@@ -534,7 +541,8 @@ fn pressure_jump(sim: &Simulation<2>, drop: u16, radius: f64) -> f64 {
     inner.0 / inner.1.max(1) as f64 - outer.0 / outer.1.max(1) as f64
 }
 
-fn drop_circularity(sim: &Simulation<2>, drop: u16, grid: f64) -> f64 {
+/// The reconstructed interface of phase `drop` ([`measure::interface`]).
+fn drop_interface(sim: &Simulation<2>, drop: u16, grid: f64) -> measure::Interface {
     let parts = &sim.particles;
     let l = sim.scene.spacing;
     let pts = &parts.x[..parts.n_fluid];
@@ -542,8 +550,11 @@ fn drop_circularity(sim: &Simulation<2>, drop: u16, grid: f64) -> f64 {
         .iter()
         .map(|&t| t == drop)
         .collect();
-    let area = inside.iter().filter(|&&a| a).count() as f64 * l * l;
-    measure::circularity(pts, &inside, area, l, grid)
+    measure::interface(pts, &inside, l, grid)
+}
+
+fn drop_circularity(sim: &Simulation<2>, drop: u16, grid: f64) -> f64 {
+    drop_interface(sim, drop, grid).circularity()
 }
 
 /// D1: static circular drop (σ = 1, R = 0.2, equal densities) in a periodic box: the mean Δp
@@ -857,8 +868,8 @@ fn bubble_series(run: &mut CaseRun, interval: f64) -> Result<Vec<(f64, [f64; 4])
             let idx = measure::of_type(&p.type_id, p.n_fluid, gas);
             let c: Vector<2> = measure::mean_of(&idx, |i| p.x[i]);
             let v: Vector<2> = measure::mean_of(&idx, |i| p.u[i]);
-            let area = idx.len() as f64 * l * l;
-            [c[1], v[1], drop_circularity(sim, gas, l), area]
+            let shape = drop_interface(sim, gas, l);
+            [c[1], v[1], shape.circularity(), shape.area]
         })
     })?;
     Ok(s.values)
@@ -897,7 +908,7 @@ const HYSING1_CHECKPOINTS: [[f64; 4]; 7] = [
     [3.00, 0.9206, 1.0813, 0.1938],
 ];
 
-const BUBBLE_NOTE: &str = "y_c and v_c are the means of the gas particles' y and u_y (equal volumes); circularity c = π d_a/P_b with d_a from the gas area (count × l²) and P_b the 0.5 contour of a colour field Σ_gas w / Σ_all w (w = (1 − r/2l)²) on a grid of spacing l, traced by marching squares.";
+const BUBBLE_NOTE: &str = "y_c and v_c are the means of the gas particles' y and u_y (equal volumes); the interface is the 0.5 contour of a colour field Σ_gas w / Σ_all w (w = (1 − r/2l)²) on a grid of spacing l, traced by marching squares; circularity c = π d_a/P_b with P_b its length and d_a the diameter of a circle of its enclosed area (so c ≤ 1), and the gas area of A7 is that enclosed area.";
 
 fn argmax(samples: &[(f64, [f64; 4])], k: usize, sign: f64) -> (f64, f64) {
     samples
@@ -974,7 +985,7 @@ fn hysing1(opts: &ValidateOptions) -> Result<CaseRunOutput> {
         notes: vec![
             BUBBLE_NOTE.into(),
             format!("Contour grid sensitivity at t = 3: c = {c_coarse:.4} on a grid of l, {c_fine:.4} on l/2."),
-            "The gas area is exact by construction (particles never change phase); A7 checks it.".into(),
+            "A7 measures the area enclosed by the reconstructed interface, not the particle count (which cannot change: particles never change phase).".into(),
             HYSING1_VISCOUS_NOTE.into(),
         ],
     };
@@ -983,6 +994,92 @@ fn hysing1(opts: &ValidateOptions) -> Result<CaseRunOutput> {
 
 /// What is known about case 1's slow rise (measured, `--set end_time=0.5`).
 const HYSING1_VISCOUS_NOTE: &str = "Open question, the slow rise: the missing speed is viscous and grows with resolution. At t = 0.5 (λ = 1e6 liquid and walls, 1e5 gas) v_c is 0.190 at 12 particles per diameter and 0.164 at 25 with μ as given, and 0.212 and 0.203 with μ = 0 in both fluids, against Hysing's 0.1963: the viscous loss doubles from 12 to 25 particles per diameter. Halving the time step changes v_c(0.5) by 0.5 %; σ = 0 makes the bubble slower, not faster (v_c(1) 0.146 against 0.160 at 12 per diameter). Raising λ from the stability bound (κΔt/λ = 0.5) to κΔt/λ = 0.1 (this scene) took v_c(0.5) from 0.146 to 0.161 at 25 per diameter.";
+
+/// The `--set` overrides that give `hysing_case1.toml` a liquid column of height `depth`: closed
+/// by the lid at `depth`, or open with the walls `0.4` above a free surface.
+fn tank_overrides(depth: f64, open: bool) -> Vec<String> {
+    let walls = if open { depth + 0.4 } else { depth };
+    vec![
+        format!("domain.max=[1.2,{}]", walls + 0.2),
+        format!("wall.lid_floor.geometry.max=[1.0,{walls}]"),
+        format!("wall.sides.geometry.max=[1.0,{walls}]"),
+        format!("region.0.geometry.max=[1.0,{depth}]"),
+    ]
+}
+
+/// Issue 14: the bubble of Hysing case 1 (0.5 above the floor) under 2 and 4 m of liquid, in a
+/// closed tank and under a free surface, to t = 0.5. Only the hydrostatic head above it
+/// changes, so v_c(0.5) must not: gated at ±3 % between the depths (closed and open) and
+/// between the open and the closed tank at depth 4, so that both depths cannot be equally
+/// wrong. Hysing's v_c(0.5) is reported beside them.
+fn depth_independence(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let spacings: &[f64] = match opts.level {
+        Level::Quick => &[0.04],
+        Level::Full => &[0.04, 0.02],
+    };
+    let tanks = [(2.0, false), (4.0, false), (2.0, true), (4.0, true)];
+    let mut quantities = vec![];
+    let mut series = vec![];
+    let mut last = None;
+    for &l in spacings {
+        let mut v05 = vec![];
+        for &(depth, open) in &tanks {
+            let mut o = tank_overrides(depth, open);
+            o.push(format!("spacing={l}"));
+            o.push("end_time=0.5".into());
+            let o: Vec<&str> = o.iter().map(String::as_str).collect();
+            let label = format!("depth {depth} {}", if open { "open" } else { "closed" });
+            let mut run = CaseRun::start("hysing_case1.toml", &o, opts, &label)?;
+            let samples = bubble_series(&mut run, 0.05)?;
+            let v = samples.last().map_or(f64::NAN, |(_, v)| v[1]);
+            if l == spacings[spacings.len() - 1] {
+                series.push(line(
+                    &label,
+                    samples.iter().map(|(t, v)| (*t, v[1])).collect(),
+                ));
+            }
+            quantities.push(Quantity::new(
+                &format!("v_c(0.5), {label}, {:.0} per diameter", 0.5 / l),
+                0.1963,
+                v,
+                Tolerance::Report,
+            ));
+            v05.push(v);
+            last = Some(run);
+        }
+        let per_d = format!("{:.0} per diameter", 0.5 / l);
+        for (name, a, b) in [
+            ("closed tank: v_c(0.5) at depth 4 / depth 2", v05[1], v05[0]),
+            ("open tank: v_c(0.5) at depth 4 / depth 2", v05[3], v05[2]),
+            ("depth 4: v_c(0.5) open / closed", v05[3], v05[1]),
+        ] {
+            quantities.push(Quantity::new(
+                &format!("{name}, {per_d}"),
+                1.0,
+                a / b,
+                Tolerance::Relative(0.03),
+            ));
+        }
+    }
+    series.push(markers(
+        "TP2D (Hysing et al.), depth 2 closed",
+        HYSING1_CHECKPOINTS[..2]
+            .iter()
+            .map(|r| (r[0], r[3]))
+            .collect(),
+    ));
+    let run = last.expect("at least one tank ran");
+    let l = run.spacing();
+    let outcome = CaseOutcome {
+        quantities,
+        charts: vec![chart("rise velocity v_c by tank", "t", "v_c", series)],
+        notes: vec![
+            BUBBLE_NOTE.into(),
+            "Tanks: hysing_case1.toml with the liquid filled to the depth (2 or 4); closed: the lid at the surface; open: the walls 0.4 above a free surface. The bubble's distance to the floor and to the side walls is the same in every tank.".into(),
+        ],
+    };
+    Ok(finish(&run, per(l, 0.5, "bubble diameter"), outcome))
+}
 
 /// Hysing test case 2: no reference numbers (validation.md); it must reach t = 3 with every
 /// particle inside the domain. Reported: v_c, y_c, circularity curves and the energy figure.

@@ -3,10 +3,15 @@
 //! * Phase area: particle count × l² (every particle stands for the volume V = l², method.md §0).
 //! * Centre of mass and mean velocity of a phase: plain means over its particles (all particles
 //!   have the same volume, so this is the volume-weighted mean of validation.md §1.3).
-//! * Circularity (validation.md §1.3): c = π d_a / P_b, with d_a the diameter of the circle of
-//!   the phase's area and P_b the perimeter of the 0.5 contour of a colour field
+//! * The interface of a phase ([`interface`]): the 0.5 contour of a colour field
 //!   c(x) = Σ_phase w(|x − x_j|) / Σ_all w(|x − x_j|), w(r) = (1 − r/h)², h = 2 l, sampled on a
-//!   grid of spacing `grid` and traced with marching squares.
+//!   grid of spacing `grid` and traced with marching squares into closed polygons. Its area A
+//!   (shoelace formula over the oriented segments) and its perimeter P_b come from the same
+//!   polygons.
+//! * Circularity (validation.md §1.3): c = π d_a / P_b with d_a = 2√(A/π), the diameter of the
+//!   circle of the contour's own area. By the isoperimetric inequality c ≤ 1 for any closed
+//!   curve. (Issue 14: d_a from the particle count, as before, paired a count area with a
+//!   contour perimeter and gave c up to 1.007.)
 //! * Pressure error (E3): the per-particle error is averaged over each particle's fluid
 //!   neighbourhood with the weight `(1 − r/R_V)²` ([`neighbourhood_mean`]). The pairwise force
 //!   `Σ_k g_ik (Ψ_i + Ψ_k) e_ik` (method.md §3.1) reaches only the adjacent particle rows at
@@ -30,19 +35,28 @@ pub fn mean_of<const D: usize>(idx: &[usize], f: impl Fn(usize) -> Vector<D>) ->
     idx.iter().map(|&i| f(i)).sum::<Vector<D>>() / idx.len() as f64
 }
 
-/// Colour-field circularity of the particles `inside` among all `points` (see module doc).
-/// `area` is the phase's area; `l` the spacing; `grid` the sampling spacing.
-pub fn circularity(points: &[Vector<2>], inside: &[bool], area: f64, l: f64, grid: f64) -> f64 {
-    let perimeter = contour_length(points, inside, l, grid);
-    if perimeter <= 0.0 {
-        return f64::NAN;
-    }
-    let d_a = 2.0 * (area / std::f64::consts::PI).sqrt();
-    std::f64::consts::PI * d_a / perimeter
+/// Area and perimeter of the reconstructed interface of a phase (see module doc).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Interface {
+    /// Area enclosed by the 0.5 contour.
+    pub area: f64,
+    /// Length of the 0.5 contour.
+    pub perimeter: f64,
 }
 
-/// Length of the 0.5 contour of the colour field of `inside` (marching squares).
-pub fn contour_length(points: &[Vector<2>], inside: &[bool], l: f64, grid: f64) -> f64 {
+impl Interface {
+    /// `c = π d_a / P_b = 2 √(π A) / P_b` (NaN without a contour).
+    pub fn circularity(&self) -> f64 {
+        if self.perimeter <= 0.0 {
+            return f64::NAN;
+        }
+        2.0 * (std::f64::consts::PI * self.area).sqrt() / self.perimeter
+    }
+}
+
+/// The 0.5 contour of the colour field of the particles `inside` among all `points`, on a grid
+/// of spacing `grid` (`l` is the particle spacing).
+pub fn interface(points: &[Vector<2>], inside: &[bool], l: f64, grid: f64) -> Interface {
     let h = 2.0 * l;
     let (mut lo, mut hi) = (
         Vector::<2>::repeat(f64::INFINITY),
@@ -53,7 +67,10 @@ pub fn contour_length(points: &[Vector<2>], inside: &[bool], l: f64, grid: f64) 
         hi = hi.sup(p);
     }
     if !lo[0].is_finite() {
-        return 0.0;
+        return Interface {
+            area: 0.0,
+            perimeter: 0.0,
+        };
     }
     lo -= Vector::<2>::repeat(2.0 * h);
     hi += Vector::<2>::repeat(2.0 * h);
@@ -98,36 +115,124 @@ pub fn contour_length(points: &[Vector<2>], inside: &[bool], l: f64, grid: f64) 
         .flat_map(|j| (0..gx).map(move |i| (i, j)))
         .map(|(i, j)| colour(lo + Vector::<2>::new(i as f64 * grid, j as f64 * grid)))
         .collect();
-    marching_squares_length(&field, gx, gy, grid, 0.5)
+    // the same smoothing length on any grid: a pass diffuses by about one vertex spacing
+    let passes = (SMOOTHING_PASSES as f64 * (l / grid).powi(2)).round() as usize;
+    marching_squares_smoothed(&field, gx, gy, grid, 0.5, passes)
 }
 
-/// Total length of the `level` contour of a field on a regular `gx × gy` grid of spacing `grid`.
-pub fn marching_squares_length(field: &[f64], gx: usize, gy: usize, grid: f64, level: f64) -> f64 {
+/// Area of `{field ≥ level}` and length of its boundary on a regular `gx × gy` grid of spacing
+/// `grid` (origin at the first sample), by marching squares: the 0.5-contour's segments, each
+/// oriented with the inside on its left, are joined into closed polygons, and each polygon is
+/// smoothed with [`SMOOTHING_PASSES`] Taubin passes before its length and its shoelace area
+/// are taken. The smoothing removes the ripple a particle lattice leaves on the contour, a
+/// wave of about one spacing that adds 1–2.5 % to the length at every resolution (the
+/// staircase of a pixelated curve), and keeps the enclosed area.
+pub fn marching_squares(field: &[f64], gx: usize, gy: usize, grid: f64, level: f64) -> Interface {
+    marching_squares_smoothed(field, gx, gy, grid, level, SMOOTHING_PASSES)
+}
+
+fn marching_squares_smoothed(
+    field: &[f64],
+    gx: usize,
+    gy: usize,
+    grid: f64,
+    level: f64,
+    passes: usize,
+) -> Interface {
     let at = |i: usize, j: usize| field[j * gx + i] - level;
-    let mut total = 0.0;
+    // A crossing is named by its grid edge: (i, j, 0) from node (i, j) to (i+1, j),
+    // (i, j, 1) from (i, j) to (i, j+1); its point lies where the field crosses the level.
+    let point = |(i, j, dir): (usize, usize, usize)| {
+        let (a, b) = if dir == 0 {
+            (at(i, j), at(i + 1, j))
+        } else {
+            (at(i, j), at(i, j + 1))
+        };
+        let t = a / (a - b);
+        if dir == 0 {
+            [(i as f64 + t) * grid, j as f64 * grid]
+        } else {
+            [i as f64 * grid, (j as f64 + t) * grid]
+        }
+    };
+    let mut next = std::collections::BTreeMap::new();
     for j in 0..gy.saturating_sub(1) {
         for i in 0..gx.saturating_sub(1) {
-            // Corners counter-clockwise: (0,0), (1,0), (1,1), (0,1).
+            // Corners counter-clockwise: (0,0), (1,0), (1,1), (0,1); edge e joins corner e to e+1.
             let c = [at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)];
-            let pos = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)];
-            let mut crossings: Vec<(f64, f64)> = Vec::with_capacity(4);
-            for e in 0..4 {
-                let (a, b) = (c[e], c[(e + 1) % 4]);
-                if (a < 0.0) != (b < 0.0) {
-                    let t = a / (a - b);
-                    let (pa, pb) = (pos[e], pos[(e + 1) % 4]);
-                    crossings.push((pa.0 + t * (pb.0 - pa.0), pa.1 + t * (pb.1 - pa.1)));
-                }
-            }
-            // Two crossings: one segment; four (saddle): two segments, paired along the edges.
+            let edges = [(i, j, 0), (i + 1, j, 1), (i, j + 1, 0), (i, j, 1)];
+            // Crossings in counter-clockwise order, each with whether the walk leaves the
+            // inside (≥ level) there.
+            let crossings: Vec<_> = (0..4)
+                .filter(|&e| (c[e] < 0.0) != (c[(e + 1) % 4] < 0.0))
+                .map(|e| (edges[e], c[e] >= 0.0))
+                .collect();
+            // Two crossings: one segment; four (saddle): two, paired along the edges. Where the
+            // walk leaves the inside at the first crossing, the inside lies on the left of the
+            // segment from the first crossing to the second.
             for pair in crossings.chunks(2) {
-                if let [p, q] = pair {
-                    total += grid * ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt();
+                if let [(p, leaves), (q, _)] = pair {
+                    let (from, to) = if *leaves { (*p, *q) } else { (*q, *p) };
+                    next.insert(from, to);
                 }
             }
         }
     }
-    total
+    let (mut perimeter, mut area) = (0.0, 0.0);
+    while let Some(&start) = next.keys().next() {
+        let mut ring = vec![];
+        let mut at_key = start;
+        while let Some(to) = next.remove(&at_key) {
+            ring.push(point(at_key));
+            at_key = to;
+        }
+        taubin_smooth(&mut ring, passes);
+        let (p, a) = polygon_length_and_area(&ring);
+        perimeter += p;
+        area += a;
+    }
+    Interface { area, perimeter }
+}
+
+/// Taubin λ|μ passes applied to the contour polygons of [`marching_squares`] on a grid of one
+/// particle spacing ([`interface`] scales them with `(l / grid)²`). Chosen on particle sets
+/// sampled from circles and ellipses (aspect ratios 1.5 and 3) at 12–40 particles per
+/// diameter, on the lattice and jittered by 0.1 l: 40 passes keep every circularity within
+/// 0.5 % below 1 for circles and within 0.9 % of the exact value for ellipses; 10 or 20 passes
+/// leave the ellipses up to 1.3 % off, 80 passes do not do better.
+pub const SMOOTHING_PASSES: usize = 40;
+
+/// `passes` Taubin passes (λ = 0.5, μ = −0.53) on a closed polygon: a low-pass filter that
+/// damps waves of a few vertices and, unlike plain Laplacian smoothing, does not shrink it.
+fn taubin_smooth(ring: &mut [[f64; 2]], passes: usize) {
+    let n = ring.len();
+    if n < 3 {
+        return;
+    }
+    let mut tmp = ring.to_vec();
+    for _ in 0..passes {
+        for factor in [0.5, -0.53] {
+            for k in 0..n {
+                let (a, b, c) = (ring[(k + n - 1) % n], ring[k], ring[(k + 1) % n]);
+                for d in 0..2 {
+                    tmp[k][d] = b[d] + factor * (0.5 * (a[d] + c[d]) - b[d]);
+                }
+            }
+            ring.copy_from_slice(&tmp);
+        }
+    }
+}
+
+/// Length and signed (counter-clockwise positive) area of a closed polygon.
+fn polygon_length_and_area(ring: &[[f64; 2]]) -> (f64, f64) {
+    let n = ring.len();
+    let (mut len, mut twice) = (0.0, 0.0);
+    for k in 0..n {
+        let (a, b) = (ring[k], ring[(k + 1) % n]);
+        len += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        twice += a[0] * b[1] - b[0] * a[1];
+    }
+    (len, 0.5 * twice)
 }
 
 /// For each of the first `n` particles, the mean of `value` over itself and its neighbours
@@ -239,6 +344,7 @@ pub fn interpolate(samples: &[(f64, f64)], t: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     /// On a periodic lattice a row-alternating field keeps 5.9 % of its amplitude and a field
     /// that is linear in y is returned unchanged (the neighbourhood is symmetric).
@@ -323,33 +429,103 @@ mod tests {
                 1.0 - (x * x + y * y).sqrt()
             })
             .collect();
-        let p = marching_squares_length(&field, gx, gx, grid, 0.0);
-        assert!((p - 2.0 * std::f64::consts::PI).abs() < 1e-3, "{p}");
+        let c = marching_squares(&field, gx, gx, grid, 0.0);
+        assert!((c.perimeter - 2.0 * PI).abs() < 1e-3, "{c:?}");
+        assert!((c.area - PI).abs() < 1e-3, "{c:?}");
+        // an annulus: its inner boundary runs clockwise and takes the hole's area off
+        let ring: Vec<f64> = field.iter().map(|f| f.min(0.5 - f)).collect();
+        let r = marching_squares(&ring, gx, gx, grid, 0.0);
+        assert!((r.area - 0.75 * PI).abs() < 2e-3, "{r:?}");
+        assert!((r.perimeter - 3.0 * PI).abs() < 2e-3, "{r:?}");
+    }
+
+    /// Perimeter of the ellipse with semi-axes `a`, `b` (Ramanujan's second formula; its
+    /// error is below 1e-9 relative at aspect ratio 3).
+    fn ellipse_perimeter(a: f64, b: f64) -> f64 {
+        let h = ((a - b) / (a + b)).powi(2);
+        PI * (a + b) * (1.0 + 3.0 * h / (10.0 + (4.0 - 3.0 * h).sqrt()))
+    }
+
+    /// Lattice points of a box around an ellipse of area-equivalent diameter `n · l` and
+    /// aspect ratio `aspect`, each moved by up to `jitter · l` per axis (a fixed xorshift
+    /// sequence); returns `(points, inside, exact circularity)`.
+    fn ellipse_particles(
+        n: f64,
+        aspect: f64,
+        jitter: f64,
+        seed: u64,
+    ) -> (Vec<Vector<2>>, Vec<bool>, f64) {
+        let l = 0.02;
+        let r_eq = 0.5 * n * l;
+        let (a, b) = (r_eq * aspect.sqrt(), r_eq / aspect.sqrt());
+        let mut state = seed | 1;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let m = ((a + 6.0 * l) / l).ceil() as i64;
+        let (mut pts, mut inside) = (vec![], vec![]);
+        for i in -m..=m {
+            for j in -m..=m {
+                let p = Vector::<2>::new(
+                    (i as f64 + 0.5 + jitter * uniform()) * l,
+                    (j as f64 + 0.5 + jitter * uniform()) * l,
+                );
+                inside.push((p[0] / a).powi(2) + (p[1] / b).powi(2) < 1.0);
+                pts.push(p);
+            }
+        }
+        let exact = 2.0 * (PI * PI * a * b).sqrt() / ellipse_perimeter(a, b);
+        (pts, inside, exact)
     }
 
     #[test]
-    fn particle_circle_has_circularity_near_one() {
-        let l = 0.02;
-        let mut pts = Vec::new();
-        let mut inside = Vec::new();
-        for i in 0..60 {
-            for j in 0..60 {
-                let p = Vector::<2>::new((i as f64 + 0.5) * l, (j as f64 + 0.5) * l);
-                pts.push(p);
-                inside.push((p - Vector::<2>::new(0.6, 0.6)).norm() < 0.3);
+    fn circularity_of_sampled_circles_lies_in_0_995_to_1() {
+        for n in [12.0, 16.0, 20.0, 25.0, 32.0, 40.0] {
+            for (jitter, seed) in [(0.0, 1), (0.1, 7), (0.1, 99)] {
+                let (pts, inside, _) = ellipse_particles(n, 1.0, jitter, seed);
+                let c = interface(&pts, &inside, 0.02, 0.02).circularity();
+                assert!(
+                    (0.995..=1.0).contains(&c),
+                    "{n} per diameter, jitter {jitter}: c = {c}"
+                );
             }
         }
-        let area = inside.iter().filter(|&&a| a).count() as f64 * l * l;
-        let c = circularity(&pts, &inside, area, l, l);
-        assert!((c - 1.0).abs() < 0.03, "{c}");
-        // A 2:1 ellipse of the same area is clearly less circular.
-        let ell: Vec<bool> = pts
-            .iter()
-            .map(|p| ((p[0] - 0.6) / 0.42).powi(2) + ((p[1] - 0.6) / 0.21).powi(2) < 1.0)
-            .collect();
-        let a2 = ell.iter().filter(|&&a| a).count() as f64 * l * l;
-        let c2 = circularity(&pts, &ell, a2, l, l);
-        assert!(c2 < 0.95 && c2 > 0.85, "{c2}");
+    }
+
+    #[test]
+    fn circularity_of_sampled_ellipses_is_exact_to_1_percent() {
+        for aspect in [1.5, 3.0] {
+            for n in [12.0, 16.0, 20.0, 25.0, 32.0, 40.0] {
+                for (jitter, seed) in [(0.0, 3), (0.1, 11)] {
+                    let (pts, inside, exact) = ellipse_particles(n, aspect, jitter, seed);
+                    let c = interface(&pts, &inside, 0.02, 0.02).circularity();
+                    assert!(
+                        (c - exact).abs() <= 0.01 * exact,
+                        "aspect {aspect}, {n} per diameter, jitter {jitter}: c = {c}, exact {exact}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn interface_area_matches_the_particle_sets_own_area() {
+        // a sampled shape's area is its particle count × l² (the sampling itself is up to 5 %
+        // off the exact ellipse at 12 per diameter); the contour must reproduce that area
+        for n in [12.0, 16.0, 25.0, 40.0] {
+            for aspect in [1.0, 3.0] {
+                let (pts, inside, _) = ellipse_particles(n, aspect, 0.1, 5);
+                let area = interface(&pts, &inside, 0.02, 0.02).area;
+                let count = inside.iter().filter(|&&a| a).count() as f64 * 0.02 * 0.02;
+                assert!(
+                    (area - count).abs() <= 0.006 * count,
+                    "{n} per diameter, aspect {aspect}: {area} against {count}"
+                );
+            }
+        }
     }
 
     #[test]
