@@ -158,6 +158,17 @@ pub fn check(scene: &Scene) -> CheckReport {
         "radii: R_A = {:.4} m, R_P = {:.4} m, R_V = {:.4} m, neighbour radius {:.4} m; N0a = {:.6}, N0p = {:.6}",
         k.r_a, k.r_p, k.r_v, k.r_max, k.n0a, k.n0p
     );
+    let _ = match k.elastic {
+        crate::kernel::ElasticKernel::Pressure => writeln!(
+            t,
+            "elastic kernel: pressure (ε from w_p, R_P; kernel.elastic)"
+        ),
+        crate::kernel::ElasticKernel::Gaussian => writeln!(
+            t,
+            "elastic kernel: gaussian, h_e = {:.4} m, cut off at R_E = {:.4} m, N0e = {:.6} (kernel.elastic)",
+            k.h_e, k.r_e, k.n0e
+        ),
+    };
     let nb = k.lattice_neighbours(k.r_max) as f64;
     let bytes = memory_bytes(d, n_all, n_fluid, nb);
     let gib = bytes / 1073741824.0;

@@ -7,18 +7,17 @@ use crate::particles::MaterialTable;
 use crate::Vector;
 use rayon::prelude::*;
 
-/// Volumetric strain `ε_i = Σ_{r ≤ R_P} w_p(r_ij) - N_0p` for every particle (no β).
+/// Volumetric strain `ε_i = Σ_{r ≤ R_E} w_e(r_ij) - N_0e` for every particle (no β); with the
+/// published elastic kernel this is method.md §2 step 7's `Σ_{r ≤ R_P} w_p(r_ij) - N_0p`.
 /// Coincident particles (`r = 0`) count here although force sums skip them (method.md §9.8).
 pub fn volumetric_strain<const D: usize>(k: &Kernels, nl: &NeighborLists<D>, out: &mut Vec<f64>) {
     let n = nl.len();
     out.clear();
-    out.par_extend((0..n).into_par_iter().map(|i| {
-        nl.within(i, k.r_p)
-            .iter()
-            .map(|e| k.w_q(e.r, k.r_p))
-            .sum::<f64>()
-            - k.n0p
-    }));
+    out.par_extend(
+        (0..n)
+            .into_par_iter()
+            .map(|i| nl.within(i, k.r_e).iter().map(|e| k.w_e(e.r)).sum::<f64>() - k.n0e),
+    );
 }
 
 /// `n^a_i = Σ β_{t_i t_j} w_a(r_ij)` and `G_i = (R_G / R_2g) Σ β_{t_i t_j} w_g(r_ij) x_ij` for every

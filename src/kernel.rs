@@ -17,7 +17,7 @@ pub struct Kernels {
     pub r_p: f64,
     /// Viscosity radius `R_V`.
     pub r_v: f64,
-    /// Neighbour-list radius `max(R_A, 2 R_P, R_V)` (method.md §1.2).
+    /// Neighbour-list radius `max(R_A, 2 R_P, R_V, R_E)` (method.md §1.2, and the elastic kernel).
     pub r_max: f64,
     /// `1 / S_a` (method.md §1.1).
     inv_s_a: f64,
@@ -34,6 +34,77 @@ pub struct Kernels {
     pub viscous_lattice_moment: f64,
     /// The constant in `c_ij = viscous_coefficient · μ_ij (-w_v'(r))/r` (method.md §3.1).
     pub viscous_coefficient: f64,
+    /// The kernel of the elastic potential `U_el = Σ ½ κ (ε⁺)² V` (see [`ElasticKernel`]).
+    pub elastic: ElasticKernel,
+    /// Radius `R_E` of the elastic kernel (`R_P` for [`ElasticKernel::Pressure`]).
+    pub r_e: f64,
+    /// Lattice reference density of the elastic kernel (`N_0p` for [`ElasticKernel::Pressure`]).
+    pub n0e: f64,
+    /// Width `h_e` of the Gaussian elastic kernel.
+    pub h_e: f64,
+    /// `V /` the integral of the elastic kernel's shape (so `Σ w_e ≈ 1`).
+    e_norm: f64,
+}
+
+/// Which weight function measures the volumetric strain `ε` of the elastic potential
+/// `U_el = Σ ½ κ (ε⁺)² V` (scene key `kernel.elastic`; `pressure` unless set).
+///
+/// **Why (issue 14).** The elastic pressure `π = κ ε⁺` carries the hydrostatic head, and on a
+/// particle lattice the volume measure `Σ_j w(r_ij)` is not invariant under a volume-preserving
+/// shear. The energy `π · δε` of a shear is then a shear stiffness proportional to the
+/// pressure, the stiffness of a granular packing rather than of a liquid. With `w_p`
+/// (`R_P = 1.75 l`, 8 lattice neighbours in 2D) the sum changes by `−1.14 γ²` under a pure
+/// shear `γ` along the lattice axes (`+0.04 γ²` at 45°). Under Hysing's 1.5 m of liquid that
+/// stress is comparable with the buoyancy stress and far above the viscous one, so the rise
+/// depends on the depth: twice the liquid above the bubble made it 2.7× slower at t = 0.5, and
+/// 5.4× slower under a free surface.
+///
+/// The Gaussian of width `h_e = 2 l`, cut off at `R_E = 6 l`, smooths over about 110
+/// neighbours (2D). Its lattice sum changes by at most `0.013 γ²` (square and hexagonal
+/// lattices, any orientation). At 12 particles per bubble diameter a closed tank of depth 2 or 4
+/// and an open one of depth 2 or 4 give v_c(0.5) = 0.179, 0.177, 0.178 and 0.175: the rise is
+/// depth-independent to 2 % (`mphflow validate depth_independence --set kernel.elastic=...`).
+/// Narrower or compact kernels help less (Wendland C² at 3.5 l: 0.143; a Gaussian of width
+/// 1.2 l cut off at 4 l: 0.137, although its lattice sum is flatter still): a flowing particle
+/// set is disordered, and the kernel has to be wide enough to average over that disorder.
+/// Measurements: `docs/validation/lattice-rigidity.md`.
+///
+/// Only the elastic potential moves to the new kernel. The implicit `λ` term keeps `w_p`, so
+/// the velocity system keeps its sparsity and stays symmetric positive definite, and the elastic
+/// force is still the exact gradient of `U_el`, central and pairwise: momentum, angular
+/// momentum and the energy bound hold as before.
+///
+/// **Decision: opt-in, not yet the default.** The Gaussian breaks E3: its reach (6 l) exceeds
+/// 4 wall layers and blurs the free surface over a few spacings, so the hydrostatic pressure
+/// of the quick E3 tank is off by rms 7 % (4 % with 7 wall layers), against 1 % allowed. It also
+/// costs memory: the neighbour lists reach 6 l (about 5× the entries in 3D).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ElasticKernel {
+    /// `w_p(r; R_P)`, the pressure kernel (method.md §2 step 7): the published method.
+    Pressure,
+    /// A Gaussian `exp(-r²/h_e²)` cut off at `R_E` with the quadratic shift that makes it and its
+    /// derivative vanish there: `e^{-s²} - e^{-S²}(1 + S² - s²)`, `s = r/h_e`, `S = R_E/h_e`.
+    Gaussian,
+}
+
+/// `∫_{|x| < h} w(|x|) dV` in 2D or 3D (composite Simpson rule in r).
+fn radial_integral(dim: usize, h: f64, w: impl Fn(f64) -> f64) -> f64 {
+    let n = 4096;
+    let dr = h / n as f64;
+    let f = |r: f64| {
+        let shell = if dim == 2 {
+            2.0 * PI * r
+        } else {
+            4.0 * PI * r * r
+        };
+        w(r) * shell
+    };
+    let mut s = f(0.0) + f(h);
+    for i in 1..n {
+        s += f(i as f64 * dr) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    s * dr / 3.0
 }
 
 /// `CofK` of method.md §5, per dimension.
@@ -84,9 +155,15 @@ impl Kernels {
             r2g,
             viscous_lattice_moment: 1.0,
             viscous_coefficient: 0.0,
+            elastic: ElasticKernel::Pressure,
+            r_e: r_p,
+            n0e: 0.0,
+            h_e: 0.0,
+            e_norm: 0.0,
         };
         k.n0a = k.lattice_sum(r_a, |r| k.w_a(r));
         k.n0p = k.lattice_sum(r_p, |r| k.w_q(r, r_p));
+        k.n0e = k.n0p;
         k.viscous_lattice_moment = k.shear_lattice_moment();
         k.viscous_coefficient = k.continuum_viscous_coefficient() / k.viscous_lattice_moment;
         k
@@ -128,6 +205,56 @@ impl Kernels {
     pub fn with_continuum_viscosity(mut self) -> Self {
         self.viscous_coefficient = self.continuum_viscous_coefficient();
         self
+    }
+
+    /// Measures the elastic strain with the Gaussian of width `width · l` cut off at
+    /// `ratio · l` ([`ElasticKernel::Gaussian`]). The neighbour-list radius grows to `R_E`.
+    pub fn with_gaussian_elastic_kernel(mut self, ratio: f64, width: f64) -> Self {
+        self.elastic = ElasticKernel::Gaussian;
+        self.r_e = ratio * self.spacing;
+        self.h_e = width * self.spacing;
+        self.r_max = self.r_max.max(self.r_e);
+        self.e_norm = 1.0;
+        let shape_integral = radial_integral(self.dim, self.r_e, |r| self.w_e(r));
+        self.e_norm = self.volume / shape_integral;
+        self.n0e = self.lattice_sum(self.r_e, |r| self.w_e(r));
+        self
+    }
+
+    /// Elastic kernel `w_e(r; R_E)`; integrates to `V` like the others.
+    #[inline]
+    pub fn w_e(&self, r: f64) -> f64 {
+        match self.elastic {
+            ElasticKernel::Pressure => self.w_q(r, self.r_p),
+            ElasticKernel::Gaussian => {
+                if r >= self.r_e {
+                    return 0.0;
+                }
+                let (s2, cut2) = ((r / self.h_e).powi(2), (self.r_e / self.h_e).powi(2));
+                self.e_norm * ((-s2).exp() - (-cut2).exp() * (1.0 + cut2 - s2))
+            }
+        }
+    }
+
+    /// Derivative `w_e'(r; R_E)`.
+    #[inline]
+    pub fn dw_e(&self, r: f64) -> f64 {
+        match self.elastic {
+            ElasticKernel::Pressure => self.dw_q(r, self.r_p),
+            ElasticKernel::Gaussian => {
+                if r >= self.r_e {
+                    return 0.0;
+                }
+                let (s, cut2) = (r / self.h_e, (self.r_e / self.h_e).powi(2));
+                -self.e_norm * 2.0 * s / self.h_e * ((-s * s).exp() - (-cut2).exp())
+            }
+        }
+    }
+
+    /// Reach of the velocity system's couplings, `max(2 R_P, R_V)` (method.md §3.2): the
+    /// `C Λ Cᵀ` blocks reach `2 R_P`, the viscous ones `R_V`.
+    pub fn matrix_reach(&self) -> f64 {
+        (2.0 * self.r_p).max(self.r_v)
     }
 
     /// `R_G`, equal to `R_A` (method.md §1.2).
@@ -323,5 +450,71 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Second derivative of the lattice sum `Σ_m w(|F m l|)` (2D square lattice, origin
+    /// excluded) under the pure shear `F = diag(e^γ, e^-γ)` rotated by `theta`, at γ = 0.
+    fn shear_curvature(k: &Kernels, theta: f64, w: impl Fn(f64) -> f64) -> f64 {
+        let l = k.spacing;
+        let sum = |g: f64| {
+            let (a, b) = (g.exp(), (-g).exp());
+            let (c, s) = (theta.cos(), theta.sin());
+            let f = [
+                [a * c * c + b * s * s, (a - b) * c * s],
+                [(a - b) * c * s, a * s * s + b * c * c],
+            ];
+            let mut t = 0.0;
+            for i in -12i64..=12 {
+                for j in -12i64..=12 {
+                    if i == 0 && j == 0 {
+                        continue;
+                    }
+                    let (x, y) = (i as f64 * l, j as f64 * l);
+                    let (u, v) = (f[0][0] * x + f[0][1] * y, f[1][0] * x + f[1][1] * y);
+                    t += w((u * u + v * v).sqrt());
+                }
+            }
+            t
+        };
+        let g = 1e-3;
+        (sum(g) - 2.0 * sum(0.0) + sum(-g)) / (g * g)
+    }
+
+    #[test]
+    fn gaussian_elastic_kernel_is_normalised_smooth_and_shear_flat() {
+        for dim in [2, 3] {
+            let k = Kernels::new(dim, 0.02, 3.5, 1.75, 3.5).with_gaussian_elastic_kernel(6.0, 2.0);
+            assert_eq!(k.r_max, 6.0 * 0.02);
+            let i = integral(dim, k.r_e, |r| k.w_e(r));
+            assert!((i - k.volume).abs() < 1e-8 * k.volume, "{dim}D ∫ w_e = {i}");
+            // it and its derivative vanish at the cut-off
+            assert!(k.w_e(k.r_e * (1.0 - 1e-9)).abs() < 1e-9 * k.w_e(0.0));
+            assert!(k.dw_e(k.r_e * (1.0 - 1e-9)).abs() < 1e-9 * k.w_e(0.0) / k.r_e);
+            for r in [0.3, 1.0, 2.5, 4.0, 5.9] {
+                let r = r * k.spacing;
+                let h = 1e-7 * k.spacing;
+                let fd = (k.w_e(r + h) - k.w_e(r - h)) / (2.0 * h);
+                assert!(
+                    (fd - k.dw_e(r)).abs() < 1e-6 * k.w_e(0.0) / k.spacing,
+                    "{dim}D w_e'({r})"
+                );
+            }
+            // the lattice sum plus the self term is the continuum's 1
+            assert!(
+                (k.n0e + k.w_e(0.0) - 1.0).abs() < 1e-4,
+                "{dim}D N0e = {}",
+                k.n0e
+            );
+        }
+        // the reason it exists: a pure shear barely changes its lattice sum, unlike w_p's
+        let k = Kernels::new(2, 0.02, 3.5, 1.75, 3.5).with_gaussian_elastic_kernel(6.0, 2.0);
+        let p = Kernels::new(2, 0.02, 3.5, 1.75, 3.5);
+        for deg in [0.0, 22.5, 45.0] {
+            let th = deg * PI / 180.0;
+            let ge = shear_curvature(&k, th, |r| k.w_e(r));
+            assert!(ge.abs() < 0.015, "Gaussian at {deg}°: {ge}");
+        }
+        let gp = shear_curvature(&p, 0.0, |r| p.w_q(r, p.r_p));
+        assert!((gp + 1.14).abs() < 0.01, "w_p along the axes: {gp}");
     }
 }

@@ -16,7 +16,8 @@
 //! * [`kernel`]: weight functions, radii and lattice constants (method.md §1).
 //! * [`neighbors`]: cell-list search with periodic minimum image (method.md §2 step 6).
 //! * [`densities`]: `n^a`, `G` and the volumetric strain (method.md §2 step 7).
-//! * [`effects`]: surface tension, gravity, wall motion, periodic wrap (one module each).
+//! * [`effects`]: surface tension, gravity, the elastic force of an own elastic kernel, wall motion,
+//!   periodic wrap (one module each).
 //! * [`system`]: the implicit velocity system `A = M + K + C Λ Cᵀ` (method.md §3).
 //! * [`solver`]: the [`solver::LinearSolver`] seam, native CG and (feature `petsc`) PETSc KSP.
 //! * [`diagnostics`]: energy budget, momenta, per-step CSV rows.

@@ -7,8 +7,8 @@
 
 use crate::densities;
 use crate::diagnostics::StepRecord;
-use crate::effects::{Gravity, PeriodicWrap, SurfaceTension, WallMotion};
-use crate::kernel::{cof_k, Kernels};
+use crate::effects::{elastic, Gravity, PeriodicWrap, SurfaceTension, WallMotion};
+use crate::kernel::{cof_k, ElasticKernel, Kernels};
 use crate::neighbors::{BoxGeometry, NeighborLists};
 use crate::particles::{MaterialTable, Particles};
 use crate::reduce;
@@ -217,6 +217,16 @@ pub fn scene_kernels(scene: &Scene) -> Kernels {
         scene.kernel.pressure,
         scene.kernel.viscosity,
     );
+    let k = match scene.kernel.elastic() {
+        ElasticKernel::Pressure => k,
+        ElasticKernel::Gaussian => k.with_gaussian_elastic_kernel(
+            scene.kernel.elastic_reach(),
+            scene
+                .kernel
+                .elastic_width
+                .unwrap_or(crate::scene::ELASTIC_WIDTH),
+        ),
+    };
     match scene.kernel.viscosity_normalisation() {
         crate::scene::ViscosityNormalisation::Lattice => k,
         crate::scene::ViscosityNormalisation::Continuum => k.with_continuum_viscosity(),
@@ -261,6 +271,8 @@ pub struct Simulation<const D: usize> {
     solver: Box<dyn LinearSolver>,
     masses: Vec<f64>,
     forces: Vec<Vector<D>>,
+    /// `κ ε⁺` per particle when the elastic force is explicit (own elastic kernel).
+    elastic_pressure: Vec<f64>,
     u_star: Vec<Vector<D>>,
     solution: Vec<f64>,
     /// `A U` scratch of the energy flows.
@@ -312,6 +324,7 @@ impl<const D: usize> Simulation<D> {
             solver,
             masses,
             forces: vec![],
+            elastic_pressure: vec![],
             u_star: vec![],
             solution: vec![],
             product: vec![],
@@ -457,20 +470,9 @@ impl<const D: usize> Simulation<D> {
         let nf = self.particles.n_fluid;
         let mut f = vec![Vector::<D>::zeros(); nf];
         self.add_explicit_forces(&mut f);
-        let k = &self.kernels;
-        let v = k.volume;
-        let p = &self.particles;
-        let kap: Vec<f64> = (0..p.len())
-            .map(|i| self.materials.bulk_modulus[p.type_id[i] as usize] * self.strain[i].max(0.0))
-            .collect();
-        for (i, fi) in f.iter_mut().enumerate() {
-            for e in self.neighbors.within(i, k.r_p) {
-                if e.r > 0.0 {
-                    let g = -k.dw_q(e.r, k.r_p);
-                    *fi -= (v * g * (kap[i] + kap[e.j as usize]) / e.r) * e.dx;
-                }
-            }
-        }
+        let mut pi = vec![];
+        elastic::elastic_pressure(&self.particles, &self.materials, &self.strain, &mut pi);
+        elastic::add_elastic_forces(&self.kernels, &self.neighbors, &pi, &mut f);
         f
     }
 
@@ -561,6 +563,17 @@ impl<const D: usize> Simulation<D> {
             g.add_forces(&self.masses, &mut self.forces);
             lap(&mut stages, "gravity");
         }
+        if self.kernels.elastic != ElasticKernel::Pressure {
+            let p = &self.particles;
+            elastic::elastic_pressure(p, &self.materials, &self.strain, &mut self.elastic_pressure);
+            elastic::add_elastic_forces(
+                &self.kernels,
+                &self.neighbors,
+                &self.elastic_pressure,
+                &mut self.forces,
+            );
+            lap(&mut stages, "elastic");
+        }
         // 12. explicit intermediate velocity
         self.u_star.clear();
         self.u_star.par_extend(
@@ -580,7 +593,7 @@ impl<const D: usize> Simulation<D> {
             &self.particles,
             &self.materials,
         );
-        self.assembler.pattern(nl, nf, &mut self.system);
+        self.assembler.pattern(k, nl, nf, &mut self.system);
         lap(&mut stages, "assembly/pattern");
         self.assembler
             .explicit_pressure(k, nl, p, mats, &self.strain);

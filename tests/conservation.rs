@@ -118,7 +118,18 @@ light = 0.0
 /// A fully periodic box without walls or gravity conserves linear momentum to 1e-10 relative.
 #[test]
 fn periodic_box_conserves_linear_momentum() {
-    let mut sim = sim::<2>(scene(&periodic_box()), 1e-13, SimulationOptions::default());
+    periodic_momentum("");
+}
+
+/// The same with the Gaussian elastic kernel: its force is pairwise and central too.
+#[test]
+fn periodic_box_conserves_linear_momentum_with_the_gaussian_elastic_kernel() {
+    periodic_momentum("[kernel]\nelastic = \"gaussian\"\nelastic_radius = 5.0\n");
+}
+
+fn periodic_momentum(kernel: &str) {
+    let text = format!("{}{kernel}", periodic_box());
+    let mut sim = sim::<2>(scene(&text), 1e-13, SimulationOptions::default());
     assert!(
         sim.effects.periodic_wrap
             && sim.effects.surface_tension
@@ -141,6 +152,16 @@ fn periodic_box_conserves_linear_momentum() {
 /// surface tension on (its diffuse-interface force is not central, but torque-free).
 #[test]
 fn free_rotating_disk_conserves_angular_momentum() {
+    rotating_disk("");
+}
+
+/// The same with the Gaussian elastic kernel.
+#[test]
+fn free_rotating_disk_conserves_angular_momentum_with_the_gaussian_elastic_kernel() {
+    rotating_disk("[kernel]\nelastic = \"gaussian\"\n");
+}
+
+fn rotating_disk(kernel: &str) {
     let text = r#"
 dim = 2
 spacing = 0.05
@@ -162,7 +183,8 @@ geometry = { shape = "circle", center = [0.1, -0.05], radius = 0.3 }
 velocity = [0.05, 0.0]
 angular_velocity = [2.0]
 "#;
-    let mut sim = sim::<2>(scene(text), 1e-12, SimulationOptions::default());
+    let text = format!("{text}{kernel}");
+    let mut sim = sim::<2>(scene(&text), 1e-12, SimulationOptions::default());
     let l0 = sim.angular_momentum()[0];
     assert!(l0.abs() > 1.0);
     let mut worst: f64 = 0.0;

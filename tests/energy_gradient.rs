@@ -1,6 +1,7 @@
 //! Forces equal minus the gradient of the potential energy (method.md §7, test 1): surface
 //! tension (`F^a + F^G`, with `a_j` from the type of `j`), the elastic force `-V C (κ ε⁺)` and
-//! gravity, on a jittered two-type cluster with different σ and an asymmetric β.
+//! gravity, on a jittered two-type cluster with different σ and an asymmetric β; with the
+//! published elastic kernel and with the Gaussian one (`kernel.elastic = "gaussian"`).
 
 #![allow(clippy::needless_range_loop)] // particle and axis indices address several arrays at once
 
@@ -66,15 +67,20 @@ fn potential<const D: usize>(sim: &mut Simulation<D>) -> f64 {
     sim.potential_energy()
 }
 
-fn gradient_check<const D: usize>() {
-    let mut sim = sim::<D>(scene(&cluster_scene(D)), 1e-8, SimulationOptions::default());
+/// `squeeze` < 1 packs the cluster closer about its centre, so that a wide elastic kernel,
+/// which sees the cluster's free surface from deeper inside, still finds compressed particles.
+fn gradient_check<const D: usize>(kernel: &str, squeeze: f64) {
+    let text = format!("{}\n[kernel]\n{kernel}\n", cluster_scene(D));
+    let mut sim = sim::<D>(scene(&text), 1e-8, SimulationOptions::default());
     let n = sim.particles.n_fluid;
     assert!(n >= 36 && sim.particles.n_wall() == 0);
     let l = sim.scene.spacing;
     let jitter = pseudo_random(n * D, 11);
+    let centre = sim.particles.x[..n].iter().sum::<mphflow::Vector<D>>() / n as f64;
     for i in 0..n {
+        sim.particles.x[i] = centre + squeeze * (sim.particles.x[i] - centre);
         for k in 0..D {
-            sim.particles.x[i][k] += 0.25 * l * (2.0 * jitter[i * D + k] - 1.0);
+            sim.particles.x[i][k] += 0.25 * squeeze * l * (2.0 * jitter[i * D + k] - 1.0);
         }
     }
     sim.particles
@@ -114,10 +120,24 @@ fn gradient_check<const D: usize>() {
 
 #[test]
 fn forces_are_minus_energy_gradient_2d() {
-    gradient_check::<2>();
+    gradient_check::<2>("", 1.0);
 }
 
 #[test]
 fn forces_are_minus_energy_gradient_3d() {
-    gradient_check::<3>();
+    gradient_check::<3>("", 1.0);
+}
+
+#[test]
+fn gaussian_elastic_forces_are_minus_energy_gradient_2d() {
+    gradient_check::<2>("elastic = \"gaussian\"", 0.6);
+}
+
+#[test]
+fn gaussian_elastic_forces_are_minus_energy_gradient_3d() {
+    // a narrower Gaussian keeps the 3D cluster's neighbour lists small
+    gradient_check::<3>(
+        "elastic = \"gaussian\"\nelastic_width = 1.2\nelastic_radius = 3.5",
+        0.6,
+    );
 }

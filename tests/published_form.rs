@@ -4,6 +4,7 @@
 //! numbers stored from that form (so a change meant for the default cannot move it); and a run
 //! folder written before the form key existed resumes as the form it ran with.
 
+use mphflow::kernel::ElasticKernel;
 use mphflow::scene::{Form, Scene, ViscosityNormalisation, ViscousBoundary};
 use std::path::Path;
 use std::process::Command;
@@ -30,6 +31,7 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
         default.kernel.viscosity_normalisation(),
         ViscosityNormalisation::Lattice
     );
+    assert_eq!(default.kernel.elastic(), ElasticKernel::Pressure);
     assert!(!default.to_toml().contains("[method]"));
     let published = Scene::load(&bubble(), &["method.form=\"published\"".into()]).unwrap();
     assert_eq!(
@@ -40,6 +42,7 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
         published.kernel.viscosity_normalisation(),
         ViscosityNormalisation::Continuum
     );
+    assert_eq!(published.kernel.elastic(), ElasticKernel::Pressure);
     assert!(published.form_departures().is_empty());
     // the resolved scene round-trips, so checkpoints of either form hash the same on resume
     let again = Scene::from_toml_str(&published.to_toml(), "resolved", &[]).unwrap();
@@ -130,6 +133,8 @@ fn a_run_folder_from_before_the_form_key_resumes_as_the_mphflow_form() {
     let old = mphflow::checkpoint::latest(&run).unwrap().0;
     let scene = Scene::from_toml_str(&old.header.scene, "old", &[]).unwrap();
     assert_eq!(scene.method.form, Form::Mphflow);
+    // it ran before the elastic kernel was a key, with the pressure kernel, the default
+    assert_eq!(scene.kernel.elastic(), ElasticKernel::Pressure);
     assert_eq!(
         mphflow::checkpoint::scene_hash(&scene),
         old.header.scene_hash

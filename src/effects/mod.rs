@@ -2,6 +2,7 @@
 //! effects a scene calls for: surface tension only if some σ > 0, gravity only if g ≠ 0, wall
 //! motion only for moving walls, periodic wrap only on periodic axes.
 
+pub mod elastic;
 pub mod gravity;
 pub mod periodic;
 pub mod surface_tension;

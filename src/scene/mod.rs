@@ -7,6 +7,7 @@
 
 pub mod fill;
 
+use crate::kernel::ElasticKernel;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -212,12 +213,49 @@ pub struct KernelRatios {
     /// `"continuum"`, the published form's); unset, `[method] form` decides.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub viscosity_normalisation: Option<ViscosityNormalisation>,
+    /// Kernel of the elastic potential ([`ElasticKernel`]): `"pressure"` (unset: both forms,
+    /// the published method) or the opt-in `"gaussian"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elastic: Option<ElasticKernel>,
+    /// Width `h_e / l` of the Gaussian elastic kernel (2.0 unless set).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elastic_width: Option<f64>,
+    /// Cut-off `R_E / l` of the Gaussian elastic kernel (6.0 unless set).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elastic_radius: Option<f64>,
 }
+
+/// Default `kernel.elastic_width` (`h_e / l`).
+pub const ELASTIC_WIDTH: f64 = 2.0;
+/// Default `kernel.elastic_radius` (`R_E / l`).
+pub const ELASTIC_RADIUS: f64 = 6.0;
 
 impl KernelRatios {
     /// The normalisation in force (resolved from the form at load).
     pub fn viscosity_normalisation(&self) -> ViscosityNormalisation {
         self.viscosity_normalisation.unwrap_or_default()
+    }
+
+    /// The elastic kernel in force.
+    pub fn elastic(&self) -> ElasticKernel {
+        self.elastic.unwrap_or(ElasticKernel::Pressure)
+    }
+
+    /// `R_E / l` of the elastic kernel in force (`R_P / l` for the pressure kernel).
+    pub fn elastic_reach(&self) -> f64 {
+        match self.elastic() {
+            ElasticKernel::Pressure => self.pressure,
+            ElasticKernel::Gaussian => self.elastic_radius.unwrap_or(ELASTIC_RADIUS),
+        }
+    }
+
+    /// `R_max / l = max(R_A, 2 R_P, R_V, R_E) / l`, the neighbour-list radius (method.md §1.2
+    /// with the elastic kernel's reach added).
+    pub fn max_reach(&self) -> f64 {
+        self.attraction
+            .max(2.0 * self.pressure)
+            .max(self.viscosity)
+            .max(self.elastic_reach())
     }
 }
 
@@ -247,6 +285,8 @@ impl Method {
 /// | `wall.viscous_boundary` ([`ViscousBoundary`]) | `mirror` | `plain` |
 /// | `kernel.viscosity_normalisation` ([`ViscosityNormalisation`]) | `lattice` | `continuum` |
 ///
+/// `kernel.elastic = "gaussian"` ([`ElasticKernel`], issue 14) is an opt-in outside both forms
+/// for now; `check` lists it as a departure from either.
 /// Both forms keep two corrections of the reference implementation that are defects of the
 /// implementation, not part of the method (method.md §9): the diffuse-interface force uses the
 /// corrected `a_j`, and walls rotate with the corrected rotation. A scene without `[method]` is
@@ -330,6 +370,9 @@ impl Default for KernelRatios {
             pressure: d_pressure(),
             viscosity: d_viscosity(),
             viscosity_normalisation: None,
+            elastic: None,
+            elastic_width: None,
+            elastic_radius: None,
         }
     }
 }
@@ -832,6 +875,10 @@ impl Scene {
         self.kernel
             .viscosity_normalisation
             .get_or_insert(form.viscosity_normalisation());
+        if self.kernel.elastic() == ElasticKernel::Gaussian {
+            self.kernel.elastic_width.get_or_insert(ELASTIC_WIDTH);
+            self.kernel.elastic_radius.get_or_insert(ELASTIC_RADIUS);
+        }
         for w in &mut self.walls {
             w.viscous_boundary.get_or_insert(form.viscous_boundary());
         }
@@ -847,6 +894,9 @@ impl Scene {
                 "kernel.viscosity_normalisation = {:?}",
                 format!("{n:?}").to_lowercase()
             ));
+        }
+        if self.kernel.elastic() == ElasticKernel::Gaussian {
+            out.push("kernel.elastic = \"gaussian\"".into());
         }
         for w in &self.walls {
             let v = w.viscous_boundary();
@@ -1035,6 +1085,37 @@ impl Scene {
                 ));
             }
         }
+        match self.kernel.elastic() {
+            ElasticKernel::Pressure => {
+                for (key, v) in [
+                    ("kernel.elastic_width", self.kernel.elastic_width),
+                    ("kernel.elastic_radius", self.kernel.elastic_radius),
+                ] {
+                    if v.is_some() {
+                        return Err(bad(
+                            key,
+                            "applies only to the Gaussian elastic kernel; remove it or set kernel.elastic = \"gaussian\"".into(),
+                        ));
+                    }
+                }
+            }
+            ElasticKernel::Gaussian => {
+                let h = self.kernel.elastic_width.unwrap_or(ELASTIC_WIDTH);
+                let r = self.kernel.elastic_radius.unwrap_or(ELASTIC_RADIUS);
+                if !(0.5..=MAX_KERNEL_RATIO).contains(&h) {
+                    return Err(bad(
+                        "kernel.elastic_width",
+                        format!("must be at least 0.5 and at most {MAX_KERNEL_RATIO} (the Gaussian's width h_e in spacings; the default is {ELASTIC_WIDTH}), got {h}"),
+                    ));
+                }
+                if !(2.5 * h..=MAX_KERNEL_RATIO).contains(&r) {
+                    return Err(bad(
+                        "kernel.elastic_radius",
+                        format!("must be at least 2.5 × kernel.elastic_width = {} (the Gaussian is cut off there) and at most {MAX_KERNEL_RATIO}; the default is {ELASTIC_RADIUS}, got {r}", 2.5 * h),
+                    ));
+                }
+            }
+        }
         if let Some(g) = &self.gravity {
             vec_len("gravity", g, d)?;
         }
@@ -1058,12 +1139,7 @@ impl Scene {
             }
             if self.periodic(k) {
                 let width = self.domain.max[k] - self.domain.min[k];
-                let r_max = self.spacing
-                    * self
-                        .kernel
-                        .attraction
-                        .max(2.0 * self.kernel.pressure)
-                        .max(self.kernel.viscosity);
+                let r_max = self.spacing * self.kernel.max_reach();
                 if width < 2.0 * r_max * (1.0 - 1e-9) {
                     // rounded to 9 significant digits for the message (0.7, not 0.7000000000000001)
                     let two_r = {
@@ -1077,7 +1153,7 @@ impl Scene {
                     };
                     return Err(bad(
                         "domain.periodic",
-                        format!("periodic axis {k} is {width} wide, less than two neighbour cells (2 R_max = 2 max(R_A, 2 R_P, R_V) = {two_r}): a particle would meet the same neighbour twice; widen [domain] on axis {k} to at least {two_r} or make the axis non-periodic"),
+                        format!("periodic axis {k} is {width} wide, less than two neighbour cells (2 R_max = 2 max(R_A, 2 R_P, R_V, R_E) = {two_r}): a particle would meet the same neighbour twice; widen [domain] on axis {k} to at least {two_r}, make the axis non-periodic, or use a narrower elastic kernel (kernel.elastic_radius, or kernel.elastic = \"pressure\")"),
                     ));
                 }
                 let w = width / self.spacing;
@@ -1276,12 +1352,7 @@ impl Scene {
 
     /// Cells of the neighbour search grid (`floor(W_k / R_max)` per axis, at least 1).
     pub fn neighbour_cells(&self) -> f64 {
-        let r_max = self.spacing
-            * self
-                .kernel
-                .attraction
-                .max(2.0 * self.kernel.pressure)
-                .max(self.kernel.viscosity);
+        let r_max = self.spacing * self.kernel.max_reach();
         (0..self.dim)
             .map(|k| {
                 ((self.domain.max[k] - self.domain.min[k]) / r_max)
@@ -1777,6 +1848,30 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             let e = err(TWO_PHASES, &[&format!("kernel.viscosity={r}")]);
             assert!(e.contains("`kernel.viscosity`: must be above 1"), "{e}");
         }
+        // the Gaussian elastic kernel's keys: only with it, and a cut-off of at least 2.5 widths
+        let e = err(TWO_PHASES, &["kernel.elastic_width=2.0"]);
+        assert!(
+            e.contains("`kernel.elastic_width`: applies only to the Gaussian"),
+            "{e}"
+        );
+        let e = err(
+            TWO_PHASES,
+            &["kernel.elastic=\"gaussian\"", "kernel.elastic_radius=4.0"],
+        );
+        assert!(
+            e.contains("`kernel.elastic_radius`: must be at least 2.5 × kernel.elastic_width = 5"),
+            "{e}"
+        );
+        let e = err(
+            TWO_PHASES,
+            &["kernel.elastic=\"gaussian\"", "kernel.elastic_width=nan"],
+        );
+        assert!(
+            e.contains("`kernel.elastic_width`: must be at least 0.5"),
+            "{e}"
+        );
+        let e = err(TWO_PHASES, &["kernel.elastic=\"wendland\""]);
+        assert!(e.contains("gaussian"), "{e}");
     }
 
     #[test]

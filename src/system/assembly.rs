@@ -8,7 +8,7 @@
 //! velocities, which enter the right-hand side.
 
 use super::{BlockCsr, VelocitySystem};
-use crate::kernel::Kernels;
+use crate::kernel::{ElasticKernel, Kernels};
 use crate::neighbors::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
 use crate::Vector;
@@ -45,8 +45,18 @@ pub struct VelocityAssembler<const D: usize> {
 }
 
 impl<const D: usize> VelocityAssembler<D> {
-    /// Block pattern from the neighbour lists; zeroes values and right-hand side.
-    pub fn pattern(&mut self, nl: &NeighborLists<D>, n_fluid: usize, sys: &mut VelocitySystem) {
+    /// Block pattern from the neighbour lists: a column block for every fluid neighbour within
+    /// [`Kernels::matrix_reach`] (`max(2 R_P, R_V)`, method.md §3.2; the neighbour lists may reach
+    /// further, for the elastic kernel). Zeroes values and right-hand side.
+    pub fn pattern(
+        &mut self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        n_fluid: usize,
+        sys: &mut VelocitySystem,
+    ) {
+        // the margin keeps pairs at r_ik + r_kj just under 2 R_P that round above it
+        let reach = k.matrix_reach() * (1.0 + 1e-9);
         sys.dim = D;
         sys.n_fluid = n_fluid;
         let a = &mut sys.matrix;
@@ -55,7 +65,11 @@ impl<const D: usize> VelocityAssembler<D> {
         a.row_ptr.push(0);
         let mut acc = 0;
         for i in 0..n_fluid {
-            acc += 1 + nl.of(i).iter().filter(|e| (e.j as usize) < n_fluid).count();
+            acc += 1 + nl
+                .within(i, reach)
+                .iter()
+                .filter(|e| (e.j as usize) < n_fluid)
+                .count();
             a.row_ptr.push(acc);
         }
         a.col_idx.clear();
@@ -70,7 +84,7 @@ impl<const D: usize> VelocityAssembler<D> {
         rows.into_par_iter().enumerate().for_each(|(i, cols)| {
             cols[0] = i as u32;
             let mut m = 1;
-            for e in nl.of(i) {
+            for e in nl.within(i, reach) {
                 if (e.j as usize) < n_fluid {
                     cols[m] = e.j;
                     m += 1;
@@ -86,6 +100,10 @@ impl<const D: usize> VelocityAssembler<D> {
 
     /// Explicit elastic pressure `p_k = κ_k ε_k⁺` for every particle (method.md §3.2), and the
     /// pressure-coupling vectors `C_kk`.
+    ///
+    /// Only while the elastic kernel is the pressure kernel (the default, as published) is the
+    /// elastic force `-V C (κ ε⁺)` part of `b`; with an elastic kernel of its own it is an
+    /// explicit force in `u*` ([`crate::effects::elastic`]) and `p_k` starts at 0 here.
     pub fn explicit_pressure(
         &mut self,
         k: &Kernels,
@@ -106,6 +124,10 @@ impl<const D: usize> VelocityAssembler<D> {
             c
         }));
         self.explicit_pressure.clear();
+        if k.elastic != ElasticKernel::Pressure {
+            self.explicit_pressure.resize(n, 0.0);
+            return;
+        }
         self.explicit_pressure.par_extend(
             (0..n)
                 .into_par_iter()
@@ -322,7 +344,7 @@ pub fn assemble_velocity_system<const D: usize>(
 ) -> VelocitySystem {
     let mut asm = VelocityAssembler::<D>::default();
     let mut sys = VelocitySystem::default();
-    asm.pattern(nl, p.n_fluid, &mut sys);
+    asm.pattern(k, nl, p.n_fluid, &mut sys);
     asm.explicit_pressure(k, nl, p, mats, strain);
     if terms.walls {
         asm.wall_pressure(k, nl, p, mats);
