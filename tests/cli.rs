@@ -1,7 +1,6 @@
 //! The `mphflow` binary: bad input gives a non-zero exit naming file, key (and line), and a run
 //! writes a complete, readable run folder.
 
-use std::path::Path;
 use std::process::Command;
 
 mod common;
@@ -369,7 +368,7 @@ fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
 mod petsc_cli {
     use super::*;
 
-    fn petsc_scene(dir: &Path) -> String {
+    fn petsc_scene(dir: &std::path::Path) -> String {
         write_scene(
             dir,
             "p.toml",
