@@ -60,8 +60,8 @@ pub struct Kernels {
 /// 5.4× slower under a free surface.
 ///
 /// The Gaussian of width `h_e = 2 l`, cut off at `R_E = 6 l`, smooths over about 110
-/// neighbours (2D). Its lattice sum changes by at most `0.013 γ²` (square and hexagonal
-/// lattices, any orientation). At 12 particles per bubble diameter a closed tank of depth 2 or 4
+/// neighbours (2D). Its lattice sum changes by at most `0.013 γ²` (the square lattice sheared at
+/// 0°, 22.5° and 45°, and the hexagonal lattice, isotropic at this order). At 12 particles per bubble diameter a closed tank of depth 2 or 4
 /// and an open one of depth 2 or 4 give v_c(0.5) = 0.179, 0.177, 0.178 and 0.175: the rise is
 /// depth-independent to 2 % (`mphflow validate depth_independence --set kernel.elastic=...`).
 /// Narrower or compact kernels help less (Wendland C² at 3.5 l: 0.143; a Gaussian of width

@@ -287,6 +287,7 @@ impl Method {
 ///
 /// `kernel.elastic = "gaussian"` ([`ElasticKernel`], issue 14) is an opt-in outside both forms
 /// for now; `check` lists it as a departure from either.
+///
 /// Both forms keep two corrections of the reference implementation that are defects of the
 /// implementation, not part of the method (method.md §9): the diffuse-interface force uses the
 /// corrected `a_j`, and walls rotate with the corrected rotation. A scene without `[method]` is
