@@ -160,6 +160,7 @@ mod petsc {
             "PetscOptionsSetValue",
             "PetscOptionsClearValue",
             "PetscOptionsHasName",
+            "PetscOptionsGetString",
             "PetscOptionsLeftGet",
             "PetscOptionsLeftRestore",
             // Vec
@@ -215,6 +216,11 @@ mod petsc {
             "PCSetType",
             "PCGetType",
             "PCHYPRESetType",
+            "PCFieldSplitSetIS",
+            "PCFieldSplitSetSchurPre",
+            "PCFieldSplitGetSchurPre",
+            "ISCreateStride",
+            "ISDestroy",
             // viewers
             "PetscViewerBinaryOpen",
             "PetscViewerDestroy",
@@ -229,6 +235,8 @@ mod petsc {
             "KSPCG",
             "PCGAMG",
             "PCHYPRE",
+            "KSPFGMRES",
+            "PCFIELDSPLIT",
         ];
         let mut builder = bindgen::Builder::default()
             .header_contents("mphflow_petsc.h", "#include <petscksp.h>\n")

@@ -69,11 +69,13 @@ impl Strategy {
         self.options == "native" || self.options.starts_with("native ")
     }
 
-    /// For a native strategy, its `KEY=VALUE` `[solver]` settings and its PETSc option words
-    /// (`-name [value]`, for the pressure-Schur inner solve).
-    pub fn native_parts(&self) -> (Vec<String>, Vec<String>) {
+    /// The strategy's `KEY=VALUE` `[solver]` settings (e.g. `formulation=mixed`) and its PETSc
+    /// option words (`-name [value]`; for a native strategy, those of the pressure-Schur inner
+    /// solve).
+    pub fn parts(&self) -> (Vec<String>, Vec<String>) {
         let (mut settings, mut petsc): (Vec<String>, Vec<String>) = (vec![], vec![]);
-        for w in self.options.split_whitespace().skip(1) {
+        let skip = usize::from(self.is_native());
+        for w in self.options.split_whitespace().skip(skip) {
             let option_value = !w.contains('=')
                 && !w.starts_with('-')
                 && petsc.last().is_some_and(|p| p.starts_with('-'));
@@ -152,7 +154,8 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
     let mut solver = scene.solver.clone();
     if s.is_native() {
         solver.backend = "native".into();
-        let (settings, petsc) = s.native_parts();
+        solver.formulation = crate::scene::Formulation::Velocity;
+        let (settings, petsc) = s.parts();
         let settings: Vec<&str> = settings.iter().map(String::as_str).collect();
         let petsc: Vec<&str> = petsc.iter().map(String::as_str).collect();
         if !settings.is_empty() {
@@ -180,7 +183,13 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
     #[cfg(feature = "petsc")]
     {
         solver.backend = "petsc".into();
-        let words: Vec<&str> = s.options.split_whitespace().collect();
+        let (settings, petsc) = s.parts();
+        let settings: Vec<&str> = settings.iter().map(String::as_str).collect();
+        if !settings.is_empty() {
+            solver = with_settings(&solver, &settings)
+                .with_context(|| format!("strategy `{}`", s.name))?;
+        }
+        let words: Vec<&str> = petsc.iter().map(String::as_str).collect();
         let names = set_petsc_words(&words)?;
         Ok((solver_for_scene(&solver, &[])?, names))
     }

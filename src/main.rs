@@ -67,6 +67,10 @@ enum Command {
         /// Linear solver backend (overrides `[solver] backend`).
         #[arg(long, value_name = "native|petsc")]
         solver: Option<String>,
+        /// The system a step solves (overrides `[solver] formulation`): the velocity system, or
+        /// the velocity-pressure saddle point under PETSc's PCFIELDSPLIT (needs --solver petsc).
+        #[arg(long, value_name = "velocity|mixed")]
+        formulation: Option<String>,
         /// Rebuild the PETSc preconditioner only every N steps (overrides `[solver.petsc] pc_lag`).
         #[arg(long, value_name = "N")]
         pc_lag: Option<usize>,
@@ -111,6 +115,10 @@ enum Command {
         /// Also write the table as CSV here.
         #[arg(long, value_name = "FILE")]
         csv: Option<PathBuf>,
+        /// The system the PETSc strategies solve (a strategy's own `formulation=..` word wins);
+        /// native strategies always solve the velocity system.
+        #[arg(long, value_name = "velocity|mixed")]
+        formulation: Option<String>,
     },
     /// Run validation cases against published and analytical references and write a report
     /// (report.md, results.csv, one PNG per case); non-zero exit if any gated quantity fails.
@@ -212,6 +220,9 @@ enum Command {
         /// Override a key in every run, e.g. `--set end_time=0.01`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// The system every run solves (sets `solver.formulation`; `mixed` needs PETSc strategies).
+        #[arg(long, value_name = "velocity|mixed")]
+        formulation: Option<String>,
         /// Rerun into an existing --out folder; each run gets --force and replaces its folder.
         #[arg(long)]
         force: bool,
@@ -467,11 +478,15 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             jobs,
             timing,
             out,
-            set,
+            mut set,
+            formulation,
             force,
             reference,
             quiet,
         } => {
+            if let Some(f) = &formulation {
+                set.push(format!("solver.formulation=\"{f}\""));
+            }
             let mut g = match &grid {
                 Some(path) => mphflow::sweep::load_grid(path)?,
                 None => mphflow::sweep::Grid::default(),
@@ -528,8 +543,14 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             set,
             strategies,
             csv,
+            formulation,
         } => {
-            let s = load(&scene, &set)?;
+            let mut s = load(&scene, &set)?;
+            if let Some(f) = &formulation {
+                s.solver.formulation = toml::Value::String(f.clone())
+                    .try_into()
+                    .with_context(|| format!("--formulation {f}: write velocity or mixed"))?;
+            }
             let strategies = if strategies.is_empty() {
                 mphflow::bench::Strategy::defaults()
             } else {
@@ -697,6 +718,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             end_time,
             mut set,
             solver,
+            formulation,
             pc_lag,
             dump_system,
             quiet,
@@ -711,6 +733,9 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
             }
             if let Some(b) = &solver {
                 set.push(format!("solver.backend=\"{b}\""));
+            }
+            if let Some(f) = &formulation {
+                set.push(format!("solver.formulation=\"{f}\""));
             }
             if let Some(n) = pc_lag {
                 set.push(format!("solver.petsc.pc_lag={n}"));

@@ -15,7 +15,9 @@ use crate::reduce;
 use crate::scene::fill::{fill, to_vector};
 use crate::scene::Scene;
 use crate::solver::{LinearSolver, SolveReport, SolverError};
-use crate::system::{step_energy_flows, EnergyFlows, VelocityAssembler, VelocitySystem};
+use crate::system::{
+    step_energy_flows, EnergyFlows, MixedSystem, VelocityAssembler, VelocitySystem,
+};
 use crate::Vector;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -275,6 +277,12 @@ pub struct Simulation<const D: usize> {
     elastic_pressure: Vec<f64>,
     u_star: Vec<Vector<D>>,
     solution: Vec<f64>,
+    /// The `u` block `M + K`, `b_u` of the mixed formulation (empty in the velocity form).
+    mixed_base: VelocitySystem,
+    /// The mixed system of the last step (mixed formulation only; empty otherwise).
+    pub mixed: MixedSystem,
+    /// Its scaled solution.
+    mixed_solution: Vec<f64>,
     /// `A U` scratch of the energy flows.
     product: Vec<f64>,
 }
@@ -327,6 +335,9 @@ impl<const D: usize> Simulation<D> {
             elastic_pressure: vec![],
             u_star: vec![],
             solution: vec![],
+            mixed_base: VelocitySystem::default(),
+            mixed: MixedSystem::default(),
+            mixed_solution: vec![],
             product: vec![],
         };
         sim.refresh_neighbors_and_densities();
@@ -612,27 +623,52 @@ impl<const D: usize> Simulation<D> {
                 .pressure_coupling(k, nl, p, mats, dt, &mut self.system);
             lap(&mut stages, "assembly/pressure_schur");
         }
+        let mixed = self.solver.solves_mixed();
+        if mixed {
+            // the mixed system's u block: M + K and b_u, on the velocity system's pattern
+            let asm = &mut self.assembler;
+            asm.pattern(k, nl, nf, &mut self.mixed_base);
+            asm.inertia_without_coupling(k, nl, p, mats, &self.u_star, dt, &mut self.mixed_base);
+            if self.effects.viscosity {
+                asm.viscosity(k, nl, p, mats, &mut self.mixed_base);
+            }
+            self.mixed = MixedSystem::build(
+                &self.mixed_base,
+                &self.system.coupling,
+                &asm.wall_divergence,
+            );
+            lap(&mut stages, "assembly/mixed");
+        }
         self.solution.clear();
         self.solution.extend(
             self.particles.u[..nf]
                 .iter()
                 .flat_map(|u| u.iter().copied()),
         );
-        let report = self
-            .solver
-            .solve(&self.system, &mut self.solution)
-            .map_err(|source| match source {
-                SolverError::NonFinite(what) => StepError::NonFinite {
-                    step,
-                    what: format!("velocity system: {what}"),
-                    particles: non_finite_rows(&self.system),
-                },
-                error => StepError::Solver {
-                    step,
-                    error,
-                    particles: vec![],
-                },
-            })?;
+        let solved = if mixed {
+            self.mixed
+                .scaled_guess(&self.solution, &mut self.mixed_solution);
+            let r = self
+                .solver
+                .solve_mixed(&self.mixed, &mut self.mixed_solution);
+            self.mixed
+                .velocities(&self.mixed_solution, &mut self.solution);
+            r
+        } else {
+            self.solver.solve(&self.system, &mut self.solution)
+        };
+        let report = solved.map_err(|source| match source {
+            SolverError::NonFinite(what) => StepError::NonFinite {
+                step,
+                what: format!("velocity system: {what}"),
+                particles: non_finite_rows(&self.system),
+            },
+            error => StepError::Solver {
+                step,
+                error,
+                particles: vec![],
+            },
+        })?;
         lap(&mut stages, "solve");
         if !report.converged {
             let limit = self.scene.solver.max_iterations;

@@ -386,21 +386,17 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
         }
         let mut petsc: Vec<String> = vec![];
         let strategy_label = match &strat {
-            Some(s) if s.is_native() => {
-                sets.push("solver.backend=native".into());
-                let (settings, options) = s.native_parts();
-                sets.extend(settings.iter().map(|kv| format!("solver.{kv}")));
-                petsc.extend(options);
-                s.name.clone()
-            }
             Some(s) => {
                 anyhow::ensure!(
-                    cfg!(feature = "petsc"),
+                    s.is_native() || cfg!(feature = "petsc"),
                     "strategy `{}` needs PETSc; this build (without the `petsc` feature) has only `native`",
                     s.name
                 );
-                sets.push("solver.backend=petsc".into());
-                petsc.extend(s.options.split_whitespace().map(String::from));
+                let backend = if s.is_native() { "native" } else { "petsc" };
+                sets.push(format!("solver.backend={backend}"));
+                let (settings, options) = s.parts();
+                sets.extend(settings.iter().map(|kv| format!("solver.{kv}")));
+                petsc.extend(options);
                 s.name.clone()
             }
             None => "scene".into(),

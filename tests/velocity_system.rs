@@ -1,9 +1,14 @@
 //! The assembled velocity system is symmetric and positive definite (method.md §3.3), in 2D and
-//! 3D, one- and two-phase, with fixed and moving walls.
+//! 3D, one- and two-phase, with fixed and moving walls; and the mixed system of the same step
+//! eliminates to it.
 
 mod common;
 use common::*;
 use mphflow::simulation::{Simulation, SimulationOptions};
+use mphflow::solver::{
+    LinearSolver, NativeCg, Preconditioner, SolveReport, SolverError, SolverSettings,
+};
+use mphflow::system::{MixedSystem, VelocitySystem};
 
 /// Dense Cholesky; returns false if a pivot is not positive.
 fn cholesky_ok(a: &[f64], n: usize) -> bool {
@@ -117,4 +122,161 @@ fn spd_3d_single_phase_moving_walls() {
 #[test]
 fn spd_3d_two_phase_fixed_walls() {
     check_spd::<3>(&scene_text(3, true, None));
+}
+
+/// Dense Gaussian elimination with partial pivoting: `x = A⁻¹ b` for a row-major `n × n` `A`.
+fn dense_solve(mut a: Vec<f64>, mut b: Vec<f64>, n: usize) -> Vec<f64> {
+    for c in 0..n {
+        let p = (c..n)
+            .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
+            .unwrap();
+        if p != c {
+            for k in 0..n {
+                a.swap(c * n + k, p * n + k);
+            }
+            b.swap(c, p);
+        }
+        let d = a[c * n + c];
+        assert!(d != 0.0, "singular mixed system at column {c}");
+        for i in c + 1..n {
+            let f = a[i * n + c] / d;
+            if f != 0.0 {
+                for k in c..n {
+                    a[i * n + k] -= f * a[c * n + k];
+                }
+                b[i] -= f * b[c];
+            }
+        }
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        let s: f64 = (i + 1..n).map(|k| a[i * n + k] * x[k]).sum();
+        x[i] = (b[i] - s) / a[i * n + i];
+    }
+    x
+}
+
+fn dense_mixed_solution(sys: &MixedSystem) -> Vec<f64> {
+    dense_solve(sys.matrix.to_dense(), sys.rhs.clone(), sys.unknowns())
+}
+
+/// Drives a simulation through the mixed formulation, solving each step's mixed system exactly.
+struct DenseMixed;
+
+impl LinearSolver for DenseMixed {
+    fn name(&self) -> String {
+        "dense-mixed".into()
+    }
+    fn needs_pressure_coupling(&self) -> bool {
+        true
+    }
+    fn solves_mixed(&self) -> bool {
+        true
+    }
+    fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
+        Err(SolverError::Backend("mixed only".into()))
+    }
+    fn solve_mixed(
+        &mut self,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        y.copy_from_slice(&dense_mixed_solution(sys));
+        Ok(SolveReport {
+            iterations: 1,
+            inner_iterations: 0,
+            relative_residual: sys.relative_residual(y),
+            converged: true,
+            reason: "DENSE".into(),
+            method: "dense".into(),
+            preconditioner: "none".into(),
+        })
+    }
+}
+
+/// The mixed system of a step (issue 15) eliminates to that step's velocity system: for any
+/// `u`, the velocity rows of the mixed residual with `q = Λ(Cᵀu + d^w)` are `b − A u`, and its
+/// exact solution has the velocities of `A u = b` (CG to rtol 1e-13).
+fn check_mixed_eliminates<const D: usize>(text: &str) {
+    let mut sim = Simulation::<D>::new(
+        scene(text),
+        Box::new(DenseMixed),
+        SimulationOptions::default(),
+    );
+    for _ in 0..2 {
+        sim.step().unwrap();
+    }
+    let (sys, mixed) = (&sim.system, &sim.mixed);
+    assert_eq!(mixed.n_u, sys.unknowns());
+    assert!(
+        mixed.n_q > sys.n_fluid,
+        "{D}D: wall carriers are pressure unknowns too"
+    );
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    // elimination, for a pseudo-random u
+    let u: Vec<f64> = pseudo_random(sys.unknowns(), 7)
+        .iter()
+        .map(|r| r - 0.5)
+        .collect();
+    let mut au = vec![0.0; u.len()];
+    sys.matrix.mul_vec(&u, &mut au);
+    let r_velocity: Vec<f64> = sys.rhs.iter().zip(&au).map(|(b, a)| b - a).collect();
+    let mut y = vec![];
+    mixed.scaled_guess(&u, &mut y);
+    let mut ky = vec![0.0; y.len()];
+    mixed.matrix.mul_vec(&y, &mut ky);
+    let r_mixed: Vec<f64> = (0..mixed.n_u)
+        .map(|k| (mixed.rhs[k] - ky[k]) / mixed.scale[k])
+        .collect();
+    let q_rows = norm(
+        &(mixed.n_u..mixed.unknowns())
+            .map(|k| mixed.rhs[k] - ky[k])
+            .collect::<Vec<_>>(),
+    );
+    let diff: Vec<f64> = r_mixed
+        .iter()
+        .zip(&r_velocity)
+        .map(|(a, b)| a - b)
+        .collect();
+    let elim = norm(&diff) / norm(&r_velocity);
+    eprintln!("{D}D: elimination {elim:.2e}, pressure rows {q_rows:.2e}");
+    assert!(
+        elim < 1e-12,
+        "{D}D: mixed u rows differ from b − A u by {elim:e}"
+    );
+    assert!(
+        q_rows < 1e-9 * norm(&mixed.rhs).max(1.0),
+        "{D}D: q rows not satisfied: {q_rows:e}"
+    );
+    // solution
+    let mut u_ref = vec![0.0; sys.unknowns()];
+    let mut cg = NativeCg::new(
+        SolverSettings {
+            rtol: 1e-13,
+            max_iterations: 50_000,
+        },
+        Preconditioner::BlockJacobi,
+    );
+    assert!(cg.solve(sys, &mut u_ref).unwrap().converged);
+    let mut u_mixed = vec![0.0; mixed.n_u];
+    mixed.velocities(&dense_mixed_solution(mixed), &mut u_mixed);
+    let diff: Vec<f64> = u_mixed.iter().zip(&u_ref).map(|(a, b)| a - b).collect();
+    let d = norm(&diff) / norm(&u_ref);
+    eprintln!("{D}D: mixed against velocity solve {d:.2e}");
+    assert!(d < 1e-10, "{D}D: mixed velocities differ by {d:e}");
+}
+
+#[test]
+fn mixed_system_eliminates_2d_single_phase_moving_walls() {
+    check_mixed_eliminates::<2>(&scene_text(2, false, Some("[0.5, 0.0]")));
+}
+
+#[test]
+fn mixed_system_eliminates_2d_density_ratio_1000() {
+    check_mixed_eliminates::<2>(&scene_text(2, true, Some("[0.5, 0.0]")));
+}
+
+#[test]
+fn mixed_system_eliminates_3d_density_ratio_1000_moving_walls() {
+    check_mixed_eliminates::<3>(&scene_text(3, true, Some("[0.0, 0.0, 0.2]")));
 }

@@ -742,9 +742,40 @@ pub struct Solver {
     /// Relative tolerance of the native inner solve of the pressure-Schur preconditioner.
     #[serde(default = "d_schur_rtol")]
     pub schur_rtol: f64,
+    /// Which linear system a step solves (`velocity`, the default, or `mixed`). Left out of
+    /// the resolved scene when it is the default, so the scene hash of earlier runs holds.
+    #[serde(default, skip_serializing_if = "Formulation::is_velocity")]
+    pub formulation: Formulation,
     /// PETSc-specific settings (`[solver.petsc]`).
     #[serde(default)]
     pub petsc: PetscSettings,
+}
+
+/// `[solver] formulation`: the system one time step hands to the linear solver.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Formulation {
+    /// The velocity system `A u = b`, `A = M + K + C Λ Cᵀ` (method.md §3.2).
+    #[default]
+    Velocity,
+    /// The velocity–pressure saddle point of [`crate::system::MixedSystem`]; PETSc only, so that
+    /// PCFIELDSPLIT sees the fields `u` and `p`.
+    Mixed,
+}
+
+impl Formulation {
+    /// True for the default, [`Formulation::Velocity`].
+    pub fn is_velocity(&self) -> bool {
+        *self == Formulation::Velocity
+    }
+
+    /// The scene spelling (`velocity`, `mixed`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Formulation::Velocity => "velocity",
+            Formulation::Mixed => "mixed",
+        }
+    }
 }
 
 impl Solver {
@@ -774,6 +805,7 @@ impl Default for Solver {
             preconditioner: Solver::default_pc(),
             schur_inner: SchurInnerKind::default(),
             schur_rtol: d_schur_rtol(),
+            formulation: Formulation::default(),
             petsc: PetscSettings::default(),
         }
     }
@@ -1322,6 +1354,15 @@ impl Scene {
                 ),
             ));
         }
+        if self.solver.formulation == Formulation::Mixed && self.solver.backend != "petsc" {
+            return Err(bad(
+                "solver.formulation",
+                format!(
+                    "the mixed formulation is solved by PETSc (PCFIELDSPLIT over the fields u and p), but the backend is `{}`: add --solver petsc, or keep formulation = \"velocity\" (the native pressure-Schur preconditioner is the native counterpart)",
+                    self.solver.backend
+                ),
+            ));
+        }
         if self.solver.petsc.pc_lag == Some(0) {
             return Err(bad(
                 "solver.petsc.pc_lag",
@@ -1552,10 +1593,11 @@ impl Scene {
 }
 
 /// Options of `mphflow run` that set a scene key through an override.
-const KEY_OPTIONS: [(&str, &str); 4] = [
+const KEY_OPTIONS: [(&str, &str); 5] = [
     ("end_time", "--end-time"),
     ("output.checkpoint_every", "--checkpoint-every"),
     ("solver.backend", "--solver"),
+    ("solver.formulation", "--formulation"),
     ("solver.petsc.pc_lag", "--pc-lag"),
 ];
 

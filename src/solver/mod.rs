@@ -16,7 +16,7 @@ pub use native_cg::{NativeCg, Preconditioner};
 pub use petsc::PetscKsp;
 pub use petsc_args::split_petsc_args;
 
-use crate::system::VelocitySystem;
+use crate::system::{MixedSystem, VelocitySystem};
 
 /// What one solve did.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,6 +65,22 @@ pub trait LinearSolver {
     /// the caller decides (the time loop stops the run).
     fn solve(&mut self, system: &VelocitySystem, x: &mut [f64])
         -> Result<SolveReport, SolverError>;
+    /// Whether this solver takes the mixed system ([`LinearSolver::solve_mixed`]) instead.
+    fn solves_mixed(&self) -> bool {
+        false
+    }
+    /// Solves the scaled mixed system ([`MixedSystem`]) with `y` holding the scaled initial
+    /// guess on entry and the scaled solution on exit. Only the PETSc backend can.
+    fn solve_mixed(
+        &mut self,
+        _system: &MixedSystem,
+        _y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        Err(SolverError::Backend(format!(
+            "the {} solver cannot solve the mixed formulation; use --solver petsc",
+            self.name()
+        )))
+    }
 }
 
 /// Settings every backend receives from the scene's `[solver]` table.
@@ -155,6 +171,11 @@ pub fn solver_for_scene(
                 )));
             }
             Ok(Box::new(NativeCg::new(settings, solver.preconditioner)))
+        }
+        #[cfg(feature = "petsc")]
+        "petsc" if solver.formulation == crate::scene::Formulation::Mixed => {
+            petsc::initialize(petsc_options)?;
+            Ok(Box::new(petsc::MixedKsp::new(&settings, &solver.petsc)?))
         }
         #[cfg(feature = "petsc")]
         "petsc" => {

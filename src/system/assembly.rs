@@ -42,6 +42,9 @@ pub struct VelocityAssembler<const D: usize> {
     c_self: Vec<Vector<D>>,
     /// Explicit pressure `p_k` per particle (method.md §3.2, right-hand side).
     pub explicit_pressure: Vec<f64>,
+    /// Wall-velocity part `d_k^w = Σ_j g_kj e_kj · (u_k[k wall] - u_j[j wall])` of the
+    /// divergence of each particle (zero without walls), so that `p_k` holds `λ_k d_k^w`.
+    pub wall_divergence: Vec<f64>,
 }
 
 impl<const D: usize> VelocityAssembler<D> {
@@ -145,10 +148,13 @@ impl<const D: usize> VelocityAssembler<D> {
         mats: &MaterialTable,
     ) {
         let nf = p.n_fluid;
+        self.wall_divergence.clear();
+        self.wall_divergence.resize(p.len(), 0.0);
         self.explicit_pressure
             .par_iter_mut()
+            .zip(self.wall_divergence.par_iter_mut())
             .enumerate()
-            .for_each(|(i, pk)| {
+            .for_each(|(i, (pk, dw))| {
                 let lam = mats.bulk_viscosity[p.type_id[i] as usize];
                 if lam == 0.0 {
                     return;
@@ -171,6 +177,7 @@ impl<const D: usize> VelocityAssembler<D> {
                     };
                     d += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx.dot(&(ui - uj));
                 }
+                *dw = d;
                 *pk += lam * d;
             });
     }
@@ -188,6 +195,38 @@ impl<const D: usize> VelocityAssembler<D> {
         dt: f64,
         sys: &mut VelocitySystem,
     ) {
+        self.inertia_and_coupling(k, nl, p, mats, u_star, dt, true, sys);
+    }
+
+    /// The `u` block of the mixed system ([`super::MixedSystem`]): inertia `M` and the
+    /// right-hand side `ρ_i/Δt u*_i - (C κε⁺)_i`, without `C Λ Cᵀ` and without the wall part
+    /// `λ d^w` of `p`, which the pressure rows carry there.
+    #[allow(clippy::too_many_arguments)]
+    pub fn inertia_without_coupling(
+        &self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        u_star: &[Vector<D>],
+        dt: f64,
+        sys: &mut VelocitySystem,
+    ) {
+        self.inertia_and_coupling(k, nl, p, mats, u_star, dt, false, sys);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn inertia_and_coupling(
+        &self,
+        k: &Kernels,
+        nl: &NeighborLists<D>,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        u_star: &[Vector<D>],
+        dt: f64,
+        couple: bool,
+        sys: &mut VelocitySystem,
+    ) {
         let nf = p.n_fluid;
         let b2 = D * D;
         let a: &mut BlockCsr = &mut sys.matrix;
@@ -196,6 +235,15 @@ impl<const D: usize> VelocityAssembler<D> {
         let rows = split_rows(&mut a.values, row_ptr, b2);
         let c_self = &self.c_self;
         let pk = &self.explicit_pressure;
+        let dw = &self.wall_divergence;
+        // p_k without λ_k d_k^w when the pressure rows carry it (mixed form)
+        let p_of = |kk: usize| {
+            if couple || dw.is_empty() {
+                pk[kk]
+            } else {
+                pk[kk] - mats.bulk_viscosity[p.type_id[kk] as usize] * dw[kk]
+            }
+        };
         let rp = k.r_p;
         rows.into_par_iter()
             .zip(sys.rhs.par_chunks_mut(D))
@@ -214,7 +262,7 @@ impl<const D: usize> VelocityAssembler<D> {
                 // Centre particles k ∈ {i} ∪ N_P(i), each with C_ik.
                 let mut add_centre = |kk: usize, c_ik: Vector<D>| {
                     let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
-                    if lam == 0.0 {
+                    if lam == 0.0 || !couple {
                         return;
                     }
                     if kk < nf {
@@ -241,7 +289,7 @@ impl<const D: usize> VelocityAssembler<D> {
                     let kk = e.j as usize;
                     let g_over_r = -k.dw_q(e.r, rp) / e.r;
                     add_centre(kk, g_over_r * e.dx);
-                    f += (g_over_r * (pk[i] + pk[kk])) * e.dx;
+                    f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
                 }
                 let b = (rho / dt) * u_star[i] - f;
                 for r in 0..D {
@@ -354,4 +402,36 @@ pub fn assemble_velocity_system<const D: usize>(
         asm.viscosity(k, nl, p, mats, &mut sys);
     }
     sys
+}
+
+/// One-call assembly of the velocity system and of the mixed system of the same step
+/// ([`super::MixedSystem`]; tests and tools).
+#[allow(clippy::too_many_arguments)]
+pub fn assemble_mixed_system<const D: usize>(
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    strain: &[f64],
+    u_star: &[Vector<D>],
+    dt: f64,
+    terms: SystemTerms,
+) -> (VelocitySystem, super::MixedSystem) {
+    let mut asm = VelocityAssembler::<D>::default();
+    let (mut sys, mut base) = (VelocitySystem::default(), VelocitySystem::default());
+    asm.pattern(k, nl, p.n_fluid, &mut sys);
+    asm.pattern(k, nl, p.n_fluid, &mut base);
+    asm.explicit_pressure(k, nl, p, mats, strain);
+    if terms.walls {
+        asm.wall_pressure(k, nl, p, mats);
+    }
+    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, &mut sys);
+    asm.inertia_without_coupling(k, nl, p, mats, u_star, dt, &mut base);
+    if terms.viscosity {
+        asm.viscosity(k, nl, p, mats, &mut sys);
+        asm.viscosity(k, nl, p, mats, &mut base);
+    }
+    asm.pressure_coupling(k, nl, p, mats, dt, &mut sys);
+    let mixed = super::MixedSystem::build(&base, &sys.coupling, &asm.wall_divergence);
+    (sys, mixed)
 }

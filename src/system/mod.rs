@@ -3,12 +3,16 @@
 pub mod assembly;
 pub mod block_csr;
 pub mod energy_flows;
+pub mod mixed;
 pub mod pressure_coupling;
 
-pub use assembly::{assemble_velocity_system, SystemTerms, VelocityAssembler};
+pub use assembly::{
+    assemble_mixed_system, assemble_velocity_system, SystemTerms, VelocityAssembler,
+};
 
 pub use block_csr::BlockCsr;
 pub use energy_flows::{pairwise_energy_flows, step_energy_flows, EnergyFlows};
+pub use mixed::MixedSystem;
 pub use pressure_coupling::PressureCoupling;
 
 /// The assembled system `A U = b` of one time step (method.md §3.2).

@@ -24,10 +24,12 @@
 //! ([`set_option`], [`clear_option`]).
 
 pub mod ffi;
+mod mixed;
 mod objects;
 mod runtime;
 
-pub use objects::{BinaryViewer, Ksp, Mat, Vector};
+pub use mixed::{MixedKsp, MIXED_DEFAULTS};
+pub use objects::{BinaryViewer, IndexSet, Ksp, Mat, Vector};
 pub use runtime::{
     clear_option, finalize, initialize, initialize_for_tests, options_left, set_option, PetscError,
 };
@@ -36,9 +38,7 @@ use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings
 use crate::scene::PetscSettings;
 use crate::system::VelocitySystem;
 use runtime::check;
-use std::ffi::{c_char, CStr};
 use std::path::{Path, PathBuf};
-use std::ptr;
 
 /// BoomerAMG settings mphflow uses unless the options database says otherwise (decision):
 /// HMIS coarsening, extended+i interpolation with at most 4 entries per row, one level of
@@ -201,33 +201,10 @@ impl PetscKsp {
             self.solves_since_setup.unwrap_or(0) + 1
         });
         xv.copy_to(x)?;
-        let mut iterations: ffi::PetscInt = 0;
-        let mut reason = ffi::KSPConvergedReason(0);
-        let mut reason_name: *const c_char = ptr::null();
-        // SAFETY: valid KSP and out-pointers; the reason name is a static string.
-        unsafe {
-            check(ffi::KSPGetIterationNumber(self.ksp.0, &mut iterations))?;
-            check(ffi::KSPGetConvergedReason(self.ksp.0, &mut reason))?;
-            check(ffi::KSPGetConvergedReasonString(
-                self.ksp.0,
-                &mut reason_name,
-            ))?;
-        }
-        let name = if reason_name.is_null() {
-            format!("reason {}", reason.0)
-        } else {
-            // SAFETY: non-null static C string from PETSc.
-            unsafe { CStr::from_ptr(reason_name) }
-                .to_string_lossy()
-                .into_owned()
-        };
+        let (iterations, converged, reason) = self.ksp.outcome()?;
         // The KSP's own norm may be the preconditioned one (GMRES, left preconditioning).
         let relative_residual = system.relative_residual(x);
-        self.report(
-            iterations.max(0) as usize,
-            relative_residual,
-            (reason.0 > 0, name),
-        )
+        self.report(iterations, relative_residual, (converged, reason))
     }
 }
 

@@ -47,8 +47,18 @@ impl Mat {
     }
 
     /// An AIJ matrix with block size `bs` (`-mat_type` may change the format), preallocated exactly
-    /// from `row_ptr`, filled with one `MatSetValuesBlocked` per block row and assembled.
+    /// from `row_ptr`, filled with one `MatSetValuesBlocked` per block row, assembled and marked
+    /// SPD (the velocity system and `S` are, method.md §3.3).
     pub fn from_block_csr(a: &BlockCsr) -> Result<Mat, PetscError> {
+        Mat::from_block_csr_marked(a, true)
+    }
+
+    /// As [`Mat::from_block_csr`] for a matrix that is not symmetric (the mixed system).
+    pub fn from_block_csr_unsymmetric(a: &BlockCsr) -> Result<Mat, PetscError> {
+        Mat::from_block_csr_marked(a, false)
+    }
+
+    fn from_block_csr_marked(a: &BlockCsr, spd: bool) -> Result<Mat, PetscError> {
         let (bs, rows) = (a.bs, a.block_rows());
         if bs == 0 || a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() * bs * bs
         {
@@ -141,12 +151,13 @@ impl Mat {
                 m.0,
                 ffi::MatAssemblyType::MAT_FINAL_ASSEMBLY,
             ))?;
-            // The velocity system is SPD by construction (method.md §3.3).
-            check(ffi::MatSetOption(
-                m.0,
-                ffi::MatOption::MAT_SPD,
-                ffi::PetscBool::PETSC_TRUE,
-            ))?;
+            if spd {
+                check(ffi::MatSetOption(
+                    m.0,
+                    ffi::MatOption::MAT_SPD,
+                    ffi::PetscBool::PETSC_TRUE,
+                ))?;
+            }
         }
         Ok(m)
     }
@@ -365,6 +376,37 @@ impl BinaryViewer {
     }
 }
 
+/// A PETSc index set (`IS`), here the contiguous ranges of the fields of the mixed system.
+pub struct IndexSet(pub(crate) ffi::IS);
+
+impl Drop for IndexSet {
+    fn drop(&mut self) {
+        if running() {
+            // SAFETY: we own one reference; ISDestroy releases it and nulls the handle.
+            unsafe { ffi::ISDestroy(&mut self.0) };
+        }
+    }
+}
+
+impl IndexSet {
+    /// The indices `first..first + n`.
+    pub fn range(first: usize, n: usize) -> Result<IndexSet, PetscError> {
+        ensure_running()?;
+        let mut is = IndexSet(ptr::null_mut());
+        // SAFETY: valid communicator and out-pointer.
+        check(unsafe {
+            ffi::ISCreateStride(
+                ffi::PETSC_COMM_WORLD,
+                petsc_int(n, "index set length")?,
+                petsc_int(first, "index set start")?,
+                1,
+                &mut is.0,
+            )
+        })?;
+        Ok(is)
+    }
+}
+
 /// A PETSc Krylov solver context (with its preconditioner).
 pub struct Ksp(pub(crate) ffi::KSP);
 
@@ -408,6 +450,26 @@ impl Ksp {
         // SAFETY: valid PC and out-pointer.
         check(unsafe { ffi::PCGetType(self.pc()?, &mut t) })?;
         Ok(type_name(t))
+    }
+
+    /// What the last solve did: iterations, whether it converged, and the converged reason by
+    /// name (e.g. `CONVERGED_RTOL`).
+    pub fn outcome(&self) -> Result<(usize, bool, String), PetscError> {
+        let mut iterations: ffi::PetscInt = 0;
+        let mut reason = ffi::KSPConvergedReason(0);
+        let mut reason_name: *const c_char = ptr::null();
+        // SAFETY: valid KSP and out-pointers; the reason name is a static string.
+        unsafe {
+            check(ffi::KSPGetIterationNumber(self.0, &mut iterations))?;
+            check(ffi::KSPGetConvergedReason(self.0, &mut reason))?;
+            check(ffi::KSPGetConvergedReasonString(self.0, &mut reason_name))?;
+        }
+        let name = if reason_name.is_null() {
+            format!("reason {}", reason.0)
+        } else {
+            type_name(reason_name)
+        };
+        Ok((iterations.max(0) as usize, reason.0 > 0, name))
     }
 
     /// `(rtol, max_it)` as the KSP will use them.

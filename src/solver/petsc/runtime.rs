@@ -303,9 +303,11 @@ impl Drop for OptionsDb {
 /// Adds the options of `text` (command-line syntax, parsed by PETSc) to the global database
 /// *below* everything already there: an option already set (from `PETSC_OPTIONS` or the command
 /// line) keeps its value. This gives the precedence scene < environment < command line.
-pub(crate) fn insert_with_lowest_precedence(text: &str) -> Result<(), PetscError> {
+/// Returns the names it set.
+pub(crate) fn insert_with_lowest_precedence(text: &str) -> Result<Vec<String>, PetscError> {
+    let mut inserted = vec![];
     if text.trim().is_empty() {
-        return Ok(());
+        return Ok(inserted);
     }
     let text = c_string(text)?;
     let mut db = OptionsDb(ptr::null_mut());
@@ -331,9 +333,10 @@ pub(crate) fn insert_with_lowest_precedence(text: &str) -> Result<(), PetscError
                     value.as_ref().map_or(ptr::null(), |v| v.as_ptr()),
                 )
             })?;
+            inserted.push(name);
         }
     }
-    Ok(())
+    Ok(inserted)
 }
 
 /// Is `name` (with its leading `-`) set in the global options database?
@@ -345,4 +348,27 @@ pub(crate) fn option_is_set(name: &str) -> Result<bool, SolverError> {
         ffi::PetscOptionsHasName(ptr::null_mut(), ptr::null(), c_name.as_ptr(), &mut present)
     })?;
     Ok(present == ffi::PetscBool::PETSC_TRUE)
+}
+
+/// The value of `name` (with its leading `-`) in the global options database, if it is set
+/// with one.
+pub(crate) fn option_value(name: &str) -> Result<Option<String>, SolverError> {
+    let c_name = c_string(name)?;
+    let mut buf = vec![0 as c_char; 256];
+    let mut set = ffi::PetscBool::PETSC_FALSE;
+    // SAFETY: valid C string and a buffer of the length passed; NULL means the global database.
+    check(unsafe {
+        ffi::PetscOptionsGetString(
+            ptr::null_mut(),
+            ptr::null(),
+            c_name.as_ptr(),
+            buf.as_mut_ptr(),
+            buf.len(),
+            &mut set,
+        )
+    })?;
+    if set == ffi::PetscBool::PETSC_FALSE {
+        return Ok(None);
+    }
+    Ok(Some(c_str(buf.as_ptr())))
 }

@@ -1,0 +1,200 @@
+//! The PETSc solver of the mixed formulation ([`MixedSystem`], `[solver] formulation =
+//! "mixed"`): one AIJ matrix with the fields `u` and `p` registered by name
+//! (`PCFieldSplitSetIS`), so every PCFIELDSPLIT option works from the command line
+//! (`-pc_fieldsplit_type`, `-pc_fieldsplit_schur_fact_type`,
+//! `-pc_fieldsplit_schur_precondition`, `-fieldsplit_u_…`, `-fieldsplit_p_…`).
+//!
+//! `-pc_fieldsplit_schur_precondition user` takes mphflow's `S = Λ⁻¹ + Cᵀ M⁻¹ C`
+//! ([`MixedSystem::schur`]) as the matrix the `p` split's preconditioner is built from.
+//!
+//! Each solve builds a new KSP: the splits' index sets change with the particle count every step,
+//! and a set-up PCFIELDSPLIT cannot take new ones. The options database is read each time, so
+//! `-ksp_view` shows every solve.
+
+use super::objects::{IndexSet, Ksp, Mat};
+use super::runtime::{self, check, PetscError};
+use super::{ffi, BOOMERAMG_DEFAULTS};
+use crate::scene::PetscSettings;
+use crate::solver::{LinearSolver, SolveReport, SolverError, SolverSettings};
+use crate::system::{MixedSystem, VelocitySystem};
+use std::ptr;
+
+/// The mixed formulation's default strategy, below every other option source (decision, to be
+/// measured in issue 15's study): flexible GMRES around a full Schur factorisation, the `u`
+/// block by one Jacobi sweep (`M + K` is dominated by its diagonal `ρ/Δt` for water-like
+/// viscosities), the Schur complement approximated by `selfp`,
+/// `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C`, with one BoomerAMG V-cycle.
+pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
+     -pc_fieldsplit_schur_fact_type full -pc_fieldsplit_schur_precondition selfp \
+     -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \
+     -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type hypre";
+
+/// Solves [`MixedSystem`]s with PETSc (see the module documentation).
+pub struct MixedKsp {
+    rtol: f64,
+    max_iterations: usize,
+    /// The default options this solver put in the database, taken out again on drop so that a
+    /// later solver (another `bench` strategy) does not inherit them.
+    defaults: Vec<String>,
+}
+
+impl Drop for MixedKsp {
+    fn drop(&mut self) {
+        if runtime::running() {
+            for name in &self.defaults {
+                let _ = runtime::clear_option(name);
+            }
+        }
+    }
+}
+
+impl MixedKsp {
+    /// The mixed solver; the scene's `[solver.petsc] options` and then [`MIXED_DEFAULTS`] join
+    /// the options database at lowest precedence. Needs [`super::initialize`] first.
+    pub fn new(settings: &SolverSettings, petsc: &PetscSettings) -> Result<MixedKsp, SolverError> {
+        runtime::ensure_running()?;
+        runtime::insert_with_lowest_precedence(&petsc.options)?;
+        let pc_is_fieldsplit = !runtime::option_is_set("-pc_type")?
+            || Self::option_value_is("-pc_type", "fieldsplit")?;
+        let mut defaults = vec![];
+        if pc_is_fieldsplit {
+            defaults = runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?;
+            // BoomerAMG's settings of the velocity form, on the p split while it is hypre's
+            if !runtime::option_is_set("-fieldsplit_p_pc_hypre_type")?
+                && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
+            {
+                let prefixed: String = BOOMERAMG_DEFAULTS
+                    .split_whitespace()
+                    .map(|w| match w.strip_prefix('-') {
+                        Some(name) => format!("-fieldsplit_p_{name}"),
+                        None => w.to_string(),
+                    })
+                    .collect::<Vec<_>>()
+                    .join(" ");
+                defaults.extend(runtime::insert_with_lowest_precedence(&prefixed)?);
+            }
+        }
+        Ok(MixedKsp {
+            rtol: settings.rtol,
+            max_iterations: settings.max_iterations,
+            defaults,
+        })
+    }
+
+    fn option_value_is(name: &str, value: &str) -> Result<bool, SolverError> {
+        Ok(runtime::option_value(name)?.as_deref() == Some(value))
+    }
+
+    fn solve_checked(
+        &mut self,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, PetscError> {
+        let n = sys.unknowns();
+        if y.len() != n || sys.rhs.len() != n || sys.matrix.block_rows() != n {
+            return Err(PetscError::wrapper(format!(
+                "inconsistent mixed system: {} + {} unknowns, {} rows, rhs length {}, guess length {}",
+                sys.n_u,
+                sys.n_q,
+                sys.matrix.block_rows(),
+                sys.rhs.len(),
+                y.len()
+            )));
+        }
+        let ksp = Ksp::create()?;
+        let pc = ksp.pc()?;
+        let a = Mat::from_block_csr_unsymmetric(&sys.matrix)?;
+        let (fields_u, fields_p) = (
+            IndexSet::range(0, sys.n_u)?,
+            IndexSet::range(sys.n_u, sys.n_q)?,
+        );
+        let max_it = ffi::PetscInt::try_from(self.max_iterations).unwrap_or(ffi::PetscInt::MAX);
+        let default = ffi::PETSC_DEFAULT as f64;
+        // SAFETY: valid KSP, PC, Mat and index sets; names are static C strings. The PC takes its
+        // own references to the index sets, the KSP to the Mat.
+        unsafe {
+            check(ffi::KSPSetType(ksp.0, ffi::KSPFGMRES.as_ptr() as _))?;
+            check(ffi::PCSetType(pc, ffi::PCFIELDSPLIT.as_ptr() as _))?;
+            check(ffi::KSPSetTolerances(
+                ksp.0, self.rtol, default, default, max_it,
+            ))?;
+            check(ffi::KSPSetInitialGuessNonzero(
+                ksp.0,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+            check(ffi::KSPSetOperators(ksp.0, a.0, a.0))?;
+            check(ffi::KSPSetFromOptions(ksp.0))?;
+        }
+        let mut schur_pre = None;
+        if ksp.preconditioner()? == "fieldsplit" {
+            // SAFETY: as above; the splits are named `u` and `p` for the option prefixes.
+            unsafe {
+                check(ffi::PCFieldSplitSetIS(pc, c"u".as_ptr(), fields_u.0))?;
+                check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields_p.0))?;
+            }
+            let mut kind = ffi::PCFieldSplitSchurPreType(0);
+            let mut current: ffi::Mat = ptr::null_mut();
+            // SAFETY: valid PC and out-pointers (the Mat is borrowed, possibly null).
+            check(unsafe { ffi::PCFieldSplitGetSchurPre(pc, &mut kind, &mut current) })?;
+            if kind == ffi::PCFieldSplitSchurPreType::PC_FIELDSPLIT_SCHUR_PRE_USER {
+                let s = Mat::from_block_csr(&sys.schur)?;
+                // SAFETY: valid PC and Mat; the PC takes its own reference.
+                check(unsafe { ffi::PCFieldSplitSetSchurPre(pc, kind, s.0) })?;
+                schur_pre = Some(s);
+            }
+        }
+        let (mut xv, mut bv) = a.create_vecs()?;
+        bv.copy_from(&sys.rhs)?;
+        xv.copy_from(y)?;
+        // SAFETY: valid KSP and Vecs of the operator's size.
+        check(unsafe { ffi::KSPSolve(ksp.0, bv.0, xv.0) })?;
+        xv.copy_to(y)?;
+        drop(schur_pre);
+        let (iterations, converged, reason) = ksp.outcome()?;
+        Ok(SolveReport {
+            iterations,
+            inner_iterations: 0,
+            relative_residual: sys.relative_residual(y),
+            converged,
+            reason,
+            method: ksp.method()?,
+            preconditioner: ksp.preconditioner()?,
+        })
+    }
+}
+
+impl LinearSolver for MixedKsp {
+    fn name(&self) -> String {
+        "petsc".into()
+    }
+
+    fn needs_pressure_coupling(&self) -> bool {
+        true
+    }
+
+    fn solves_mixed(&self) -> bool {
+        true
+    }
+
+    fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
+        Err(SolverError::Backend(
+            "the mixed-formulation solver was handed the velocity system; set [solver] formulation = \"velocity\" for it".into(),
+        ))
+    }
+
+    fn solve_mixed(
+        &mut self,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        if let Some(at) = sys
+            .rhs
+            .iter()
+            .chain(&sys.matrix.values)
+            .position(|v| !v.is_finite())
+        {
+            return Err(SolverError::NonFinite(format!("mixed system entry {at}")));
+        }
+        Ok(self.solve_checked(sys, y)?)
+    }
+}

@@ -1,0 +1,251 @@
+//! The velocity–pressure saddle point of one time step (`[solver] formulation = "mixed"`).
+//!
+//! The velocity system `A u = b`, `A = M + K + C Λ Cᵀ` (method.md §3.2), is the Schur
+//! complement of a saddle point with one pressure-like unknown `q_k = λ_k D_k(u)` per pressure
+//! carrier `k` (the rows of `S` in [`PressureCoupling`]: fluid particles and the wall particles
+//! within `R_P` of them, each with `λ_k > 0`). With `D_k(u) = (Cᵀ u)_k + d_k^w`, where `d^w` is
+//! the known wall-velocity part, the step solves
+//!
+//! ```text
+//! [ M + K    C  ] [u]   [ b_u ]      b_u = M u* − C (κ ε⁺) + K_fw W     (b without −C Λ d^w)
+//! [ −Cᵀ    Λ⁻¹  ] [q] = [ d^w ]
+//! ```
+//!
+//! Eliminating `q = Λ (Cᵀ u + d^w)` gives back `(M + K + C Λ Cᵀ) u = b_u − C Λ d^w = b` exactly.
+//!
+//! Decisions:
+//! - **Sign.** The pressure rows are negated against the symmetric layout
+//!   `[[M + K, C], [Cᵀ, −Λ⁻¹]]`, so the Schur complement PCFIELDSPLIT forms on the `p` split,
+//!   `A₁₁ − A₁₀ A₀₀⁻¹ A₀₁ = Λ⁻¹ + Cᵀ (M + K)⁻¹ C`, and its `selfp` approximation
+//!   `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C`, are SPD: AMG and CG see SPD matrices on both splits. The
+//!   price is a non-symmetric (but positive stable) whole, for GMRES-type outer methods, not
+//!   MINRES.
+//! - **Scaling.** Rows and columns are scaled by one diagonal `Dₛ`: `1/√diag(M + K)` on the
+//!   velocity unknowns and `1/√diag(S)` on the pressure unknowns, with mphflow's
+//!   `S = Λ⁻¹ + Cᵀ M⁻¹ C`. At density ratio 1000 the gas rows of `M` are 1000 times weaker
+//!   than the liquid rows and `Λ⁻¹` is tiny next to `M`: unscaled, a residual test of rtol would
+//!   mean nothing for the gas velocities and nothing at all for `q`. The stopping test is on
+//!   `‖Dₛ(b − 𝒜 x)‖ / ‖Dₛ b‖` of this scaled system; both splits keep their SPD character,
+//!   and the Schur complement of the scaled system is `Dₛ S Dₛ` on the pressure unknowns.
+//! - **The `user` Schur preconditioner** is mphflow's `S` (scaled the same way), so
+//!   `-pc_fieldsplit_schur_precondition user` is mphflow's pressure-Schur preconditioner inside
+//!   PETSc's block machinery.
+
+use super::{BlockCsr, PressureCoupling, VelocitySystem};
+use rayon::prelude::*;
+
+/// The scaled saddle-point system of one step, as one scalar CSR matrix (block size 1):
+/// unknowns `0..n_u` are the velocity components (`dim` per fluid particle, as in
+/// [`VelocitySystem`]), `n_u..n_u + n_q` the pressure unknowns `q` (rows of `S`).
+#[derive(Debug, Clone, Default)]
+pub struct MixedSystem {
+    /// Spatial dimension.
+    pub dim: usize,
+    /// Velocity unknowns, `dim × n_fluid`.
+    pub n_u: usize,
+    /// Pressure unknowns, one per carrier.
+    pub n_q: usize,
+    /// The scaled matrix `Dₛ 𝒜 Dₛ`.
+    pub matrix: BlockCsr,
+    /// The scaled right-hand side `Dₛ [b_u; d^w]`.
+    pub rhs: Vec<f64>,
+    /// `Dₛ`, one entry per unknown: the solution is `x = Dₛ y` for the scaled unknowns `y`.
+    pub scale: Vec<f64>,
+    /// mphflow's `S = Λ⁻¹ + Cᵀ M⁻¹ C`, scaled (`Dₛ S Dₛ` on the pressure unknowns): the `user`
+    /// Schur preconditioner.
+    pub schur: BlockCsr,
+    /// Particle index of each pressure unknown.
+    pub particle: Vec<u32>,
+}
+
+impl MixedSystem {
+    /// Builds the mixed system from the `u` block `base` (`M + K` and `b_u`, from
+    /// [`super::VelocityAssembler::inertia_without_coupling`] and the viscosity stage), the
+    /// coupling `C`, `Λ`, `S` of this step, and the wall-velocity divergence `d^w` per particle.
+    pub fn build(
+        base: &VelocitySystem,
+        coupling: &PressureCoupling,
+        wall_divergence: &[f64],
+    ) -> MixedSystem {
+        let (d, nf) = (base.dim, base.n_fluid);
+        let (n_u, n_q) = (d * nf, coupling.schur_rows());
+        let a = &base.matrix;
+        let b2 = d * d;
+        // Dₛ: 1/√diag(M + K) on u, 1/√diag(S) on q.
+        let mut scale = vec![0.0; n_u + n_q];
+        for i in 0..nf {
+            let (cols, vals) = (a.row_cols(i), a.row_values(i));
+            let at = cols.binary_search(&(i as u32)).expect("diagonal block");
+            for r in 0..d {
+                scale[d * i + r] = 1.0 / vals[at * b2 + r * d + r].sqrt();
+            }
+        }
+        let s = &coupling.schur;
+        for q in 0..n_q {
+            let at = s.row_cols(q).binary_search(&(q as u32)).expect("diagonal");
+            scale[n_u + q] = 1.0 / s.row_values(q)[at].sqrt();
+        }
+        // Row lengths: u rows hold their blocks' d columns and the C entries; q rows hold the
+        // Cᵀ entries (d per fluid particle) and the diagonal.
+        let mut row_ptr = Vec::with_capacity(n_u + n_q + 1);
+        row_ptr.push(0usize);
+        for i in 0..nf {
+            let len = a.row_cols(i).len() * d + (coupling.c_ptr[i + 1] - coupling.c_ptr[i]);
+            for _ in 0..d {
+                row_ptr.push(row_ptr.last().unwrap() + len);
+            }
+        }
+        for q in 0..n_q {
+            let len = (coupling.ct_ptr[q + 1] - coupling.ct_ptr[q]) * d + 1;
+            row_ptr.push(row_ptr.last().unwrap() + len);
+        }
+        let nnz = *row_ptr.last().unwrap();
+        let mut col_idx = vec![0u32; nnz];
+        let mut values = vec![0.0; nnz];
+        let mut rows: Vec<(usize, &mut [u32], &mut [f64])> = Vec::with_capacity(n_u + n_q);
+        let (mut cr, mut vr) = (&mut col_idx[..], &mut values[..]);
+        for (row, w) in row_ptr.windows(2).enumerate() {
+            let (c, c2) = cr.split_at_mut(w[1] - w[0]);
+            let (v, v2) = vr.split_at_mut(w[1] - w[0]);
+            rows.push((row, c, v));
+            cr = c2;
+            vr = v2;
+        }
+        let sc = &scale;
+        rows.into_par_iter().for_each(|(row, cols, vals)| {
+            let mut m = 0;
+            let mut push = |c: usize, v: f64| {
+                cols[m] = c as u32;
+                vals[m] = sc[row] * v * sc[c];
+                m += 1;
+            };
+            if row < n_u {
+                let (i, r) = (row / d, row % d);
+                for (blk, &j) in a.row_cols(i).iter().enumerate() {
+                    let block = &a.row_values(i)[blk * b2..(blk + 1) * b2];
+                    for c in 0..d {
+                        push(d * j as usize + c, block[r * d + c]);
+                    }
+                }
+                for p in coupling.c_ptr[i]..coupling.c_ptr[i + 1] {
+                    push(n_u + coupling.c_col[p] as usize, coupling.c_val[p * d + r]);
+                }
+            } else {
+                let q = row - n_u;
+                // the q columns come after every u column, so the diagonal goes last
+                let mut entries: Vec<(u32, f64)> = Vec::new();
+                for p in coupling.ct_ptr[q]..coupling.ct_ptr[q + 1] {
+                    let i = coupling.ct_row[p] as usize;
+                    for c in 0..d {
+                        entries.push(((d * i + c) as u32, -coupling.ct_val[p * d + c]));
+                    }
+                }
+                entries.sort_unstable_by_key(|e| e.0);
+                for (c, v) in entries {
+                    push(c as usize, v);
+                }
+                push(row, 1.0 / coupling.lambda[q]);
+            }
+            // u rows: block columns ascend, C columns (all ≥ n_u) follow; sort the C part.
+            if row < n_u {
+                let first_q = cols.iter().position(|&c| c as usize >= n_u).unwrap_or(m);
+                let mut tail: Vec<(u32, f64)> = cols[first_q..m]
+                    .iter()
+                    .copied()
+                    .zip(vals[first_q..m].iter().copied())
+                    .collect();
+                tail.sort_unstable_by_key(|e| e.0);
+                for (t, (c, v)) in tail.into_iter().enumerate() {
+                    cols[first_q + t] = c;
+                    vals[first_q + t] = v;
+                }
+            }
+        });
+        let mut rhs = vec![0.0; n_u + n_q];
+        for (k, b) in base.rhs.iter().enumerate() {
+            rhs[k] = scale[k] * b;
+        }
+        for (q, &part) in coupling.particle.iter().enumerate() {
+            let dw = wall_divergence.get(part as usize).copied().unwrap_or(0.0);
+            rhs[n_u + q] = scale[n_u + q] * dw;
+        }
+        let mut schur = s.clone();
+        for q in 0..n_q {
+            let (lo, hi) = (schur.row_ptr[q], schur.row_ptr[q + 1]);
+            for t in lo..hi {
+                let c = schur.col_idx[t] as usize;
+                schur.values[t] *= scale[n_u + q] * scale[n_u + c];
+            }
+        }
+        MixedSystem {
+            dim: d,
+            n_u,
+            n_q,
+            matrix: BlockCsr {
+                bs: 1,
+                row_ptr,
+                col_idx,
+                values,
+            },
+            rhs,
+            scale,
+            schur,
+            particle: coupling.particle.clone(),
+        }
+    }
+
+    /// Unknowns in all, `n_u + n_q`.
+    pub fn unknowns(&self) -> usize {
+        self.n_u + self.n_q
+    }
+
+    /// The scaled initial guess `y = Dₛ⁻¹ [u; q]` from velocities `u`, with the `q` that the
+    /// pressure rows give for them, `q = Λ (Cᵀ u + d^w)`.
+    pub fn scaled_guess(&self, u: &[f64], y: &mut Vec<f64>) {
+        y.clear();
+        y.extend(u.iter().zip(&self.scale).map(|(u, s)| u / s));
+        y.resize(self.unknowns(), 0.0);
+        let a = &self.matrix;
+        let (head, tail) = y.split_at_mut(self.n_u);
+        tail.par_iter_mut().enumerate().for_each(|(q, yq)| {
+            let row = self.n_u + q;
+            let (cols, vals) = (a.row_cols(row), a.row_values(row));
+            let (last, rest) = vals.split_last().expect("diagonal");
+            let off: f64 = cols
+                .iter()
+                .zip(rest)
+                .map(|(&c, v)| v * head[c as usize])
+                .sum();
+            *yq = (self.rhs[row] - off) / last;
+        });
+    }
+
+    /// Writes the velocities `u = (Dₛ y)[..n_u]` of a scaled solution `y`.
+    pub fn velocities(&self, y: &[f64], u: &mut [f64]) {
+        for ((u, y), s) in u.iter_mut().zip(y).zip(&self.scale) {
+            *u = y * s;
+        }
+    }
+
+    /// The pressure unknowns `q = (Dₛ y)[n_u..]` of a scaled solution `y`.
+    pub fn pressures(&self, y: &[f64]) -> Vec<f64> {
+        y[self.n_u..]
+            .iter()
+            .zip(&self.scale[self.n_u..])
+            .map(|(y, s)| y * s)
+            .collect()
+    }
+
+    /// `‖Dₛ(b − 𝒜 x)‖ / ‖Dₛ b‖` for the scaled unknowns `y` (0 when both vanish).
+    pub fn relative_residual(&self, y: &[f64]) -> f64 {
+        let mut ay = vec![0.0; self.unknowns()];
+        self.matrix.mul_vec(y, &mut ay);
+        let r2: f64 = ay.iter().zip(&self.rhs).map(|(a, b)| (b - a).powi(2)).sum();
+        let b2: f64 = self.rhs.iter().map(|b| b * b).sum();
+        if b2 > 0.0 {
+            (r2 / b2).sqrt()
+        } else {
+            r2.sqrt()
+        }
+    }
+}
