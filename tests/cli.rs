@@ -402,6 +402,70 @@ mod petsc_cli {
         assert!(csv.lines().nth(1).unwrap().contains(",cg,jacobi,"), "{csv}");
     }
 
+    /// `--formulation mixed`: PCFIELDSPLIT sees the fields `u` and `p` (their option prefixes
+    /// in `-ksp_view`), a Schur fieldsplit converges, and an option typo is still reported.
+    #[test]
+    fn mixed_formulation_runs_a_schur_fieldsplit_over_u_and_p() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let (ok, stdout, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--formulation",
+            "mixed",
+            "-q",
+            "-pc_fieldsplit_type",
+            "schur",
+            "-fieldsplit_p_pc_type",
+            "gamg",
+            "-ksp_view",
+            "-ksp_tpye",
+            "cg",
+        ]);
+        assert!(ok, "{err}");
+        let view = format!("{stdout}{err}");
+        for needle in [
+            "type: fgmres",
+            "FieldSplit with Schur preconditioner",
+            "KSP Object: (fieldsplit_u_)",
+            "KSP Object: (fieldsplit_p_)",
+            "PC Object: (fieldsplit_p_) 1 MPI process\n        type: gamg",
+        ] {
+            assert!(
+                view.contains(needle),
+                "`{needle}` missing from -ksp_view:\n{view}"
+            );
+        }
+        assert!(
+            err.contains("never used") && err.contains("-ksp_tpye cg"),
+            "{err}"
+        );
+        let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+        assert!(
+            csv.lines().nth(1).unwrap().contains(",fgmres,fieldsplit,"),
+            "{csv}"
+        );
+        // the native backend cannot take it, and says what to do
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "--solver",
+            "native",
+            "--formulation",
+            "mixed",
+        ]);
+        assert!(
+            !ok && err.contains("solver.formulation") && err.contains("--solver petsc"),
+            "{err}"
+        );
+    }
+
     #[test]
     fn a_diverged_solve_stops_the_run_with_step_and_reason() {
         let dir = tempfile::tempdir().unwrap();

@@ -1,14 +1,17 @@
 //! PETSc against the native CG on velocity systems assembled from real scenes: 2D and 3D,
 //! single-phase and the two-phase `bubble_rise` (density ratio 1000), fixed and moving walls.
 //!
+//! The mixed formulation (`[solver] formulation = "mixed"`, PCFIELDSPLIT over `u` and `p`) against
+//! the velocity form on the same systems and over 50 steps.
+//!
 //! PETSc is initialised once per test process and every test holds one lock (petsc-notes.md §6).
 #![cfg(feature = "petsc")]
 
 use mphflow::scene::{PetscSettings, Scene};
 use mphflow::simulation::{Simulation, SimulationOptions};
-use mphflow::solver::petsc::{self, PetscKsp};
+use mphflow::solver::petsc::{self, MixedKsp, PetscKsp};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
-use mphflow::system::VelocitySystem;
+use mphflow::system::{MixedSystem, VelocitySystem};
 use std::path::Path;
 use std::sync::{Mutex, MutexGuard};
 
@@ -246,5 +249,203 @@ fn fifty_steps_of_bubble_rise_agree_with_native() {
         "positions differ by {worst:e} m = {:e} spacings",
         worst / l
     );
+    assert!(a.max_speed() > 0.0);
+}
+
+/// The velocity and mixed systems of the third step of a scene stepped in the mixed form.
+fn mixed_pair<const D: usize>(scene: Scene) -> (VelocitySystem, MixedSystem) {
+    let mut sim = Simulation::<D>::new(
+        scene,
+        Box::new(mixed_solver(1e-10)),
+        SimulationOptions::default(),
+    );
+    for _ in 0..3 {
+        let r = sim.step().unwrap();
+        assert_eq!(
+            (r.solve.method.as_str(), r.solve.preconditioner.as_str()),
+            ("fgmres", "fieldsplit")
+        );
+    }
+    (sim.system.clone(), sim.mixed.clone())
+}
+
+fn mixed_solver(rtol: f64) -> MixedKsp {
+    MixedKsp::new(
+        &SolverSettings {
+            rtol,
+            max_iterations: 50_000,
+        },
+        &PetscSettings::default(),
+    )
+    .unwrap()
+}
+
+/// The mixed solve at rtol 1e-10 under each fieldsplit variant against the velocity form: the
+/// velocities agree to 1e-8 (issue 15). The reference is the native CG at rtol 1e-13, as in
+/// `compare`: at 1e-10 on the unscaled residual its own gas velocities are off by about
+/// 1000 × 1e-10 at density ratio 1000 (measured here in 3D: 1.2e-8 from the mixed solve, which
+/// agrees with the 1e-13 reference to 1.4e-9; the mixed residual is scaled row by row).
+fn compare_mixed(label: &str, (sys, mixed): (VelocitySystem, MixedSystem)) {
+    let mut reference = vec![0.0; sys.unknowns()];
+    let rep = native(1e-13).solve(&sys, &mut reference).unwrap();
+    assert!(rep.converged, "{label}: native {rep:?}");
+    for options in [
+        "",
+        "-pc_fieldsplit_schur_precondition user",
+        "-fieldsplit_p_pc_type gamg",
+        "-pc_fieldsplit_schur_fact_type lower -fieldsplit_u_pc_type sor",
+    ] {
+        let words: Vec<&str> = options.split_whitespace().collect();
+        for c in words.chunks(2) {
+            petsc::set_option(c[0], Some(c[1])).unwrap();
+        }
+        let mut ksp = mixed_solver(1e-10);
+        let mut y = vec![];
+        mixed.scaled_guess(&vec![0.0; mixed.n_u], &mut y);
+        let rep = ksp.solve_mixed(&mixed, &mut y).unwrap();
+        drop(ksp);
+        for c in words.chunks(2) {
+            petsc::clear_option(c[0]).unwrap();
+        }
+        assert!(rep.converged, "{label} [{options}]: {rep:?}");
+        assert!(
+            rep.relative_residual <= 1.5e-10,
+            "{label} [{options}]: {rep:?}"
+        );
+        let mut u = vec![0.0; mixed.n_u];
+        mixed.velocities(&y, &mut u);
+        let d = rel_diff(&u, &reference);
+        eprintln!(
+            "{label} mixed [{options}]: {} its, difference {d:.3e}",
+            rep.iterations
+        );
+        assert!(
+            d <= 1e-8,
+            "{label} mixed [{options}]: velocities differ by {d:e}"
+        );
+    }
+}
+
+#[test]
+fn mixed_form_agrees_with_velocity_form_2d() {
+    let _g = petsc();
+    compare_mixed(
+        "bubble_rise 2D, density ratio 1000",
+        mixed_pair::<2>(case("bubble_rise.toml", &["spacing=0.04"])),
+    );
+    let single = ["spacing=0.04", "phase=[{name=\"liquid\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6}]", "region=[{phase=\"liquid\", geometry={shape=\"box\", min=[0.0,0.0], max=[1.0,1.2]}}]", "interaction={}", "wall=[{name=\"tank\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6, velocity=[0.2, 0.0], geometry={shape=\"tank\", min=[0.0,0.0], max=[1.0,2.0]}}]"];
+    compare_mixed(
+        "2D density ratio 1, moving walls",
+        mixed_pair::<2>(case("bubble_rise.toml", &single)),
+    );
+}
+
+#[test]
+fn mixed_form_agrees_with_velocity_form_3d_moving_walls() {
+    let _g = petsc();
+    let text = r#"
+dim = 3
+spacing = 0.1
+dt = 1e-3
+end_time = 1.0
+gravity = [0.0, 0.0, -9.8]
+[domain]
+min = [-0.4, -0.4, -0.4]
+max = [1.2, 1.2, 1.2]
+[[phase]]
+name = "heavy"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+surface_tension = 0.5
+[[phase]]
+name = "light"
+density = 1.0
+shear_viscosity = 0.01
+bulk_modulus = 1.0e3
+bulk_viscosity = 10.0
+[[wall]]
+name = "box"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+velocity = [0.0, 0.1, 0.0]
+geometry = { shape = "tank", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
+[[region]]
+phase = "heavy"
+geometry = { shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
+[[region]]
+phase = "light"
+geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
+[interaction.heavy]
+light = 0.0
+"#;
+    let scene = Scene::from_toml_str(text, "3d", &[]).unwrap();
+    compare_mixed(
+        "3D density ratio 1000, moving walls",
+        mixed_pair::<3>(scene),
+    );
+}
+
+/// 50 steps of `bubble_rise` (spacing 0.04) in the mixed form and in the velocity form (native
+/// CG), both at rtol 1e-10: positions agree to 1e-6 of the spacing, the pressure field and the
+/// energy budget agree, and the mixed run's H never rises.
+#[test]
+fn fifty_steps_of_bubble_rise_in_mixed_form_agree_with_velocity_form() {
+    let _g = petsc();
+    let scene = case("bubble_rise.toml", &["spacing=0.04", "solver.rtol=1e-10"]);
+    let l = scene.spacing;
+    let mut a = Simulation::<2>::new(scene.clone(), native(1e-10), SimulationOptions::default());
+    let mut b = Simulation::<2>::new(
+        scene,
+        Box::new(mixed_solver(1e-10)),
+        SimulationOptions::default(),
+    );
+    let mut h_last = f64::INFINITY;
+    for _ in 0..50 {
+        a.step().unwrap();
+        let r = b.step().unwrap();
+        assert_eq!(r.solve.preconditioner, "fieldsplit");
+        assert!(
+            r.total_h <= h_last * (1.0 + 1e-12),
+            "H rose from {h_last} to {}",
+            r.total_h
+        );
+        h_last = r.total_h;
+    }
+    let worst = a
+        .particles
+        .x
+        .iter()
+        .zip(&b.particles.x)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "mixed, 50 steps: largest position difference {:.3e} spacings",
+        worst / l
+    );
+    assert!(
+        worst < 1e-6 * l,
+        "positions differ by {:e} spacings",
+        worst / l
+    );
+    let (pa, pb) = (a.pressure(), b.pressure());
+    let dp = rel_diff(&pb, &pa);
+    let (fa, fb) = (a.energy_flows, b.energy_flows);
+    let budget = |f: &mphflow::system::EnergyFlows| [f.viscous, f.bulk, f.damping, f.wall_work];
+    eprintln!(
+        "pressure difference {dp:.3e}; flows {:?} against {:?}",
+        budget(&fb),
+        budget(&fa)
+    );
+    assert!(dp < 1e-6, "pressure fields differ by {dp:e}");
+    for (x, y) in budget(&fb).iter().zip(budget(&fa)) {
+        assert!(
+            (x - y).abs() <= 1e-6 * y.abs().max(1e-12),
+            "energy budget {x} against {y}"
+        );
+    }
     assert!(a.max_speed() > 0.0);
 }
