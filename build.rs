@@ -221,6 +221,7 @@ mod petsc {
             "PCFieldSplitGetSchurPre",
             "ISCreateStride",
             "ISDestroy",
+            "ISView",
             // viewers
             "PetscViewerBinaryOpen",
             "PetscViewerDestroy",

@@ -258,18 +258,28 @@ fn system_dumper(
     scene: String,
     petsc_initialised: bool,
     petsc_options: &[String],
-) -> Result<impl FnMut(&mphflow::system::VelocitySystem, usize, &std::path::Path) -> Result<()>> {
+) -> Result<
+    impl FnMut(
+        &mphflow::system::VelocitySystem,
+        Option<&mphflow::system::MixedSystem>,
+        usize,
+        &std::path::Path,
+    ) -> Result<()>,
+> {
     if !petsc_initialised {
         mphflow::solver::petsc::initialize(petsc_options)?;
     }
     Ok(
         move |sys: &mphflow::system::VelocitySystem,
+              mixed: Option<&mphflow::system::MixedSystem>,
               step: usize,
               dir: &std::path::Path|
               -> Result<()> {
             let stem = format!("system_step_{step:06}");
             let bin = mphflow::solver::petsc::dump_system(sys, dir, &stem)?;
-            let info = serde_json::json!({
+            let file_name =
+                |p: &std::path::Path| p.file_name().map(|f| f.to_string_lossy().into_owned());
+            let mut info = serde_json::json!({
                 "scene": scene,
                 "step": step,
                 "dim": sys.dim,
@@ -278,9 +288,22 @@ fn system_dumper(
                 "unknowns": sys.unknowns(),
                 "stored_blocks": sys.matrix.stored_blocks(),
                 "nonzeros": sys.matrix.stored_blocks() * sys.matrix.bs * sys.matrix.bs,
-                "file": bin.file_name().map(|f| f.to_string_lossy().into_owned()),
+                "file": file_name(&bin),
                 "contents": "PETSc binary: the matrix A (MatLoad), then the right-hand side b (VecLoad)",
             });
+            if let Some(m) = mixed {
+                let bin =
+                    mphflow::solver::petsc::dump_mixed_system(m, dir, &format!("{stem}_mixed"))?;
+                info["mixed"] = serde_json::json!({
+                    "file": file_name(&bin),
+                    "contents": "PETSc binary: the scaled mixed matrix [[M+K, C], [-C^T, 1/Lambda]] (MatLoad), its right-hand side (VecLoad), the index set of field u (ISLoad), then of field p (ISLoad); src/system/mixed.rs documents the layout and the scaling",
+                    "velocity_unknowns": m.n_u,
+                    "pressure_unknowns": m.n_q,
+                    "nonzeros": m.matrix.values.len(),
+                    "fields": ["u", "p"],
+                    "example": "python3 examples/fieldsplit_mixed.py <file>",
+                });
+            }
             std::fs::write(
                 dir.join(format!("{stem}.json")),
                 serde_json::to_string_pretty(&info)?,
@@ -295,12 +318,24 @@ fn system_dumper(
     _scene: String,
     _petsc_initialised: bool,
     _petsc_options: &[String],
-) -> Result<impl FnMut(&mphflow::system::VelocitySystem, usize, &std::path::Path) -> Result<()>> {
+) -> Result<
+    impl FnMut(
+        &mphflow::system::VelocitySystem,
+        Option<&mphflow::system::MixedSystem>,
+        usize,
+        &std::path::Path,
+    ) -> Result<()>,
+> {
     anyhow::bail!(
         "--dump-system writes PETSc binary files and needs a build with the `petsc` feature"
     );
     #[allow(unreachable_code)]
-    Ok(|_: &mphflow::system::VelocitySystem, _: usize, _: &std::path::Path| Ok(()))
+    Ok(
+        |_: &mphflow::system::VelocitySystem,
+         _: Option<&mphflow::system::MixedSystem>,
+         _: usize,
+         _: &std::path::Path| Ok(()),
+    )
 }
 
 /// Reports PETSc options nobody used (like `-options_left`) and finalises PETSc.

@@ -109,9 +109,14 @@ pub struct RunSummary {
     pub timings: Timings,
 }
 
-/// A system dumper, called with (system, step, run folder); the PETSc backend provides one.
-pub type SystemDump<'a> =
-    &'a mut dyn FnMut(&crate::system::VelocitySystem, usize, &Path) -> Result<()>;
+/// A system dumper, called with (velocity system, mixed system in the mixed formulation, step,
+/// run folder); the PETSc backend provides one.
+pub type SystemDump<'a> = &'a mut dyn FnMut(
+    &crate::system::VelocitySystem,
+    Option<&crate::system::MixedSystem>,
+    usize,
+    &Path,
+) -> Result<()>;
 
 /// Runs a validated scene with a solver; dispatches on the scene's dimension.
 pub fn run(
@@ -498,7 +503,8 @@ fn run_dim<const D: usize>(
         };
         if opts.dump_steps.contains(&record.step) {
             if let Some(d) = dump.as_mut() {
-                d(&sim.system, record.step, out)?;
+                let mixed = (sim.mixed.unknowns() > 0).then_some(&sim.mixed);
+                d(&sim.system, mixed, record.step, out)?;
             }
         }
         let mut parent: Option<(&str, f64)> = None;

@@ -466,6 +466,61 @@ mod petsc_cli {
         );
     }
 
+    /// `--dump-system` in the mixed formulation also writes the mixed system with the index
+    /// sets of `u` and `p`, and `examples/fieldsplit_mixed.py` (petsc4py, installed by
+    /// scripts/setup) solves it offline with a Schur fieldsplit.
+    #[test]
+    fn dumped_mixed_system_solves_in_petsc4py() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            "--formulation",
+            "mixed",
+            "--dump-system",
+            "2",
+        ]);
+        assert!(ok, "{err}");
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("system_step_000002.json")).unwrap(),
+        )
+        .unwrap();
+        let mixed = &json["mixed"];
+        assert_eq!(mixed["fields"], serde_json::json!(["u", "p"]), "{json}");
+        let n_u = mixed["velocity_unknowns"].as_u64().unwrap();
+        assert_eq!(n_u, json["unknowns"].as_u64().unwrap());
+        let bin = out.join(mixed["file"].as_str().unwrap());
+        let python = "/usr/bin/python3";
+        let script =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fieldsplit_mixed.py");
+        let run = Command::new(python)
+            .arg(&script)
+            .arg(&bin)
+            .args(["-fieldsplit_p_pc_type", "gamg"])
+            .output()
+            .unwrap_or_else(|e| {
+                panic!("{python}: {e}; run scripts/setup (installs python3-petsc4py)")
+            });
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&run.stdout),
+            String::from_utf8_lossy(&run.stderr),
+        );
+        assert!(
+            !stderr.contains("No module named 'petsc4py'"),
+            "petsc4py is missing: run scripts/setup (installs python3-petsc4py)\n{stderr}"
+        );
+        assert!(run.status.success(), "{stdout}{stderr}");
+        assert!(
+            stdout.contains(&format!("(u {n_u}, p ")) && stdout.contains("iterations, reason 2"),
+            "{stdout}"
+        );
+    }
+
     #[test]
     fn a_diverged_solve_stops_the_run_with_step_and_reason() {
         let dir = tempfile::tempdir().unwrap();

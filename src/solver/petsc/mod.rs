@@ -358,6 +358,27 @@ pub fn dump_system(
     Ok(path)
 }
 
+/// Writes the mixed system ([`MixedSystem`]) to `dir/stem.bin` in PETSc binary format: the
+/// matrix, the right-hand side, then the index sets of the fields `u` and `p` (`MatLoad`,
+/// `VecLoad`, `ISLoad`, `ISLoad`; `examples/fieldsplit_mixed.py` reads it). Returns the path.
+pub fn dump_mixed_system(
+    system: &crate::system::MixedSystem,
+    dir: &Path,
+    stem: &str,
+) -> Result<PathBuf, SolverError> {
+    let path = dir.join(format!("{stem}.bin"));
+    let a = Mat::from_block_csr_unsymmetric(&system.matrix)?;
+    let (_, mut b) = a.create_vecs()?;
+    b.copy_from(&system.rhs)?;
+    let viewer = BinaryViewer::open(&path, true)?;
+    a.view(&viewer)?;
+    b.view(&viewer)?;
+    IndexSet::range(0, system.n_u)?.view(&viewer)?;
+    IndexSet::range(system.n_u, system.n_q)?.view(&viewer)?;
+    viewer.close()?;
+    Ok(path)
+}
+
 /// Reads a system written by [`dump_system`] (needs its `.info` file for the block size).
 pub fn load_system(path: &Path) -> Result<VelocitySystem, SolverError> {
     let viewer = BinaryViewer::open(path, false)?;

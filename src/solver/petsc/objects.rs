@@ -405,6 +405,12 @@ impl IndexSet {
         })?;
         Ok(is)
     }
+
+    /// Writes the index set to a binary viewer (`ISLoad` reads it back).
+    pub fn view(&self, viewer: &BinaryViewer) -> Result<(), PetscError> {
+        // SAFETY: valid IS and viewer.
+        check(unsafe { ffi::ISView(self.0, viewer.0) })
+    }
 }
 
 /// A PETSc Krylov solver context (with its preconditioner).
