@@ -276,6 +276,8 @@ fn system_dumper(
               dir: &std::path::Path|
               -> Result<()> {
             let stem = format!("system_step_{step:06}");
+            // the mixed formulation keeps C Λ Cᵀ implicit; the dump assembles it
+            let sys = &sys.explicit();
             let bin = mphflow::solver::petsc::dump_system(sys, dir, &stem)?;
             let file_name =
                 |p: &std::path::Path| p.file_name().map(|f| f.to_string_lossy().into_owned());

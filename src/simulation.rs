@@ -277,8 +277,6 @@ pub struct Simulation<const D: usize> {
     elastic_pressure: Vec<f64>,
     u_star: Vec<Vector<D>>,
     solution: Vec<f64>,
-    /// The `u` block `M + K`, `b_u` of the mixed formulation (empty in the velocity form).
-    mixed_base: VelocitySystem,
     /// The mixed system of the last step (mixed formulation only; empty otherwise).
     pub mixed: MixedSystem,
     /// Its scaled solution.
@@ -335,7 +333,6 @@ impl<const D: usize> Simulation<D> {
             elastic_pressure: vec![],
             u_star: vec![],
             solution: vec![],
-            mixed_base: VelocitySystem::default(),
             mixed: MixedSystem::default(),
             mixed_solution: vec![],
             product: vec![],
@@ -604,15 +601,32 @@ impl<const D: usize> Simulation<D> {
             &self.particles,
             &self.materials,
         );
-        self.assembler.pattern(k, nl, nf, &mut self.system);
+        // In the mixed form `self.system` holds only M + K (pattern within R_V) and A = M + K +
+        // C Λ Cᵀ stays implicit (VelocitySystem::apply): C Λ Cᵀ is never assembled.
+        let mixed = self.solver.solves_mixed();
+        let reach = if mixed { k.r_v } else { k.matrix_reach() };
+        self.assembler
+            .pattern_within(k, nl, nf, reach, &mut self.system);
         lap(&mut stages, "assembly/pattern");
         self.assembler
             .explicit_pressure(k, nl, p, mats, &self.strain);
         if self.effects.walls {
             self.assembler.wall_pressure(k, nl, p, mats);
         }
-        self.assembler
-            .inertia_and_pressure(k, nl, p, mats, &self.u_star, dt, &mut self.system);
+        if mixed {
+            self.assembler.inertia_without_coupling(
+                k,
+                nl,
+                p,
+                mats,
+                &self.u_star,
+                dt,
+                &mut self.system,
+            );
+        } else {
+            self.assembler
+                .inertia_and_pressure(k, nl, p, mats, &self.u_star, dt, &mut self.system);
+        }
         lap(&mut stages, "assembly/pressure");
         if self.effects.viscosity {
             self.assembler.viscosity(k, nl, p, mats, &mut self.system);
@@ -623,20 +637,14 @@ impl<const D: usize> Simulation<D> {
                 .pressure_coupling(k, nl, p, mats, dt, &mut self.system);
             lap(&mut stages, "assembly/pressure_schur");
         }
-        let mixed = self.solver.solves_mixed();
         if mixed {
-            // the mixed system's u block: M + K and b_u, on the velocity system's pattern
-            let asm = &mut self.assembler;
-            asm.pattern(k, nl, nf, &mut self.mixed_base);
-            asm.inertia_without_coupling(k, nl, p, mats, &self.u_star, dt, &mut self.mixed_base);
-            if self.effects.viscosity {
-                asm.viscosity(k, nl, p, mats, &mut self.mixed_base);
-            }
             self.mixed = MixedSystem::build(
-                &self.mixed_base,
+                &self.system,
                 &self.system.coupling,
-                &asm.wall_divergence,
+                &self.assembler.wall_divergence,
             );
+            self.system
+                .make_coupling_implicit(&self.assembler.wall_divergence);
             lap(&mut stages, "assembly/mixed");
         }
         self.solution.clear();
@@ -863,7 +871,7 @@ fn non_finite_rows(sys: &VelocitySystem) -> Vec<usize> {
 fn largest_residuals(sys: &VelocitySystem, u: &[f64], scratch: &mut Vec<f64>) -> Vec<usize> {
     let bs = sys.dim.max(1);
     scratch.resize(u.len(), 0.0);
-    sys.matrix.mul_vec(u, scratch);
+    sys.apply(u, scratch);
     let mut r: Vec<(f64, usize)> = (0..sys.n_fluid)
         .map(|i| {
             let n2: f64 = (i * bs..(i + 1) * bs)

@@ -266,7 +266,11 @@ fn mixed_pair<const D: usize>(scene: Scene) -> (VelocitySystem, MixedSystem) {
             ("fgmres", "fieldsplit")
         );
     }
-    (sim.system.clone(), sim.mixed.clone())
+    assert!(
+        sim.system.implicit_coupling,
+        "the mixed form assembles no C Λ Cᵀ"
+    );
+    (sim.system.explicit(), sim.mixed.clone())
 }
 
 fn mixed_solver(rtol: f64) -> MixedKsp {

@@ -198,15 +198,52 @@ impl LinearSolver for DenseMixed {
 /// `u`, the velocity rows of the mixed residual with `q = Λ(Cᵀu + d^w)` are `b − A u`, and its
 /// exact solution has the velocities of `A u = b` (CG to rtol 1e-13).
 fn check_mixed_eliminates<const D: usize>(text: &str) {
+    let n2 = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let gap =
+        |a: &[f64], b: &[f64]| n2(&a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<_>>()) / n2(b);
+    // step 1 from the same state: the mixed form's implicit A (C Λ Cᵀ never assembled) and its
+    // b are those the velocity form assembles
+    let mut velocity_form = sim::<D>(scene(text), 1e-12, SimulationOptions::default());
     let mut sim = Simulation::<D>::new(
         scene(text),
         Box::new(DenseMixed),
         SimulationOptions::default(),
     );
-    for _ in 0..2 {
-        sim.step().unwrap();
-    }
-    let (sys, mixed) = (&sim.system, &sim.mixed);
+    velocity_form.step().unwrap();
+    sim.step().unwrap();
+    assert!(
+        sim.system.implicit_coupling,
+        "{D}D: the mixed form assembles no C Λ Cᵀ"
+    );
+    let x: Vec<f64> = pseudo_random(sim.system.unknowns(), 3)
+        .iter()
+        .map(|r| r - 0.5)
+        .collect();
+    let (mut y1, mut y2, mut y3) = (vec![0.0; x.len()], vec![0.0; x.len()], vec![0.0; x.len()]);
+    sim.system.apply(&x, &mut y1);
+    velocity_form.system.matrix.mul_vec(&x, &mut y2);
+    sim.system.explicit().matrix.mul_vec(&x, &mut y3);
+    assert!(
+        gap(&y1, &y2) < 1e-13,
+        "{D}D: implicit A x off by {:e}",
+        gap(&y1, &y2)
+    );
+    assert!(
+        gap(&y3, &y2) < 1e-13,
+        "{D}D: explicit() A x off by {:e}",
+        gap(&y3, &y2)
+    );
+    let db = gap(&sim.system.rhs, &velocity_form.system.rhs);
+    assert!(db < 1e-13, "{D}D: b off by {db:e}");
+    eprintln!(
+        "{D}D step 1: A x {:.1e}, explicit {:.1e}, b {db:.1e}",
+        gap(&y1, &y2),
+        gap(&y3, &y2)
+    );
+    // a second step, off the lattice
+    sim.step().unwrap();
+    let sys = &sim.system.explicit();
+    let mixed = &sim.mixed;
     assert_eq!(mixed.n_u, sys.unknowns());
     assert!(
         mixed.n_q > sys.n_fluid,

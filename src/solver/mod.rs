@@ -92,8 +92,15 @@ pub struct SolverSettings {
     pub max_iterations: usize,
 }
 
-/// Rejects systems with NaN or infinity before any backend sees them.
+/// Rejects systems with NaN or infinity before any backend sees them, and velocity systems
+/// whose `C Λ Cᵀ` is implicit (the mixed formulation's; only [`LinearSolver::solve_mixed`]
+/// takes those).
 pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
+    if system.implicit_coupling {
+        return Err(SolverError::Backend(
+            "this velocity system holds only M + K (the mixed formulation's); solve its mixed system".into(),
+        ));
+    }
     if let Some(p) = system.rhs.iter().position(|v| !v.is_finite()) {
         return Err(SolverError::NonFinite(format!(
             "right-hand side entry {p} (fluid particle {}) is {}",

@@ -58,8 +58,22 @@ impl<const D: usize> VelocityAssembler<D> {
         n_fluid: usize,
         sys: &mut VelocitySystem,
     ) {
+        self.pattern_within(k, nl, n_fluid, k.matrix_reach(), sys);
+    }
+
+    /// As [`Self::pattern`] with the block reach given: `R_V` for the `M + K` of the mixed
+    /// formulation, which assembles no `C Λ Cᵀ`.
+    pub fn pattern_within(
+        &mut self,
+        _k: &Kernels,
+        nl: &NeighborLists<D>,
+        n_fluid: usize,
+        reach: f64,
+        sys: &mut VelocitySystem,
+    ) {
         // the margin keeps pairs at r_ik + r_kj just under 2 R_P that round above it
-        let reach = k.matrix_reach() * (1.0 + 1e-9);
+        let reach = reach * (1.0 + 1e-9);
+        sys.implicit_coupling = false;
         sys.dim = D;
         sys.n_fluid = n_fluid;
         let a = &mut sys.matrix;
@@ -420,7 +434,7 @@ pub fn assemble_mixed_system<const D: usize>(
     let mut asm = VelocityAssembler::<D>::default();
     let (mut sys, mut base) = (VelocitySystem::default(), VelocitySystem::default());
     asm.pattern(k, nl, p.n_fluid, &mut sys);
-    asm.pattern(k, nl, p.n_fluid, &mut base);
+    asm.pattern_within(k, nl, p.n_fluid, k.r_v, &mut base);
     asm.explicit_pressure(k, nl, p, mats, strain);
     if terms.walls {
         asm.wall_pressure(k, nl, p, mats);

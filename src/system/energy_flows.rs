@@ -174,7 +174,7 @@ pub fn step_energy_flows<const D: usize>(
     // U·AU and the residual term Δt V r·U, r = b - A U (method.md §7)
     scratch.clear();
     scratch.resize(u_new.len(), 0.0);
-    sys.matrix.mul_vec(u_new, scratch);
+    sys.apply(u_new, scratch);
     let au = &scratch[..];
     let [u_a_u, u_b] = reduce::sums(u_new.len(), |i| [au[i] * u_new[i], sys.rhs[i] * u_new[i]]);
 
@@ -242,7 +242,7 @@ pub fn pairwise_energy_flows<const D: usize>(
         .map(|i| 0.5 * masses[i] * (fluid_new(i) - p.u[i]).norm_squared())
         .sum();
     let mut au = vec![0.0; u_new.len()];
-    sys.matrix.mul_vec(u_new, &mut au);
+    sys.apply(u_new, &mut au);
     let r_dot_u: f64 = (au.iter().zip(&sys.rhs).zip(u_new))
         .map(|((au, b), u)| (b - au) * u)
         .sum();

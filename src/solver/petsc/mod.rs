@@ -393,5 +393,6 @@ pub fn load_system(path: &Path) -> Result<VelocitySystem, SolverError> {
         matrix,
         rhs,
         coupling: Default::default(),
+        implicit_coupling: false,
     })
 }
