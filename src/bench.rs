@@ -36,11 +36,13 @@ impl Strategy {
         })
     }
 
-    /// The strategies of the README's "Choosing a solver" table.
+    /// The strategies of the README's "Choosing a solver" table, and the mixed formulation's
+    /// default fieldsplit.
     pub fn defaults() -> Vec<Strategy> {
         [
             ("native", "native"),
             ("pressure-schur", PRESSURE_SCHUR),
+            ("mixed fieldsplit", "formulation=mixed"),
             ("gmres+hypre", ""),
             ("cg+hypre", "-ksp_type cg -pc_type hypre"),
             ("cg+gamg", "-ksp_type cg -pc_type gamg"),

@@ -107,9 +107,10 @@ enum Command {
         /// Override a scene key, e.g. `--set spacing=0.04`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// A strategy `NAME=PETSC OPTIONS`, `native`, or `NAME=native KEY=VALUE.. [-schur_..]`
-        /// (e.g. `ps=native preconditioner=pressure-schur`; repeatable; default: the README
-        /// table's seven).
+        /// A strategy `NAME=[formulation=mixed] PETSC OPTIONS`, `native`, or `NAME=native
+        /// KEY=VALUE.. [-schur_..]` (e.g. `ps=native preconditioner=pressure-schur`,
+        /// `fs=formulation=mixed -fieldsplit_p_pc_type gamg`; repeatable; default: the README
+        /// table's seven and the mixed formulation's fieldsplit).
         #[arg(long = "strategy", value_name = "NAME=OPTIONS")]
         strategies: Vec<String>,
         /// Also write the table as CSV here.
