@@ -253,24 +253,28 @@ enum BackendChoice {
     Both,
 }
 
-/// Writes a step's system in PETSc binary format plus a JSON sidecar (`--dump-system`).
-#[cfg(feature = "petsc")]
-fn system_dumper(
-    scene: String,
-    petsc_initialised: bool,
-    petsc_options: &[String],
-) -> Result<
-    impl FnMut(
+/// Writes a step's systems (`--dump-system`): the velocity system, and the mixed one in the
+/// mixed formulation.
+type Dumper = Box<
+    dyn FnMut(
         &mphflow::system::VelocitySystem,
         Option<&mphflow::system::MixedSystem>,
         usize,
         &std::path::Path,
     ) -> Result<()>,
-> {
+>;
+
+/// The `--dump-system` writer: PETSc binary files plus a JSON sidecar per step.
+#[cfg(feature = "petsc")]
+fn system_dumper(
+    scene: String,
+    petsc_initialised: bool,
+    petsc_options: &[String],
+) -> Result<Dumper> {
     if !petsc_initialised {
         mphflow::solver::petsc::initialize(petsc_options)?;
     }
-    Ok(
+    Ok(Box::new(
         move |sys: &mphflow::system::VelocitySystem,
               mixed: Option<&mphflow::system::MixedSystem>,
               step: usize,
@@ -313,7 +317,7 @@ fn system_dumper(
             )?;
             Ok(())
         },
-    )
+    ))
 }
 
 #[cfg(not(feature = "petsc"))]
@@ -321,23 +325,9 @@ fn system_dumper(
     _scene: String,
     _petsc_initialised: bool,
     _petsc_options: &[String],
-) -> Result<
-    impl FnMut(
-        &mphflow::system::VelocitySystem,
-        Option<&mphflow::system::MixedSystem>,
-        usize,
-        &std::path::Path,
-    ) -> Result<()>,
-> {
+) -> Result<Dumper> {
     anyhow::bail!(
         "--dump-system writes PETSc binary files and needs a build with the `petsc` feature"
-    );
-    #[allow(unreachable_code)]
-    Ok(
-        |_: &mphflow::system::VelocitySystem,
-         _: Option<&mphflow::system::MixedSystem>,
-         _: usize,
-         _: &std::path::Path| Ok(()),
     )
 }
 
@@ -865,7 +855,7 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
                 run(s, solver, &opts, None)
             } else {
                 let mut dump = system_dumper(scene_path, uses_petsc, &petsc_options)?;
-                run(s, solver, &opts, Some(&mut dump))
+                run(s, solver, &opts, Some(&mut *dump))
             };
             finish_petsc(uses_petsc || !dump_system.is_empty(), quiet);
             result.map(|_| ())

@@ -16,7 +16,7 @@ use crate::scene::fill::{fill, to_vector};
 use crate::scene::Scene;
 use crate::solver::{LinearSolver, SolveReport, SolverError};
 use crate::system::{
-    step_energy_flows, EnergyFlows, MixedSystem, VelocityAssembler, VelocitySystem,
+    step_energy_flows, Coupling, EnergyFlows, MixedSystem, VelocityAssembler, VelocitySystem,
 };
 use crate::Vector;
 use rayon::prelude::*;
@@ -613,20 +613,21 @@ impl<const D: usize> Simulation<D> {
         if self.effects.walls {
             self.assembler.wall_pressure(k, nl, p, mats);
         }
-        if mixed {
-            self.assembler.inertia_without_coupling(
-                k,
-                nl,
-                p,
-                mats,
-                &self.u_star,
-                dt,
-                &mut self.system,
-            );
+        let coupling = if mixed {
+            Coupling::InPressureRows
         } else {
-            self.assembler
-                .inertia_and_pressure(k, nl, p, mats, &self.u_star, dt, &mut self.system);
-        }
+            Coupling::Assembled
+        };
+        self.assembler.inertia_and_pressure(
+            k,
+            nl,
+            p,
+            mats,
+            &self.u_star,
+            dt,
+            coupling,
+            &mut self.system,
+        );
         lap(&mut stages, "assembly/pressure");
         if self.effects.viscosity {
             self.assembler.viscosity(k, nl, p, mats, &mut self.system);

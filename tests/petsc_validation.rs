@@ -59,6 +59,47 @@ fn case(name: &str, overrides: &[&str]) -> Scene {
     .unwrap()
 }
 
+/// A 3D two-phase box (density ratio 1000) whose walls move.
+const THREE_D_MOVING_WALLS: &str = r#"
+dim = 3
+spacing = 0.1
+dt = 1e-3
+end_time = 1.0
+gravity = [0.0, 0.0, -9.8]
+[domain]
+min = [-0.4, -0.4, -0.4]
+max = [1.2, 1.2, 1.2]
+[[phase]]
+name = "heavy"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+surface_tension = 0.5
+[[phase]]
+name = "light"
+density = 1.0
+shear_viscosity = 0.01
+bulk_modulus = 1.0e3
+bulk_viscosity = 10.0
+[[wall]]
+name = "box"
+density = 1000.0
+shear_viscosity = 0.1
+bulk_modulus = 1.0e5
+bulk_viscosity = 1.0e3
+velocity = [0.0, 0.1, 0.0]
+geometry = { shape = "tank", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
+[[region]]
+phase = "heavy"
+geometry = { shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
+[[region]]
+phase = "light"
+geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
+[interaction.heavy]
+light = 0.0
+"#;
+
 /// The system of the third step of a scene.
 fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
     let mut sim = Simulation::<D>::new(scene, native(1e-8), SimulationOptions::default());
@@ -172,46 +213,7 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
 #[test]
 fn three_d_two_phase_moving_walls_system_agrees() {
     let _g = petsc();
-    let text = r#"
-dim = 3
-spacing = 0.1
-dt = 1e-3
-end_time = 1.0
-gravity = [0.0, 0.0, -9.8]
-[domain]
-min = [-0.4, -0.4, -0.4]
-max = [1.2, 1.2, 1.2]
-[[phase]]
-name = "heavy"
-density = 1000.0
-shear_viscosity = 0.1
-bulk_modulus = 1.0e5
-bulk_viscosity = 1.0e3
-surface_tension = 0.5
-[[phase]]
-name = "light"
-density = 1.0
-shear_viscosity = 0.01
-bulk_modulus = 1.0e3
-bulk_viscosity = 10.0
-[[wall]]
-name = "box"
-density = 1000.0
-shear_viscosity = 0.1
-bulk_modulus = 1.0e5
-bulk_viscosity = 1.0e3
-velocity = [0.0, 0.1, 0.0]
-geometry = { shape = "tank", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
-[[region]]
-phase = "heavy"
-geometry = { shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
-[[region]]
-phase = "light"
-geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
-[interaction.heavy]
-light = 0.0
-"#;
-    let scene = Scene::from_toml_str(text, "3d", &[]).unwrap();
+    let scene = Scene::from_toml_str(THREE_D_MOVING_WALLS, "3d", &[]).unwrap();
     compare("3D two-phase, moving walls", &system_of::<3>(scene));
 }
 
@@ -347,46 +349,7 @@ fn mixed_form_agrees_with_velocity_form_2d() {
 #[test]
 fn mixed_form_agrees_with_velocity_form_3d_moving_walls() {
     let _g = petsc();
-    let text = r#"
-dim = 3
-spacing = 0.1
-dt = 1e-3
-end_time = 1.0
-gravity = [0.0, 0.0, -9.8]
-[domain]
-min = [-0.4, -0.4, -0.4]
-max = [1.2, 1.2, 1.2]
-[[phase]]
-name = "heavy"
-density = 1000.0
-shear_viscosity = 0.1
-bulk_modulus = 1.0e5
-bulk_viscosity = 1.0e3
-surface_tension = 0.5
-[[phase]]
-name = "light"
-density = 1.0
-shear_viscosity = 0.01
-bulk_modulus = 1.0e3
-bulk_viscosity = 10.0
-[[wall]]
-name = "box"
-density = 1000.0
-shear_viscosity = 0.1
-bulk_modulus = 1.0e5
-bulk_viscosity = 1.0e3
-velocity = [0.0, 0.1, 0.0]
-geometry = { shape = "tank", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
-[[region]]
-phase = "heavy"
-geometry = { shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.8, 0.8] }
-[[region]]
-phase = "light"
-geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
-[interaction.heavy]
-light = 0.0
-"#;
-    let scene = Scene::from_toml_str(text, "3d", &[]).unwrap();
+    let scene = Scene::from_toml_str(THREE_D_MOVING_WALLS, "3d", &[]).unwrap();
     compare_mixed(
         "3D density ratio 1000, moving walls",
         mixed_pair::<3>(scene),

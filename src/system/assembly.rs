@@ -197,7 +197,10 @@ impl<const D: usize> VelocityAssembler<D> {
     }
 
     /// Adds inertia `M`, pressure coupling `C Λ Cᵀ` and the right-hand side
-    /// `ρ_i/Δt u*_i - (C p)_i` (method.md §3.2). Needs [`Self::explicit_pressure`] (and [`Self::wall_pressure`]) first.
+    /// `ρ_i/Δt u*_i - (C p)_i` (method.md §3.2). Needs [`Self::explicit_pressure`] (and
+    /// [`Self::wall_pressure`]) first. With [`Coupling::InPressureRows`] (the `u` block of the
+    /// mixed system, [`super::MixedSystem`]) it adds neither `C Λ Cᵀ` nor the wall part `λ d^w`
+    /// of `p`, which the pressure rows carry there.
     #[allow(clippy::too_many_arguments)]
     pub fn inertia_and_pressure(
         &self,
@@ -207,40 +210,10 @@ impl<const D: usize> VelocityAssembler<D> {
         mats: &MaterialTable,
         u_star: &[Vector<D>],
         dt: f64,
+        coupling: Coupling,
         sys: &mut VelocitySystem,
     ) {
-        self.inertia_and_coupling(k, nl, p, mats, u_star, dt, true, sys);
-    }
-
-    /// The `u` block of the mixed system ([`super::MixedSystem`]): inertia `M` and the
-    /// right-hand side `ρ_i/Δt u*_i - (C κε⁺)_i`, without `C Λ Cᵀ` and without the wall part
-    /// `λ d^w` of `p`, which the pressure rows carry there.
-    #[allow(clippy::too_many_arguments)]
-    pub fn inertia_without_coupling(
-        &self,
-        k: &Kernels,
-        nl: &NeighborLists<D>,
-        p: &Particles<D>,
-        mats: &MaterialTable,
-        u_star: &[Vector<D>],
-        dt: f64,
-        sys: &mut VelocitySystem,
-    ) {
-        self.inertia_and_coupling(k, nl, p, mats, u_star, dt, false, sys);
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn inertia_and_coupling(
-        &self,
-        k: &Kernels,
-        nl: &NeighborLists<D>,
-        p: &Particles<D>,
-        mats: &MaterialTable,
-        u_star: &[Vector<D>],
-        dt: f64,
-        couple: bool,
-        sys: &mut VelocitySystem,
-    ) {
+        let couple = coupling == Coupling::Assembled;
         let nf = p.n_fluid;
         let b2 = D * D;
         let a: &mut BlockCsr = &mut sys.matrix;
@@ -383,6 +356,15 @@ impl<const D: usize> VelocityAssembler<D> {
     }
 }
 
+/// Where `C Λ Cᵀ` goes ([`VelocityAssembler::inertia_and_pressure`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coupling {
+    /// Into the velocity matrix (the velocity formulation).
+    Assembled,
+    /// Nowhere: the mixed formulation's pressure rows carry it.
+    InPressureRows,
+}
+
 /// Flags for the optional parts of the system.
 #[derive(Debug, Clone, Copy)]
 pub struct SystemTerms {
@@ -411,7 +393,7 @@ pub fn assemble_velocity_system<const D: usize>(
     if terms.walls {
         asm.wall_pressure(k, nl, p, mats);
     }
-    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, &mut sys);
+    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, Coupling::Assembled, &mut sys);
     if terms.viscosity {
         asm.viscosity(k, nl, p, mats, &mut sys);
     }
@@ -439,8 +421,17 @@ pub fn assemble_mixed_system<const D: usize>(
     if terms.walls {
         asm.wall_pressure(k, nl, p, mats);
     }
-    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, &mut sys);
-    asm.inertia_without_coupling(k, nl, p, mats, u_star, dt, &mut base);
+    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, Coupling::Assembled, &mut sys);
+    asm.inertia_and_pressure(
+        k,
+        nl,
+        p,
+        mats,
+        u_star,
+        dt,
+        Coupling::InPressureRows,
+        &mut base,
+    );
     if terms.viscosity {
         asm.viscosity(k, nl, p, mats, &mut sys);
         asm.viscosity(k, nl, p, mats, &mut base);

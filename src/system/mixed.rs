@@ -60,7 +60,8 @@ pub struct MixedSystem {
 
 impl MixedSystem {
     /// Builds the mixed system from the `u` block `base` (`M + K` and `b_u`, from
-    /// [`super::VelocityAssembler::inertia_without_coupling`] and the viscosity stage), the
+    /// [`super::VelocityAssembler::inertia_and_pressure`] with [`super::Coupling::InPressureRows`]
+    /// and the viscosity stage), the
     /// coupling `C`, `Λ`, `S` of this step, and the wall-velocity divergence `d^w` per particle.
     pub fn build(
         base: &VelocitySystem,

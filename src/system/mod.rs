@@ -7,7 +7,7 @@ pub mod mixed;
 pub mod pressure_coupling;
 
 pub use assembly::{
-    assemble_mixed_system, assemble_velocity_system, SystemTerms, VelocityAssembler,
+    assemble_mixed_system, assemble_velocity_system, Coupling, SystemTerms, VelocityAssembler,
 };
 
 pub use block_csr::BlockCsr;
