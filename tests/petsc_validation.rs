@@ -217,6 +217,26 @@ fn three_d_two_phase_moving_walls_system_agrees() {
     compare("3D two-phase, moving walls", &system_of::<3>(scene));
 }
 
+/// The particles of two runs of one scene lie within 1e-6 spacings of each other.
+fn assert_same_positions(label: &str, a: &Simulation<2>, b: &Simulation<2>, l: f64) {
+    let worst = a
+        .particles
+        .x
+        .iter()
+        .zip(&b.particles.x)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "{label}: largest position difference {:.3e} spacings",
+        worst / l
+    );
+    assert!(
+        worst < 1e-6 * l,
+        "{label}: positions differ by {worst:e} m = {:e} spacings",
+        worst / l
+    );
+}
+
 /// 50 steps of `bubble_rise` (spacing 0.04) with PETSc's default GMRES + BoomerAMG and with the
 /// native CG, both at rtol 1e-10: particle positions agree to 1e-6 of the spacing.
 #[test]
@@ -235,22 +255,7 @@ fn fifty_steps_of_bubble_rise_agree_with_native() {
         let r = b.step().unwrap();
         assert_eq!(r.solve.method, "gmres");
     }
-    let worst = a
-        .particles
-        .x
-        .iter()
-        .zip(&b.particles.x)
-        .map(|(p, q)| (p - q).norm())
-        .fold(0.0, f64::max);
-    eprintln!(
-        "50 steps: largest position difference {:.3e} spacings",
-        worst / l
-    );
-    assert!(
-        worst < 1e-6 * l,
-        "positions differ by {worst:e} m = {:e} spacings",
-        worst / l
-    );
+    assert_same_positions("50 steps", &a, &b, l);
     assert!(a.max_speed() > 0.0);
 }
 
@@ -382,22 +387,7 @@ fn fifty_steps_of_bubble_rise_in_mixed_form_agree_with_velocity_form() {
         );
         h_last = r.total_h;
     }
-    let worst = a
-        .particles
-        .x
-        .iter()
-        .zip(&b.particles.x)
-        .map(|(p, q)| (p - q).norm())
-        .fold(0.0, f64::max);
-    eprintln!(
-        "mixed, 50 steps: largest position difference {:.3e} spacings",
-        worst / l
-    );
-    assert!(
-        worst < 1e-6 * l,
-        "positions differ by {:e} spacings",
-        worst / l
-    );
+    assert_same_positions("mixed, 50 steps", &a, &b, l);
     let (pa, pb) = (a.pressure(), b.pressure());
     let dp = rel_diff(&pb, &pa);
     let (fa, fb) = (a.energy_flows, b.energy_flows);
