@@ -169,6 +169,16 @@ pub fn check(scene: &Scene) -> CheckReport {
             k.h_e, k.r_e, k.n0e
         ),
     };
+    let _ = writeln!(
+        t,
+        "linear system: {} ([solver] formulation, --formulation), backend {}",
+        match scene.solver.formulation {
+            crate::scene::Formulation::Velocity => "velocity, A = M + K + C Λ Cᵀ",
+            crate::scene::Formulation::Mixed =>
+                "mixed, the u–p saddle point under PCFIELDSPLIT (fields u and p)",
+        },
+        scene.solver.backend
+    );
     let nb = k.lattice_neighbours(k.r_max) as f64;
     let bytes = memory_bytes(d, n_all, n_fluid, nb);
     let gib = bytes / 1073741824.0;
