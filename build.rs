@@ -218,7 +218,6 @@ mod petsc {
             "PCHYPRESetType",
             "PCFieldSplitSetIS",
             "PCFieldSplitSetSchurPre",
-            "PCFieldSplitGetSchurPre",
             "ISCreateStride",
             "ISDestroy",
             "ISView",

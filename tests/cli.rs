@@ -448,6 +448,20 @@ mod petsc_cli {
             csv.lines().nth(1).unwrap().contains(",fgmres,fieldsplit,"),
             "{csv}"
         );
+        // a fieldsplit that is not Schur's runs too (it has no Schur preconditioner to set)
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "--formulation",
+            "mixed",
+            "-pc_fieldsplit_type",
+            "multiplicative",
+        ]);
+        assert!(ok, "{err}");
         // the native backend cannot take it, and says what to do
         let (ok, _, err) = mphflow(&[
             "run",

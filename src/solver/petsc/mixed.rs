@@ -7,6 +7,10 @@
 //! `-pc_fieldsplit_schur_precondition user` takes mphflow's `S = Λ⁻¹ + Cᵀ M⁻¹ C`
 //! ([`MixedSystem::schur`]) as the matrix the `p` split's preconditioner is built from.
 //!
+//! `-pc_fieldsplit_type gkb` is refused by PETSc ("Matrix is not symmetric/hermitian, GKB is not
+//! applicable"): Golub–Kahan needs a symmetric saddle point, and this one is negated on its
+//! pressure rows (see [`MixedSystem`]) and has `Λ⁻¹` on its pressure block.
+//!
 //! Each solve builds a new KSP: the splits' index sets change with the particle count every step,
 //! and a set-up PCFIELDSPLIT cannot take new ones. The options database is read each time, so
 //! `-ksp_view` shows every solve.
@@ -17,7 +21,6 @@ use super::{ffi, BOOMERAMG_DEFAULTS};
 use crate::scene::PetscSettings;
 use crate::solver::{LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::system::{MixedSystem, VelocitySystem};
-use std::ptr;
 
 /// The mixed formulation's default strategy, below every other option source (decision, to be
 /// measured in issue 15's study): flexible GMRES around a full Schur factorisation, the `u`
@@ -81,7 +84,7 @@ impl MixedKsp {
         })
     }
 
-    fn option_value_is(name: &str, value: &str) -> Result<bool, SolverError> {
+    fn option_value_is(name: &str, value: &str) -> Result<bool, PetscError> {
         Ok(runtime::option_value(name)?.as_deref() == Some(value))
     }
 
@@ -132,14 +135,18 @@ impl MixedKsp {
                 check(ffi::PCFieldSplitSetIS(pc, c"u".as_ptr(), fields_u.0))?;
                 check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields_p.0))?;
             }
-            let mut kind = ffi::PCFieldSplitSchurPreType(0);
-            let mut current: ffi::Mat = ptr::null_mut();
-            // SAFETY: valid PC and out-pointers (the Mat is borrowed, possibly null).
-            check(unsafe { ffi::PCFieldSplitGetSchurPre(pc, &mut kind, &mut current) })?;
-            if kind == ffi::PCFieldSplitSchurPreType::PC_FIELDSPLIT_SCHUR_PRE_USER {
+            // only a Schur fieldsplit has a Schur preconditioner to ask about (GetSchurPre errs
+            // for additive, multiplicative and gkb), so the option is read directly
+            if Self::option_value_is("-pc_fieldsplit_schur_precondition", "user")? {
                 let s = Mat::from_block_csr(&sys.schur)?;
                 // SAFETY: valid PC and Mat; the PC takes its own reference.
-                check(unsafe { ffi::PCFieldSplitSetSchurPre(pc, kind, s.0) })?;
+                check(unsafe {
+                    ffi::PCFieldSplitSetSchurPre(
+                        pc,
+                        ffi::PCFieldSplitSchurPreType::PC_FIELDSPLIT_SCHUR_PRE_USER,
+                        s.0,
+                    )
+                })?;
                 schur_pre = Some(s);
             }
         }

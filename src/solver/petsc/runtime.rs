@@ -352,7 +352,7 @@ pub(crate) fn option_is_set(name: &str) -> Result<bool, SolverError> {
 
 /// The value of `name` (with its leading `-`) in the global options database, if it is set
 /// with one.
-pub(crate) fn option_value(name: &str) -> Result<Option<String>, SolverError> {
+pub(crate) fn option_value(name: &str) -> Result<Option<String>, PetscError> {
     let c_name = c_string(name)?;
     let mut buf = vec![0 as c_char; 256];
     let mut set = ffi::PetscBool::PETSC_FALSE;
