@@ -218,6 +218,8 @@ mod petsc {
             "PCHYPRESetType",
             "PCFieldSplitSetIS",
             "PCFieldSplitSetSchurPre",
+            "PCFieldSplitGetSubKSP",
+            "KSPGetTotalIterations",
             "ISCreateStride",
             "ISDestroy",
             "ISView",
@@ -237,6 +239,7 @@ mod petsc {
             "PCHYPRE",
             "KSPFGMRES",
             "PCFIELDSPLIT",
+            "PetscTrFree",
         ];
         let mut builder = bindgen::Builder::default()
             .header_contents("mphflow_petsc.h", "#include <petscksp.h>\n")

@@ -36,20 +36,29 @@ impl Strategy {
         })
     }
 
-    /// The strategies of the README's "Choosing a solver" table, and the mixed formulation's
-    /// default fieldsplit.
+    /// The strategies of the README's "Choosing a solver" table: the native ones, the PETSc
+    /// default (the mixed formulation's fieldsplit) and the velocity form's PETSc strategies.
     pub fn defaults() -> Vec<Strategy> {
         [
             ("native", "native"),
             ("pressure-schur", PRESSURE_SCHUR),
             ("mixed fieldsplit", "formulation=mixed"),
-            ("gmres+hypre", ""),
-            ("cg+hypre", "-ksp_type cg -pc_type hypre"),
-            ("cg+gamg", "-ksp_type cg -pc_type gamg"),
-            ("cg+jacobi", "-ksp_type cg -pc_type jacobi"),
+            (
+                "gmres+hypre",
+                "formulation=velocity -ksp_type gmres -pc_type hypre",
+            ),
+            (
+                "cg+hypre",
+                "formulation=velocity -ksp_type cg -pc_type hypre",
+            ),
+            ("cg+gamg", "formulation=velocity -ksp_type cg -pc_type gamg"),
+            (
+                "cg+jacobi",
+                "formulation=velocity -ksp_type cg -pc_type jacobi",
+            ),
             (
                 "cholesky+mumps",
-                "-pc_type cholesky -pc_factor_mat_solver_type mumps",
+                "formulation=velocity -pc_type cholesky -pc_factor_mat_solver_type mumps",
             ),
         ]
         .iter()
@@ -156,7 +165,7 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
     let mut solver = scene.solver.clone();
     if s.is_native() {
         solver.backend = "native".into();
-        solver.formulation = crate::scene::Formulation::Velocity;
+        solver.formulation = Some(crate::scene::Formulation::Velocity);
         let (settings, petsc) = s.parts();
         let settings: Vec<&str> = settings.iter().map(String::as_str).collect();
         let petsc: Vec<&str> = petsc.iter().map(String::as_str).collect();

@@ -171,11 +171,16 @@ pub fn check(scene: &Scene) -> CheckReport {
     };
     let _ = writeln!(
         t,
-        "linear system: {} ([solver] formulation, --formulation), backend {}",
-        match scene.solver.formulation {
+        "linear system: {}{} ([solver] formulation, --formulation), backend {}",
+        match scene.solver.formulation() {
             crate::scene::Formulation::Velocity => "velocity, A = M + K + C Λ Cᵀ",
             crate::scene::Formulation::Mixed =>
                 "mixed, the u–p saddle point under PCFIELDSPLIT (fields u and p)",
+        },
+        if scene.solver.formulation.is_none() && scene.solver.backend == "petsc" {
+            "; velocity instead if a -pc_type other than fieldsplit is given"
+        } else {
+            ""
         },
         scene.solver.backend
     );

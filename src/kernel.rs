@@ -257,6 +257,19 @@ impl Kernels {
         (2.0 * self.r_p).max(self.r_v)
     }
 
+    /// Radius the neighbour lists must reach: [`Kernels::r_max`] when the step assembles `C Λ Cᵀ`
+    /// or `S` (their couplings reach `2 R_P`), else the widest single-pair radius,
+    /// `max(R_A, R_P, R_V, R_E)`: the mixed form couples velocities within `R_V` and pressures
+    /// to velocities within `R_P` only. The lists are sorted by distance, so a shorter list is a
+    /// prefix of the longer one and every sum runs over the same terms in the same order.
+    pub fn list_radius(&self, pairs_of_pairs: bool) -> f64 {
+        if pairs_of_pairs {
+            self.r_max
+        } else {
+            self.r_a.max(self.r_p).max(self.r_v).max(self.r_e)
+        }
+    }
+
     /// `R_G`, equal to `R_A` (method.md §1.2).
     pub fn r_g(&self) -> f64 {
         self.r_a

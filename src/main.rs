@@ -575,9 +575,11 @@ fn real_main(cli: Cli, petsc_options: Vec<String>) -> Result<()> {
         } => {
             let mut s = load(&scene, &set)?;
             if let Some(f) = &formulation {
-                s.solver.formulation = toml::Value::String(f.clone())
-                    .try_into()
-                    .with_context(|| format!("--formulation {f}: write velocity or mixed"))?;
+                s.solver.formulation = Some(
+                    toml::Value::String(f.clone())
+                        .try_into()
+                        .with_context(|| format!("--formulation {f}: write velocity or mixed"))?,
+                );
             }
             let strategies = if strategies.is_empty() {
                 mphflow::bench::Strategy::defaults()

@@ -406,11 +406,20 @@ impl<const D: usize> Simulation<D> {
         self.solver.name()
     }
 
+    /// The neighbour-list radius this step needs ([`Kernels::list_radius`]): `2 R_P` only when
+    /// `C Λ Cᵀ` (velocity form) or `S` (pressure-Schur, the mixed form's `user` Schur matrix)
+    /// is assembled.
+    fn list_radius(&self) -> f64 {
+        let mixed = self.solver.solves_mixed();
+        self.kernels
+            .list_radius(!mixed || self.solver.needs_schur_matrix())
+    }
+
     /// Rebuilds neighbour lists and densities at the current positions (for output of the
     /// initial state; the step does this itself).
     pub fn refresh_neighbors_and_densities(&mut self) {
         self.neighbors
-            .build(&self.geometry, &self.particles.x, self.kernels.r_max);
+            .build(&self.geometry, &self.particles.x, self.list_radius());
         self.update_densities();
     }
 
@@ -547,7 +556,7 @@ impl<const D: usize> Simulation<D> {
         self.check_inside(step)?;
         // 6.–7. neighbours, densities
         self.neighbors
-            .build(&self.geometry, &self.particles.x, self.kernels.r_max);
+            .build(&self.geometry, &self.particles.x, self.list_radius());
         lap(&mut stages, "neighbour_search");
         self.update_densities();
         lap(&mut stages, "densities");
@@ -634,8 +643,9 @@ impl<const D: usize> Simulation<D> {
             lap(&mut stages, "assembly/viscosity");
         }
         if self.solver.needs_pressure_coupling() {
+            let with_schur = self.solver.needs_schur_matrix();
             self.assembler
-                .pressure_coupling(k, nl, p, mats, dt, &mut self.system);
+                .pressure_coupling(k, nl, p, mats, dt, with_schur, &mut self.system);
             lap(&mut stages, "assembly/pressure_schur");
         }
         if mixed {

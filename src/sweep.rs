@@ -188,14 +188,9 @@ fn flatten(table: &toml::Table, prefix: &str, grid: &mut Grid) -> Result<()> {
     Ok(())
 }
 
-/// A `strategy` value: a name of [`Strategy::defaults`] or `NAME=PETSC OPTIONS`. The default
-/// `gmres+hypre` is spelled out here, so that a scene's own `[solver.petsc] options` cannot run
-/// under its name.
+/// A `strategy` value: a name of [`Strategy::defaults`] or `NAME=PETSC OPTIONS`.
 pub fn strategy(value: &str) -> Result<Strategy> {
-    if let Some(mut s) = Strategy::defaults().into_iter().find(|s| s.name == value) {
-        if s.name == "gmres+hypre" && s.options.is_empty() {
-            s.options = "-ksp_type gmres -pc_type hypre".into();
-        }
+    if let Some(s) = Strategy::defaults().into_iter().find(|s| s.name == value) {
         return Ok(s);
     }
     anyhow::ensure!(
@@ -1215,7 +1210,11 @@ mod tests {
         assert!(strategy("cg+gamg").unwrap().options.contains("gamg"));
         assert_eq!(
             strategy("gmres+hypre").unwrap().options,
-            "-ksp_type gmres -pc_type hypre"
+            "formulation=velocity -ksp_type gmres -pc_type hypre"
+        );
+        assert_eq!(
+            strategy("mixed fieldsplit").unwrap().parts().0,
+            vec!["formulation=mixed".to_string()]
         );
         assert_eq!(strategy("x=-ksp_type cg").unwrap().name, "x");
         assert!(strategy("bogus").is_err());

@@ -402,6 +402,69 @@ mod petsc_cli {
         assert!(csv.lines().nth(1).unwrap().contains(",cg,jacobi,"), "{csv}");
     }
 
+    /// A PETSc scene that leaves `formulation` unset runs the mixed default (FGMRES, an upper
+    /// Schur fieldsplit, BoomerAMG with two sweeps on `p`, all shown by `-ksp_view`) and counts
+    /// its V-cycles as inner iterations; a `-pc_type` other than fieldsplit runs the velocity
+    /// system, as PETSc users have always run it.
+    #[test]
+    fn petsc_default_is_the_mixed_schur_fieldsplit_unless_a_pc_type_is_given() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let out = dir.path().join("run");
+        let (ok, stdout, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            "-ksp_view",
+        ]);
+        assert!(ok, "{err}");
+        let view = format!("{stdout}{err}");
+        for needle in [
+            "type: fgmres",
+            "FieldSplit with Schur preconditioner",
+            "factorization UPPER",
+            "KSP Object: (fieldsplit_u_)",
+            "type: jacobi",
+            "PC Object: (fieldsplit_p_) 1 MPI process\n        type: hypre",
+            "Sweeps down         2",
+        ] {
+            assert!(
+                view.contains(needle),
+                "`{needle}` missing from -ksp_view:\n{view}"
+            );
+        }
+        let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let (outer, inner): (f64, f64) = (
+            row[col("solver_iterations")].parse().unwrap(),
+            row[col("solver_inner_iterations")].parse().unwrap(),
+        );
+        // preonly on p: one V-cycle per outer iteration
+        assert!(
+            outer > 0.0 && inner == outer,
+            "outer {outer}, inner {inner}"
+        );
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "-ksp_type",
+            "cg",
+            "-pc_type",
+            "gamg",
+        ]);
+        assert!(ok, "{err}");
+        let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+        assert!(csv.lines().nth(1).unwrap().contains(",cg,gamg,"), "{csv}");
+    }
+
     /// `--formulation mixed`: PCFIELDSPLIT sees the fields `u` and `p` (their option prefixes
     /// in `-ksp_view`), a Schur fieldsplit converges, and an option typo is still reported.
     #[test]

@@ -296,16 +296,38 @@ fn mixed_solver(rtol: f64) -> MixedKsp {
 /// `compare`: at 1e-10 on the unscaled residual its own gas velocities are off by about
 /// 1000 × 1e-10 at density ratio 1000 (measured here in 3D: 1.2e-8 from the mixed solve, which
 /// agrees with the 1e-13 reference to 1.4e-9; the mixed residual is scaled row by row).
-fn compare_mixed(label: &str, (sys, mixed): (VelocitySystem, MixedSystem)) {
+/// The `user` variant runs on a system stepped with that option set: only then does the step
+/// assemble `S` (and neighbour lists to 2 R_P).
+fn compare_mixed<const D: usize>(label: &str, scene: Scene) {
+    compare_mixed_variants(
+        label,
+        mixed_pair::<D>(scene.clone()),
+        &[
+            "",
+            "-fieldsplit_p_pc_type gamg",
+            "-pc_fieldsplit_schur_fact_type lower -fieldsplit_u_pc_type sor",
+        ],
+    );
+    petsc::set_option("-pc_fieldsplit_schur_precondition", Some("user")).unwrap();
+    let pair = mixed_pair::<D>(scene);
+    petsc::clear_option("-pc_fieldsplit_schur_precondition").unwrap();
+    assert_eq!(
+        pair.1.schur.block_rows(),
+        pair.1.n_q,
+        "{label}: S assembled"
+    );
+    compare_mixed_variants(label, pair, &["-pc_fieldsplit_schur_precondition user"]);
+}
+
+fn compare_mixed_variants(
+    label: &str,
+    (sys, mixed): (VelocitySystem, MixedSystem),
+    variants: &[&str],
+) {
     let mut reference = vec![0.0; sys.unknowns()];
     let rep = native(1e-13).solve(&sys, &mut reference).unwrap();
     assert!(rep.converged, "{label}: native {rep:?}");
-    for options in [
-        "",
-        "-pc_fieldsplit_schur_precondition user",
-        "-fieldsplit_p_pc_type gamg",
-        "-pc_fieldsplit_schur_fact_type lower -fieldsplit_u_pc_type sor",
-    ] {
+    for &options in variants {
         let words: Vec<&str> = options.split_whitespace().collect();
         for c in words.chunks(2) {
             petsc::set_option(c[0], Some(c[1])).unwrap();
@@ -340,14 +362,14 @@ fn compare_mixed(label: &str, (sys, mixed): (VelocitySystem, MixedSystem)) {
 #[test]
 fn mixed_form_agrees_with_velocity_form_2d() {
     let _g = petsc();
-    compare_mixed(
+    compare_mixed::<2>(
         "bubble_rise 2D, density ratio 1000",
-        mixed_pair::<2>(case("bubble_rise.toml", &["spacing=0.04"])),
+        case("bubble_rise.toml", &["spacing=0.04"]),
     );
     let single = ["spacing=0.04", "phase=[{name=\"liquid\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6}]", "region=[{phase=\"liquid\", geometry={shape=\"box\", min=[0.0,0.0], max=[1.0,1.2]}}]", "interaction={}", "wall=[{name=\"tank\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6, velocity=[0.2, 0.0], geometry={shape=\"tank\", min=[0.0,0.0], max=[1.0,2.0]}}]"];
-    compare_mixed(
+    compare_mixed::<2>(
         "2D density ratio 1, moving walls",
-        mixed_pair::<2>(case("bubble_rise.toml", &single)),
+        case("bubble_rise.toml", &single),
     );
 }
 
@@ -355,10 +377,7 @@ fn mixed_form_agrees_with_velocity_form_2d() {
 fn mixed_form_agrees_with_velocity_form_3d_moving_walls() {
     let _g = petsc();
     let scene = Scene::from_toml_str(THREE_D_MOVING_WALLS, "3d", &[]).unwrap();
-    compare_mixed(
-        "3D density ratio 1000, moving walls",
-        mixed_pair::<3>(scene),
-    );
+    compare_mixed::<3>("3D density ratio 1000, moving walls", scene);
 }
 
 /// 50 steps of `bubble_rise` (spacing 0.04) in the mixed form and in the velocity form (native

@@ -742,16 +742,19 @@ pub struct Solver {
     /// Relative tolerance of the native inner solve of the pressure-Schur preconditioner.
     #[serde(default = "d_schur_rtol")]
     pub schur_rtol: f64,
-    /// Which linear system a step solves (`velocity`, the default, or `mixed`). Left out of
-    /// the resolved scene when it is the default, so the scene hash of earlier runs holds.
-    #[serde(default, skip_serializing_if = "Formulation::is_velocity")]
-    pub formulation: Formulation,
+    /// Which linear system a step solves (`velocity` or `mixed`); unset, the backend's default
+    /// ([`Solver::formulation`]: mixed for PETSc, velocity for native). Left out of the resolved
+    /// scene when unset, so the scene hash of earlier runs holds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub formulation: Option<Formulation>,
     /// PETSc-specific settings (`[solver.petsc]`).
     #[serde(default)]
     pub petsc: PetscSettings,
 }
 
-/// `[solver] formulation`: the system one time step hands to the linear solver.
+/// `[solver] formulation`: the system one time step hands to the linear solver. Unset, PETSc
+/// solves the mixed system (its default strategy, a Schur fieldsplit, is the fastest PETSc
+/// strategy measured: `docs/studies/preconditioners.md`) and the native CG the velocity system.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Formulation {
@@ -764,11 +767,6 @@ pub enum Formulation {
 }
 
 impl Formulation {
-    /// True for the default, [`Formulation::Velocity`].
-    pub fn is_velocity(&self) -> bool {
-        *self == Formulation::Velocity
-    }
-
     /// The scene spelling (`velocity`, `mixed`).
     pub fn name(&self) -> &'static str {
         match self {
@@ -779,6 +777,18 @@ impl Formulation {
 }
 
 impl Solver {
+    /// The system a step solves: `[solver] formulation` when set, else the backend's default
+    /// (mixed for `petsc`, velocity for `native`, which solves only the velocity system). A
+    /// PETSc run given a `-pc_type` other than `fieldsplit` solves the velocity system too
+    /// (`solver::petsc::unset_formulation_is_mixed`); this method does not see PETSc options.
+    pub fn formulation(&self) -> Formulation {
+        self.formulation.unwrap_or(if self.backend == "petsc" {
+            Formulation::Mixed
+        } else {
+            Formulation::Velocity
+        })
+    }
+
     /// Whether this solver runs PETSc: the PETSc backend, or the native CG whose
     /// pressure-Schur inner solve is PETSc's.
     pub fn uses_petsc(&self) -> bool {
@@ -805,7 +815,7 @@ impl Default for Solver {
             preconditioner: Solver::default_pc(),
             schur_inner: SchurInnerKind::default(),
             schur_rtol: d_schur_rtol(),
-            formulation: Formulation::default(),
+            formulation: None,
             petsc: PetscSettings::default(),
         }
     }
@@ -1354,7 +1364,7 @@ impl Scene {
                 ),
             ));
         }
-        if self.solver.formulation == Formulation::Mixed && self.solver.backend != "petsc" {
+        if self.solver.formulation == Some(Formulation::Mixed) && self.solver.backend != "petsc" {
             return Err(bad(
                 "solver.formulation",
                 format!(

@@ -24,7 +24,9 @@ pub struct SolveReport {
     /// Krylov iterations taken.
     pub iterations: usize,
     /// Iterations of an inner solve inside the preconditioner, summed over the outer iterations
-    /// (the pressure-Schur preconditioner's solves with `S`; 0 for every other).
+    /// (the pressure-Schur preconditioner's solves with `S`; for the mixed form's fieldsplit, the
+    /// iterations of its pressure split, i.e. its applications of the pressure preconditioner
+    /// when that split is `preonly`; 0 for every other).
     pub inner_iterations: usize,
     /// Final `||b - A x|| / ||b||` as the solver measured it.
     pub relative_residual: f64,
@@ -59,6 +61,11 @@ pub trait LinearSolver {
     /// pressure-Schur preconditioner).
     fn needs_pressure_coupling(&self) -> bool {
         false
+    }
+    /// Whether the coupling must include the assembled `S = Λ⁻¹ + Cᵀ M⁻¹ C`, not only its
+    /// diagonal (the pressure-Schur preconditioner; the mixed form's `user` Schur matrix).
+    fn needs_schur_matrix(&self) -> bool {
+        self.needs_pressure_coupling()
     }
     /// Solves `A x = b` with `x` holding the initial guess on entry and the solution on exit.
     /// A solve that does not converge is reported in [`SolveReport::converged`], not as an error;
@@ -180,14 +187,17 @@ pub fn solver_for_scene(
             Ok(Box::new(NativeCg::new(settings, solver.preconditioner)))
         }
         #[cfg(feature = "petsc")]
-        "petsc" if solver.formulation == crate::scene::Formulation::Mixed => {
-            petsc::initialize(petsc_options)?;
-            Ok(Box::new(petsc::MixedKsp::new(&settings, &solver.petsc)?))
-        }
-        #[cfg(feature = "petsc")]
         "petsc" => {
             petsc::initialize(petsc_options)?;
-            Ok(Box::new(petsc::PetscKsp::new(&settings, &solver.petsc)?))
+            let mixed = match solver.formulation {
+                Some(f) => f == crate::scene::Formulation::Mixed,
+                None => petsc::unset_formulation_is_mixed(&solver.petsc)?,
+            };
+            if mixed {
+                Ok(Box::new(petsc::MixedKsp::new(&settings, &solver.petsc)?))
+            } else {
+                Ok(Box::new(petsc::PetscKsp::new(&settings, &solver.petsc)?))
+            }
         }
         other => Err(SolverError::Backend(format!(
             "solver backend `{other}` is not available in this build"

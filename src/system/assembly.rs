@@ -285,8 +285,10 @@ impl<const D: usize> VelocityAssembler<D> {
             });
     }
 
-    /// Keeps `M`, `C` and `Λ` and forms `S = Λ⁻¹ + Cᵀ M⁻¹ C` in `sys.coupling` for the
-    /// pressure-Schur preconditioner. Needs [`Self::explicit_pressure`] first (for `C_kk`).
+    /// Keeps `M`, `C`, `Λ` and the diagonal of `S = Λ⁻¹ + Cᵀ M⁻¹ C` in `sys.coupling`, and `S`
+    /// itself when `with_schur` (the pressure-Schur preconditioner, the mixed form's `user` Schur
+    /// matrix). Needs [`Self::explicit_pressure`] first (for `C_kk`).
+    #[allow(clippy::too_many_arguments)]
     pub fn pressure_coupling(
         &self,
         k: &Kernels,
@@ -294,9 +296,11 @@ impl<const D: usize> VelocityAssembler<D> {
         p: &Particles<D>,
         mats: &MaterialTable,
         dt: f64,
+        with_schur: bool,
         sys: &mut VelocitySystem,
     ) {
-        sys.coupling.assemble(k, nl, p, mats, &self.c_self, dt);
+        sys.coupling
+            .assemble(k, nl, p, mats, &self.c_self, dt, with_schur);
     }
 
     /// Adds the viscous block `K` and its wall right-hand side `Σ_wall c_ij e eᵀ u_j`
@@ -436,7 +440,7 @@ pub fn assemble_mixed_system<const D: usize>(
         asm.viscosity(k, nl, p, mats, &mut sys);
         asm.viscosity(k, nl, p, mats, &mut base);
     }
-    asm.pressure_coupling(k, nl, p, mats, dt, &mut sys);
+    asm.pressure_coupling(k, nl, p, mats, dt, true, &mut sys);
     let mixed = super::MixedSystem::build(&base, &sys.coupling, &asm.wall_divergence);
     (sys, mixed)
 }

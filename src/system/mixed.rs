@@ -52,7 +52,7 @@ pub struct MixedSystem {
     /// `Dₛ`, one entry per unknown: the solution is `x = Dₛ y` for the scaled unknowns `y`.
     pub scale: Vec<f64>,
     /// mphflow's `S = Λ⁻¹ + Cᵀ M⁻¹ C`, scaled (`Dₛ S Dₛ` on the pressure unknowns): the `user`
-    /// Schur preconditioner.
+    /// Schur preconditioner; empty when the coupling was assembled without `S`.
     pub schur: BlockCsr,
     /// Particle index of each pressure unknown.
     pub particle: Vec<u32>,
@@ -81,10 +81,8 @@ impl MixedSystem {
                 scale[d * i + r] = 1.0 / vals[at * b2 + r * d + r].sqrt();
             }
         }
-        let s = &coupling.schur;
-        for q in 0..n_q {
-            let at = s.row_cols(q).binary_search(&(q as u32)).expect("diagonal");
-            scale[n_u + q] = 1.0 / s.row_values(q)[at].sqrt();
+        for (q, s) in coupling.schur_diagonal.iter().enumerate() {
+            scale[n_u + q] = 1.0 / s.sqrt();
         }
         // Row lengths: u rows hold their blocks' d columns and the C entries; q rows hold the
         // Cᵀ entries (d per fluid particle) and the diagonal.
@@ -170,8 +168,8 @@ impl MixedSystem {
             let dw = wall_divergence.get(part as usize).copied().unwrap_or(0.0);
             rhs[n_u + q] = scale[n_u + q] * dw;
         }
-        let mut schur = s.clone();
-        for q in 0..n_q {
+        let mut schur = coupling.schur.clone();
+        for q in 0..schur.block_rows() {
             let (lo, hi) = (schur.row_ptr[q], schur.row_ptr[q + 1]);
             for t in lo..hi {
                 let c = schur.col_idx[t] as usize;

@@ -40,8 +40,10 @@ pub struct PressureCoupling {
     pub particle: Vec<u32>,
     /// `λ_k` of each row of `S`.
     pub lambda: Vec<f64>,
-    /// `S = Λ⁻¹ + Cᵀ M⁻¹ C`, scalar (block size 1).
+    /// `S = Λ⁻¹ + Cᵀ M⁻¹ C`, scalar (block size 1); empty when assembled without it.
     pub schur: BlockCsr,
+    /// The diagonal of `S`, always assembled (the mixed form's scaling needs only it).
+    pub schur_diagonal: Vec<f64>,
     /// Row of `S` of each particle (`u32::MAX`: none); scratch.
     row_of: Vec<u32>,
 }
@@ -92,8 +94,8 @@ impl PressureCoupling {
             });
     }
 
-    /// Fills `M`, `C`, `Λ` and `S` from the neighbour lists (method.md §3.2). `c_self[k]` is
-    /// `C_kk = Σ_{m ∈ N_P(k)} g_km e_km`.
+    /// Fills `M`, `C`, `Λ`, the diagonal of `S` and, when `with_schur`, `S` itself from the
+    /// neighbour lists (method.md §3.2). `c_self[k]` is `C_kk = Σ_{m ∈ N_P(k)} g_km e_km`.
     #[allow(clippy::too_many_arguments)]
     pub fn assemble<const D: usize>(
         &mut self,
@@ -103,6 +105,7 @@ impl PressureCoupling {
         mats: &MaterialTable,
         c_self: &[crate::Vector<D>],
         dt: f64,
+        with_schur: bool,
     ) {
         let nf = p.n_fluid;
         let n = p.len();
@@ -177,15 +180,33 @@ impl PressureCoupling {
                 self.ct_val[at * D..(at + 1) * D].copy_from_slice(&self.c_val[q * D..(q + 1) * D]);
             }
         }
+        // diag S_ss = λ_s⁻¹ + Σ_{i ∈ Cᵀ[s]} |C_is|² / m_i
+        let (ct_ptr, ct_row, ct_val) = (&self.ct_ptr, &self.ct_row, &self.ct_val);
+        let (inertia, lambda) = (&self.inertia, &self.lambda);
+        self.schur_diagonal.clear();
+        self.schur_diagonal.extend((0..ns).map(|s| {
+            1.0 / lambda[s]
+                + (ct_ptr[s]..ct_ptr[s + 1])
+                    .map(|q| {
+                        let c = &ct_val[q * D..(q + 1) * D];
+                        c.iter().map(|x| x * x).sum::<f64>() / inertia[ct_row[q] as usize]
+                    })
+                    .sum::<f64>()
+        }));
+        let sch = &mut self.schur;
+        sch.bs = 1;
+        sch.row_ptr.clear();
+        sch.row_ptr.push(0);
+        if !with_schur {
+            sch.col_idx.clear();
+            sch.values.clear();
+            return;
+        }
         // S row s: λ_s⁻¹ on the diagonal plus Σ_{i ∈ Cᵀ[s]} Σ_{l ∈ C[i]} C_is · C_il / m_i.
         // Its columns are the carriers within 2 R_P of particle s (both within R_P of an i).
         let reach = 2.0 * rp * (1.0 + 1e-12);
         let row_of = &self.row_of;
         let particle = &self.particle;
-        let sch = &mut self.schur;
-        sch.bs = 1;
-        sch.row_ptr.clear();
-        sch.row_ptr.push(0);
         let lengths: Vec<usize> = (0..ns)
             .into_par_iter()
             .map(|s| {

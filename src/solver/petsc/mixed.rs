@@ -22,15 +22,46 @@ use crate::scene::PetscSettings;
 use crate::solver::{LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::system::{MixedSystem, VelocitySystem};
 
-/// The mixed formulation's default strategy, below every other option source (decision, to be
-/// measured in issue 15's study): flexible GMRES around a full Schur factorisation, the `u`
-/// block by one Jacobi sweep (`M + K` is dominated by its diagonal `ρ/Δt` for water-like
-/// viscosities), the Schur complement approximated by `selfp`,
-/// `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C`, with one BoomerAMG V-cycle.
+/// The mixed formulation's default strategy, below every other option source, chosen by the
+/// measurements of `docs/studies/preconditioners.md` (`bubble_rise`, spacings 0.02 to 0.005):
+/// flexible GMRES around an upper Schur factorisation (as fast as `full` in iterations, one
+/// `u`-block application fewer per iteration), the `u` block by one Jacobi sweep (`M + K` is
+/// dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the outer count unchanged),
+/// the Schur complement approximated by `selfp`, `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C` (an inner CG to 1e-6
+/// on it cuts the outer count to 2–3: the approximation is good, the V-cycle is the weak part),
+/// with one BoomerAMG V-cycle ([`PRESSURE_BOOMERAMG`]).
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
-     -pc_fieldsplit_schur_fact_type full -pc_fieldsplit_schur_precondition selfp \
+     -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition selfp \
      -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \
      -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type hypre";
+
+/// BoomerAMG's settings on the `p` split, unprefixed: those of the velocity form
+/// ([`BOOMERAMG_DEFAULTS`]) and two smoothing sweeps per level, which took the outer count from
+/// 32 to 23 (0.02) and from 79 to 52 (0.005) at about the same time per step; no other
+/// coarsening, interpolation, threshold, cycle or smoother setting measured moved it by more
+/// than 10 %.
+pub const PRESSURE_BOOMERAMG: &str = "-pc_hypre_boomeramg_grid_sweeps_all 2";
+
+/// Whether a PETSc run whose scene leaves `[solver] formulation` unset solves the mixed system:
+/// yes unless a `-pc_type` other than `fieldsplit` is asked for (on the command line, in
+/// `PETSC_OPTIONS`, or in the scene's `[solver.petsc] options`). Decision: a `-pc_type` names a
+/// preconditioner for the velocity system (`-ksp_type cg -pc_type gamg` keeps working as it
+/// always has), PCFIELDSPLIT the one the mixed system is made for; `formulation = "mixed"`
+/// puts any other PC on the saddle point. Needs [`super::initialize`] first.
+pub fn unset_formulation_is_mixed(petsc: &PetscSettings) -> Result<bool, PetscError> {
+    let pc = match runtime::option_value("-pc_type")? {
+        Some(pc) => Some(pc),
+        None => {
+            let words: Vec<&str> = petsc.options.split_whitespace().collect();
+            words
+                .iter()
+                .rposition(|w| *w == "-pc_type")
+                .and_then(|at| words.get(at + 1))
+                .map(|w| w.to_string())
+        }
+    };
+    Ok(pc.is_none_or(|pc| pc == "fieldsplit"))
+}
 
 /// Solves [`MixedSystem`]s with PETSc (see the module documentation).
 pub struct MixedKsp {
@@ -68,6 +99,7 @@ impl MixedKsp {
             {
                 let prefixed: String = BOOMERAMG_DEFAULTS
                     .split_whitespace()
+                    .chain(PRESSURE_BOOMERAMG.split_whitespace())
                     .map(|w| match w.strip_prefix('-') {
                         Some(name) => format!("-fieldsplit_p_{name}"),
                         None => w.to_string(),
@@ -138,6 +170,11 @@ impl MixedKsp {
             // only a Schur fieldsplit has a Schur preconditioner to ask about (GetSchurPre errs
             // for additive, multiplicative and gkb), so the option is read directly
             if Self::option_value_is("-pc_fieldsplit_schur_precondition", "user")? {
+                if sys.schur.block_rows() != sys.n_q {
+                    return Err(PetscError::wrapper(
+                        "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it (the option was set after the step assembled)",
+                    ));
+                }
                 let s = Mat::from_block_csr(&sys.schur)?;
                 // SAFETY: valid PC and Mat; the PC takes its own reference.
                 check(unsafe {
@@ -158,9 +195,16 @@ impl MixedKsp {
         xv.copy_to(y)?;
         drop(schur_pre);
         let (iterations, converged, reason) = ksp.outcome()?;
+        // gkb has no sub-KSP for the pressure; PETSc refuses it before a solve anyway
+        let gkb = Self::option_value_is("-pc_fieldsplit_type", "gkb")?;
+        let inner_iterations = if gkb {
+            0
+        } else {
+            ksp.last_split_total_iterations()?.unwrap_or(0)
+        };
         Ok(SolveReport {
             iterations,
-            inner_iterations: 0,
+            inner_iterations,
             relative_residual: sys.relative_residual(y),
             converged,
             reason,
@@ -181,6 +225,11 @@ impl LinearSolver for MixedKsp {
 
     fn solves_mixed(&self) -> bool {
         true
+    }
+
+    /// Only `-pc_fieldsplit_schur_precondition user` uses `S`; the scaling needs its diagonal.
+    fn needs_schur_matrix(&self) -> bool {
+        Self::option_value_is("-pc_fieldsplit_schur_precondition", "user").unwrap_or(true)
     }
 
     fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {

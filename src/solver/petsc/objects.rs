@@ -478,6 +478,48 @@ impl Ksp {
         Ok((iterations.max(0) as usize, reason.0 > 0, name))
     }
 
+    /// Iterations of the last split of this KSP's PCFIELDSPLIT (for a Schur split, the Schur
+    /// complement's KSP: one per application of the pressure preconditioner when it is
+    /// `preonly`), summed over the solves since set-up. `None` when the PC is not a fieldsplit
+    /// or has not been set up.
+    pub fn last_split_total_iterations(&self) -> Result<Option<usize>, PetscError> {
+        if self.preconditioner()? != "fieldsplit" {
+            return Ok(None);
+        }
+        let pc = self.pc()?;
+        let mut n: ffi::PetscInt = 0;
+        let mut subs: *mut ffi::KSP = ptr::null_mut();
+        // SAFETY: valid, set-up fieldsplit PC; PETSc allocates the array of `n` borrowed KSPs,
+        // which is freed here with PETSc's allocator (PetscFree, a macro around PetscTrFree).
+        unsafe {
+            check(ffi::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
+            if subs.is_null() {
+                return Ok(None);
+            }
+            let mut total: ffi::PetscInt = 0;
+            let counted = if n > 0 {
+                check(ffi::KSPGetTotalIterations(
+                    *subs.add(n as usize - 1),
+                    &mut total,
+                ))
+            } else {
+                Ok(())
+            };
+            let freed = match ffi::PetscTrFree {
+                Some(free) => check(free(
+                    subs.cast(),
+                    line!() as _,
+                    c"last_split_total_iterations".as_ptr(),
+                    c"objects.rs".as_ptr(),
+                )),
+                None => Err(PetscError::wrapper("PetscTrFree is not set")),
+            };
+            counted?;
+            freed?;
+            Ok((n > 0).then_some(total.max(0) as usize))
+        }
+    }
+
     /// `(rtol, max_it)` as the KSP will use them.
     pub fn tolerances(&self) -> Result<(f64, usize), PetscError> {
         let (mut rtol, mut abstol, mut dtol, mut max_it) = (0.0, 0.0, 0.0, 0);
