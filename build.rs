@@ -184,6 +184,7 @@ mod petsc {
             "MatGetType",
             "MatSetFromOptions",
             "MatXAIJSetPreallocation",
+            "MatCreateSeqAIJWithArrays",
             "MatSetOption",
             "MatSetValuesBlocked",
             "MatAssemblyBegin",

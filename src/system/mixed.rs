@@ -131,17 +131,14 @@ impl MixedSystem {
                 }
             } else {
                 let q = row - n_u;
-                // the q columns come after every u column, so the diagonal goes last
-                let mut entries: Vec<(u32, f64)> = Vec::new();
+                // Cᵀ rows list their fluid particles in ascending order (a counting sort over
+                // the rows of C), so the columns d·i + c ascend as written; the q columns come
+                // after every u column, so the diagonal goes last
                 for p in coupling.ct_ptr[q]..coupling.ct_ptr[q + 1] {
                     let i = coupling.ct_row[p] as usize;
                     for c in 0..d {
-                        entries.push(((d * i + c) as u32, -coupling.ct_val[p * d + c]));
+                        push(d * i + c, -coupling.ct_val[p * d + c]);
                     }
-                }
-                entries.sort_unstable_by_key(|e| e.0);
-                for (c, v) in entries {
-                    push(c as usize, v);
                 }
                 push(row, 1.0 / coupling.lambda[q]);
             }

@@ -15,7 +15,7 @@
 //! and a set-up PCFIELDSPLIT cannot take new ones. The options database is read each time, so
 //! `-ksp_view` shows every solve.
 
-use super::objects::{IndexSet, Ksp, Mat};
+use super::objects::{CsrArrays, IndexSet, Ksp, Mat};
 use super::runtime::{self, check, PetscError};
 use super::{ffi, BOOMERAMG_DEFAULTS};
 use crate::scene::PetscSettings;
@@ -29,18 +29,19 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the outer count unchanged),
 /// the Schur complement approximated by `selfp`, `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C` (an inner CG to 1e-6
 /// on it cuts the outer count to 2–3: the approximation is good, the V-cycle is the weak part),
-/// with one BoomerAMG V-cycle ([`PRESSURE_BOOMERAMG`]).
+/// with one BoomerAMG V-cycle (the velocity form's settings, and [`PRESSURE_SWEEPS`]).
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
      -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition selfp \
      -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \
      -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type hypre";
 
-/// BoomerAMG's settings on the `p` split, unprefixed: those of the velocity form
-/// ([`BOOMERAMG_DEFAULTS`]) and two smoothing sweeps per level, which took the outer count from
-/// 32 to 23 (0.02) and from 79 to 52 (0.005) at about the same time per step; no other
-/// coarsening, interpolation, threshold, cycle or smoother setting measured moved it by more
-/// than 10 %.
-pub const PRESSURE_BOOMERAMG: &str = "-pc_hypre_boomeramg_grid_sweeps_all 2";
+/// BoomerAMG's smoothing sweeps per level on the `p` split, by dimension (index `dim - 2`), set
+/// at the first solve, when the dimension is known. In 2D two sweeps took the outer count from
+/// 32 to 23 (0.02) and from 79 to 52 (0.005) at the same or less time per step; in 3D
+/// (`bubble_rise_3d`) they took it from 27 to 19.5 but cost 20 % more per step, so 3D keeps one.
+/// No other coarsening, interpolation, threshold, cycle or smoother setting measured moved the
+/// count by more than 10 %.
+pub const PRESSURE_SWEEPS: [usize; 2] = [2, 1];
 
 /// Whether a PETSc run whose scene leaves `[solver] formulation` unset solves the mixed system:
 /// yes unless a `-pc_type` other than `fieldsplit` is asked for (on the command line, in
@@ -70,6 +71,8 @@ pub struct MixedKsp {
     /// The default options this solver put in the database, taken out again on drop so that a
     /// later solver (another `bench` strategy) does not inherit them.
     defaults: Vec<String>,
+    /// [`PRESSURE_SWEEPS`] still to be set (at the first solve, which knows the dimension).
+    sweeps_pending: bool,
 }
 
 impl Drop for MixedKsp {
@@ -99,7 +102,6 @@ impl MixedKsp {
             {
                 let prefixed: String = BOOMERAMG_DEFAULTS
                     .split_whitespace()
-                    .chain(PRESSURE_BOOMERAMG.split_whitespace())
                     .map(|w| match w.strip_prefix('-') {
                         Some(name) => format!("-fieldsplit_p_{name}"),
                         None => w.to_string(),
@@ -112,6 +114,7 @@ impl MixedKsp {
         Ok(MixedKsp {
             rtol: settings.rtol,
             max_iterations: settings.max_iterations,
+            sweeps_pending: pc_is_fieldsplit,
             defaults,
         })
     }
@@ -136,9 +139,29 @@ impl MixedKsp {
                 y.len()
             )));
         }
+        if std::mem::take(&mut self.sweeps_pending)
+            && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
+        {
+            let sweeps = PRESSURE_SWEEPS[sys.dim.clamp(2, 3) - 2];
+            self.defaults
+                .extend(runtime::insert_with_lowest_precedence(&format!(
+                    "-fieldsplit_p_pc_hypre_boomeramg_grid_sweeps_all {sweeps}"
+                ))?);
+        }
+        // One AIJ over mphflow's own arrays (no insertion), unless `-mat_type` asks for another
+        // type. A MATNEST of the four field blocks was measured too and was slower: 0.114 against
+        // 0.108 s per solve at `bubble_rise` spacing 0.02, 3.44 against 2.89 s in 3D.
+        // Declared before the KSP, so dropped after it: the Mat points into these arrays.
+        let mut arrays = match runtime::option_value("-mat_type")? {
+            None => CsrArrays::new(&sys.matrix)?,
+            Some(_) => None,
+        };
         let ksp = Ksp::create()?;
         let pc = ksp.pc()?;
-        let a = Mat::from_block_csr_unsymmetric(&sys.matrix)?;
+        let a = match arrays.as_mut() {
+            Some(arrays) => Mat::over_csr_arrays(arrays)?,
+            None => Mat::from_block_csr_unsymmetric(&sys.matrix)?,
+        };
         let (fields_u, fields_p) = (
             IndexSet::range(0, sys.n_u)?,
             IndexSet::range(sys.n_u, sys.n_q)?,

@@ -28,6 +28,50 @@ fn petsc_int(value: usize, what: &str) -> Result<ffi::PetscInt, PetscError> {
 /// An assembled PETSc matrix.
 pub struct Mat(pub(crate) ffi::Mat);
 
+/// A scalar CSR matrix in PETSc's index type, for [`Mat::over_csr_arrays`]; the values are a
+/// copy, since PETSc may scale a matrix in place (`-ksp_diagonal_scale`).
+pub struct CsrArrays {
+    n_cols: usize,
+    row_ptr: Vec<ffi::PetscInt>,
+    cols: Vec<ffi::PetscInt>,
+    values: Vec<f64>,
+}
+
+impl CsrArrays {
+    /// `None` when `a` is not scalar (block size 1); an error when it is malformed.
+    pub fn new(a: &BlockCsr) -> Result<Option<CsrArrays>, PetscError> {
+        if a.bs != 1 {
+            return Ok(None);
+        }
+        let rows = a.block_rows();
+        if a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() {
+            return Err(PetscError::wrapper(
+                "malformed matrix (row_ptr or values length)",
+            ));
+        }
+        for i in 0..rows {
+            let cols = a.row_cols(i);
+            if cols.last().is_some_and(|&c| c as usize >= rows)
+                || cols.windows(2).any(|w| w[0] >= w[1])
+            {
+                return Err(PetscError::wrapper(format!(
+                    "row {i} has columns out of range or not ascending"
+                )));
+            }
+        }
+        Ok(Some(CsrArrays {
+            n_cols: rows,
+            row_ptr: a
+                .row_ptr
+                .iter()
+                .map(|&p| petsc_int(p, "stored entries"))
+                .collect::<Result<_, _>>()?,
+            cols: a.col_idx.iter().map(|&c| c as ffi::PetscInt).collect(),
+            values: a.values.clone(),
+        }))
+    }
+}
+
 impl Drop for Mat {
     fn drop(&mut self) {
         if running() {
@@ -51,6 +95,30 @@ impl Mat {
     /// SPD (the velocity system and `S` are, method.md §3.3).
     pub fn from_block_csr(a: &BlockCsr) -> Result<Mat, PetscError> {
         Mat::from_block_csr_marked(a, true)
+    }
+
+    /// A scalar CSR matrix as a `seqaij` Mat over arrays that `arrays` owns (no insertion: PETSc's
+    /// row-by-row path took 0.023 s of a 0.13 s mixed solve at `bubble_rise` spacing 0.02).
+    /// It ignores `-mat_type`: when that option is set, take [`Mat::from_block_csr_unsymmetric`].
+    pub fn over_csr_arrays(arrays: &mut CsrArrays) -> Result<Mat, PetscError> {
+        let n = petsc_int(arrays.row_ptr.len().saturating_sub(1), "matrix rows")?;
+        let cols = petsc_int(arrays.n_cols, "matrix columns")?;
+        let mut m = Mat(ptr::null_mut());
+        // SAFETY: CSR arrays of n rows with ascending in-range columns (checked in
+        // `CsrArrays::new`); PETSc keeps pointers to them and does not free them. The caller
+        // keeps `arrays` alive, and unmoved, until every KSP that holds this Mat is destroyed.
+        check(unsafe {
+            ffi::MatCreateSeqAIJWithArrays(
+                ffi::PETSC_COMM_WORLD,
+                n,
+                cols,
+                arrays.row_ptr.as_mut_ptr(),
+                arrays.cols.as_mut_ptr(),
+                arrays.values.as_mut_ptr(),
+                &mut m.0,
+            )
+        })?;
+        Ok(m)
     }
 
     /// As [`Mat::from_block_csr`] for a matrix that is not symmetric (the mixed system).
