@@ -368,6 +368,16 @@ fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
 mod petsc_cli {
     use super::*;
 
+    /// Every needle appears in the `-ksp_view` output `view`.
+    fn assert_shows(view: &str, needles: &[&str]) {
+        for needle in needles {
+            assert!(
+                view.contains(needle),
+                "`{needle}` missing from -ksp_view:\n{view}"
+            );
+        }
+    }
+
     fn petsc_scene(dir: &std::path::Path) -> String {
         write_scene(
             dir,
@@ -420,21 +430,18 @@ mod petsc_cli {
             "-ksp_view",
         ]);
         assert!(ok, "{err}");
-        let view = format!("{stdout}{err}");
-        for needle in [
-            "type: fgmres",
-            "FieldSplit with Schur preconditioner",
-            "factorization UPPER",
-            "KSP Object: (fieldsplit_u_)",
-            "type: jacobi",
-            "PC Object: (fieldsplit_p_) 1 MPI process\n        type: hypre",
-            "Sweeps down         2",
-        ] {
-            assert!(
-                view.contains(needle),
-                "`{needle}` missing from -ksp_view:\n{view}"
-            );
-        }
+        assert_shows(
+            &format!("{stdout}{err}"),
+            &[
+                "type: fgmres",
+                "FieldSplit with Schur preconditioner",
+                "factorization UPPER",
+                "KSP Object: (fieldsplit_u_)",
+                "type: jacobi",
+                "PC Object: (fieldsplit_p_) 1 MPI process\n        type: hypre",
+                "Sweeps down         2",
+            ],
+        );
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
         let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
         let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
@@ -489,19 +496,16 @@ mod petsc_cli {
             "cg",
         ]);
         assert!(ok, "{err}");
-        let view = format!("{stdout}{err}");
-        for needle in [
-            "type: fgmres",
-            "FieldSplit with Schur preconditioner",
-            "KSP Object: (fieldsplit_u_)",
-            "KSP Object: (fieldsplit_p_)",
-            "PC Object: (fieldsplit_p_) 1 MPI process\n        type: gamg",
-        ] {
-            assert!(
-                view.contains(needle),
-                "`{needle}` missing from -ksp_view:\n{view}"
-            );
-        }
+        assert_shows(
+            &format!("{stdout}{err}"),
+            &[
+                "type: fgmres",
+                "FieldSplit with Schur preconditioner",
+                "KSP Object: (fieldsplit_u_)",
+                "KSP Object: (fieldsplit_p_)",
+                "PC Object: (fieldsplit_p_) 1 MPI process\n        type: gamg",
+            ],
+        );
         assert!(
             err.contains("never used") && err.contains("-ksp_tpye cg"),
             "{err}"

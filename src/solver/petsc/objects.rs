@@ -28,6 +28,21 @@ fn petsc_int(value: usize, what: &str) -> Result<ffi::PetscInt, PetscError> {
 /// An assembled PETSc matrix.
 pub struct Mat(pub(crate) ffi::Mat);
 
+/// Every (block) row's columns ascend and lie within the square matrix.
+fn check_columns(a: &BlockCsr) -> Result<(), PetscError> {
+    let rows = a.block_rows();
+    for i in 0..rows {
+        let cols = a.row_cols(i);
+        if cols.last().is_some_and(|&c| c as usize >= rows) || cols.windows(2).any(|w| w[0] >= w[1])
+        {
+            return Err(PetscError::wrapper(format!(
+                "block row {i} has columns out of range or not ascending"
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// A scalar CSR matrix in PETSc's index type, for [`Mat::over_csr_arrays`]; the values are a
 /// copy, since PETSc may scale a matrix in place (`-ksp_diagonal_scale`).
 pub struct CsrArrays {
@@ -49,16 +64,7 @@ impl CsrArrays {
                 "malformed matrix (row_ptr or values length)",
             ));
         }
-        for i in 0..rows {
-            let cols = a.row_cols(i);
-            if cols.last().is_some_and(|&c| c as usize >= rows)
-                || cols.windows(2).any(|w| w[0] >= w[1])
-            {
-                return Err(PetscError::wrapper(format!(
-                    "row {i} has columns out of range or not ascending"
-                )));
-            }
-        }
+        check_columns(a)?;
         Ok(Some(CsrArrays {
             n_cols: rows,
             row_ptr: a
@@ -137,15 +143,9 @@ impl Mat {
         let n = petsc_int(rows * bs, "matrix rows")?;
         let mut diagonal = Vec::with_capacity(rows);
         let mut upper = Vec::with_capacity(rows);
+        check_columns(a)?;
         for i in 0..rows {
             let cols = a.row_cols(i);
-            if cols.last().is_some_and(|&c| c as usize >= rows)
-                || cols.windows(2).any(|w| w[0] >= w[1])
-            {
-                return Err(PetscError::wrapper(format!(
-                    "block row {i} has columns out of range or not ascending"
-                )));
-            }
             diagonal.push(petsc_int(cols.len(), "blocks per row")?);
             upper.push(petsc_int(
                 cols.iter().filter(|&&c| c as usize >= i).count(),
