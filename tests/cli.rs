@@ -470,6 +470,34 @@ mod petsc_cli {
         assert!(ok, "{err}");
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
         assert!(csv.lines().nth(1).unwrap().contains(",cg,gamg,"), "{csv}");
+        // lagging the preconditioner is the velocity system's; the mixed default says so
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "--pc-lag",
+            "5",
+        ]);
+        assert!(
+            !ok && err.contains("pc_lag = 5") && err.contains("--formulation velocity"),
+            "{err}"
+        );
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "--pc-lag",
+            "5",
+            "--formulation",
+            "velocity",
+        ]);
+        assert!(ok, "{err}");
     }
 
     /// `--formulation mixed`: PCFIELDSPLIT sees the fields `u` and `p` (their option prefixes

@@ -89,6 +89,11 @@ impl MixedKsp {
     /// The mixed solver; the scene's `[solver.petsc] options` and then [`MIXED_DEFAULTS`] join
     /// the options database at lowest precedence. Needs [`super::initialize`] first.
     pub fn new(settings: &SolverSettings, petsc: &PetscSettings) -> Result<MixedKsp, SolverError> {
+        if let Some(lag) = petsc.pc_lag.filter(|&lag| lag > 1) {
+            return Err(SolverError::Backend(format!(
+                "[solver.petsc] pc_lag = {lag} (--pc-lag) reuses the velocity system's preconditioner, but this run solves the mixed system, which needs a new fieldsplit every step (its fields change size with the particles): add --formulation velocity (or a -pc_type) to lag the velocity system's preconditioner, or drop --pc-lag"
+            )));
+        }
         runtime::ensure_running()?;
         runtime::insert_with_lowest_precedence(&petsc.options)?;
         let pc_is_fieldsplit = !runtime::option_is_set("-pc_type")?
