@@ -261,11 +261,12 @@ fn sighup_checkpoints_like_sigterm() {
 #[test]
 fn a_second_sigint_stops_at_once_and_says_what_the_folder_keeps() {
     let dir = tempfile::tempdir().unwrap();
-    // 3,000 fluid particles: a step lasts long enough for both signals to land in one
+    // 40,000 fluid particles: a step lasts long enough (about 0.15 s) for both signals to land
+    // in one
     let scene = write_scene(
         dir.path(),
         "tank.toml",
-        &TINY_TANK.replace("spacing = 0.1", "spacing = 0.01"),
+        &TINY_TANK.replace("spacing = 0.1", "spacing = 0.005"),
     );
     let run = dir.path().join("run");
     let child = spawn(&[
@@ -285,7 +286,9 @@ fn a_second_sigint_stops_at_once_and_says_what_the_folder_keeps() {
     ]);
     wait_for_rows(&run, 3);
     kill(&child, libc::SIGINT);
-    std::thread::sleep(std::time::Duration::from_millis(2));
+    // long enough that the two signals are not merged into one pending SIGINT (with 2 ms the
+    // second was sometimes lost on a loaded machine), short against the step
+    std::thread::sleep(std::time::Duration::from_millis(40));
     kill(&child, libc::SIGINT);
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
