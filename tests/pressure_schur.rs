@@ -280,6 +280,16 @@ fn c_and_c_transpose_are_adjoint_and_s_is_symmetric() {
         "S asymmetry {}",
         c.schur.asymmetry()
     );
+    // the separately summed diagonal (all the mixed form assembles of S) is S's own
+    assert_eq!(c.schur_diagonal.len(), ns);
+    for (s, d) in c.schur_diagonal.iter().enumerate() {
+        let at = c.schur.row_cols(s).binary_search(&(s as u32)).unwrap();
+        let own = c.schur.row_values(s)[at];
+        assert!(
+            (d - own).abs() <= 1e-13 * own.abs(),
+            "row {s}: {d} against {own}"
+        );
+    }
 }
 
 #[test]
