@@ -165,8 +165,13 @@ pub fn check(scene: &Scene) -> CheckReport {
         ),
         crate::kernel::ElasticKernel::Gaussian => writeln!(
             t,
-            "elastic kernel: gaussian, h_e = {:.4} m, cut off at R_E = {:.4} m, N0e = {:.6} (kernel.elastic)",
-            k.h_e, k.r_e, k.n0e
+            "elastic kernel: gaussian, h_e = {:.4} m, cut off at R_E = {:.4} m, N0e = {:.6} (kernel.elastic); stabiliser {} (kernel.elastic_stabiliser = {}, c = {:.6})",
+            k.h_e,
+            k.r_e,
+            k.n0e,
+            if k.stabiliser > 0.0 { "on" } else { "off" },
+            k.stabiliser,
+            k.stabiliser_c
         ),
     };
     let _ = writeln!(
@@ -288,7 +293,8 @@ pub fn check(scene: &Scene) -> CheckReport {
             ));
         }
     }
-    let need = k.r_a.max(k.r_p);
+    // R_E = R_P with the published elastic kernel; the Gaussian's reaches further (issue 14)
+    let need = k.r_a.max(k.r_p).max(k.r_e);
     for w in &scene.walls {
         let thick = match &w.geometry {
             Shape::Tank { .. } => w.layers as f64 * scene.spacing,
@@ -305,11 +311,11 @@ pub fn check(scene: &Scene) -> CheckReport {
         );
         if thick + 1e-12 < need {
             warnings.push(format!(
-                "wall `{}` is {:.1} spacings thick, less than max(R_A, R_P) = {:.2} spacings: fluid next to it sees a truncated kernel; use at least {} layers",
+                "wall `{}` is {:.1} spacings thick, less than max(R_A, R_P, R_E) = {:.2} spacings: fluid next to it sees a truncated kernel; use at least {} layers",
                 w.name,
                 thick / scene.spacing,
                 need / scene.spacing,
-                (need / scene.spacing).ceil()
+                (need / scene.spacing - 1e-9).ceil()
             ));
         }
     }

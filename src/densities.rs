@@ -20,6 +20,24 @@ pub fn volumetric_strain<const D: usize>(k: &Kernels, nl: &NeighborLists<D>, out
     );
 }
 
+/// The published strain `ε_P,i = Σ_{r ≤ R_P} w_p(r_ij) - N_0p` for every particle, which the
+/// stabiliser of a separate elastic kernel compares with `ε_e` (`Kernels::with_elastic_stabiliser`).
+pub fn pressure_kernel_strain<const D: usize>(
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    out: &mut Vec<f64>,
+) {
+    let n = nl.len();
+    out.clear();
+    out.par_extend((0..n).into_par_iter().map(|i| {
+        nl.within(i, k.r_p)
+            .iter()
+            .map(|e| k.w_q(e.r, k.r_p))
+            .sum::<f64>()
+            - k.n0p
+    }));
+}
+
 /// `n^a_i = Σ β_{t_i t_j} w_a(r_ij)` and `G_i = (R_G / R_2g) Σ β_{t_i t_j} w_g(r_ij) x_ij` for every
 /// particle, walls included (method.md §2 step 7).
 pub fn surface_densities<const D: usize>(

@@ -44,6 +44,15 @@ pub struct Kernels {
     pub h_e: f64,
     /// `V /` the integral of the elastic kernel's shape (so `Σ w_e ≈ 1`).
     e_norm: f64,
+    /// Stiffness `α = κ_s / κ` of the particle-scale stabiliser of a separate elastic kernel
+    /// (0: off, the default; see [`Kernels::with_elastic_stabiliser`]).
+    pub stabiliser: f64,
+    /// `c = Σ_m r w_p'(r) / Σ_m r w_e'(r)` over the lattice offsets: the weight that makes the
+    /// stabiliser's strain `ε_P − c ε_e` blind to a uniform compression of the lattice.
+    pub stabiliser_c: f64,
+    /// Lattice virial `γ_e = −(1/d) Σ_m r w_e'(r)` of the elastic kernel (1 in the continuum):
+    /// the mean stress of a uniform elastic pressure `π` is `γ_e π`.
+    pub elastic_virial: f64,
 }
 
 /// Which weight function measures the volumetric strain `ε` of the elastic potential
@@ -61,9 +70,11 @@ pub struct Kernels {
 ///
 /// The Gaussian of width `h_e = 2 l`, cut off at `R_E = 6 l`, smooths over about 110
 /// neighbours (2D). Its lattice sum changes by at most `0.013 γ²` (the square lattice sheared at
-/// 0°, 22.5° and 45°, and the hexagonal lattice, isotropic at this order). At 12 particles per bubble diameter a closed tank of depth 2 or 4
-/// and an open one of depth 2 or 4 give v_c(0.5) = 0.179, 0.177, 0.178 and 0.175: the rise is
-/// depth-independent to 2 % (`mphflow validate depth_independence --set kernel.elastic=...`).
+/// 0°, 22.5° and 45°, and the hexagonal lattice, isotropic at this order). At 12 particles
+/// per bubble diameter (4-layer walls) a closed tank of depth 2 or 4 and an open one of depth
+/// 2 or 4 give v_c(0.5) = 0.179, 0.177, 0.178 and 0.175: depth-independent to 2 %
+/// (`mphflow validate depth_independence --set kernel.elastic=...`). At 25 per diameter the
+/// closed tanks give 0.1775 and 0.1769: 0.997 (published: 0.29).
 /// Narrower or compact kernels help less (Wendland C² at 3.5 l: 0.143; a Gaussian of width
 /// 1.2 l cut off at 4 l: 0.137, although its lattice sum is flatter still): a flowing particle
 /// set is disordered, and the kernel has to be wide enough to average over that disorder.
@@ -74,10 +85,28 @@ pub struct Kernels {
 /// force is still the exact gradient of `U_el`, central and pairwise: momentum, angular
 /// momentum and the energy bound hold as before.
 ///
-/// **Decision: opt-in, not yet the default.** The Gaussian breaks E3: its reach (6 l) exceeds
-/// 4 wall layers and blurs the free surface over a few spacings, so the hydrostatic pressure
-/// of the quick E3 tank is off by rms 7 % (4 % with 7 wall layers), against 1 % allowed. It also
-/// costs memory: the neighbour lists reach 6 l (about 5× the entries in 3D).
+/// Alone, the Gaussian hardly resists particle-scale disorder, so its pressure at rest is noise
+/// (quick E3 tank: rms 7 % of ρgH, max 46 %). Three things help a resting liquid: the opt-in
+/// stabiliser `U_s` of [`Kernels::with_elastic_stabiliser`] (`kernel.elastic_stabiliser`),
+/// walls as deep as `R_E` (`check` warns when one is thinner), and the pressure read as the pair
+/// forces' virial (`effects::elastic::virial_pressure`, always on with the Gaussian), which is
+/// right in the rows under a free surface where the two strains change sign at different
+/// depths. Quick E3 with all three (α = 1, 7 layers): rms 0.8 %, max 3.2 %; at a water-like
+/// μ = 10 Pa s rms 0.8 %, max 3.3 % (published kernel: 3.2 %, 15 %).
+///
+/// **Decision: the stabiliser is off unless set, and walls keep the thickness the scene gives
+/// them.** Both trade the bubble for the tank. At 25 particles per bubble diameter the rise
+/// under 4 m of liquid against 2 m is 0.997 without the stabiliser (0.993 with a 7-layer tank)
+/// and 0.930 / 0.922 with α = 0.1 / 1 (7 layers): in a disordered packing it brings back part of the pressure-proportional
+/// stiffness it avoids on a lattice. Walls thickened to 7 layers fix E3's floor rows but cost
+/// the 12-per-diameter open tank 3 % (depth ratio 0.954 against 0.983 with 4 layers).
+/// Without either, Hysing's bubble at 25 per diameter rises at v_c(0.5) = 0.1775 under 2 m and
+/// 0.1769 under 4 m (published: 0.161 and 0.047; Hysing 0.196).
+///
+/// **Decision: opt-in, not yet the default.** E3 fails without the stabiliser, and the dam
+/// break's front at T = 1.22 runs 12.6 % ahead at the quick 12 particles per column width
+/// (where the kernel is half the column). It also costs memory: the neighbour lists reach 6 l
+/// (about 5× the entries in 3D). Measurements: `docs/validation/lattice-rigidity.md` §4.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ElasticKernel {
@@ -160,6 +189,9 @@ impl Kernels {
             n0e: 0.0,
             h_e: 0.0,
             e_norm: 0.0,
+            stabiliser: 0.0,
+            stabiliser_c: 1.0,
+            elastic_virial: 1.0,
         };
         k.n0a = k.lattice_sum(r_a, |r| k.w_a(r));
         k.n0p = k.lattice_sum(r_p, |r| k.w_q(r, r_p));
@@ -218,6 +250,35 @@ impl Kernels {
         let shape_integral = radial_integral(self.dim, self.r_e, |r| self.w_e(r));
         self.e_norm = self.volume / shape_integral;
         self.n0e = self.lattice_sum(self.r_e, |r| self.w_e(r));
+        self.elastic_virial = -self.lattice_sum(self.r_e, |r| r * self.dw_e(r)) / self.dim as f64;
+        self
+    }
+
+    /// Adds the particle-scale stabiliser of a separate elastic kernel with stiffness
+    /// `α κ` (issue 14):
+    ///
+    /// `U_s = Σ_k ½ α κ_k (ε_P,k⁺ − c ε_e,k⁺)² V`,
+    ///
+    /// where `ε_P = Σ w_p − N_0p` is the published strain (`R_P`) and `ε_e` the elastic kernel's.
+    /// **Why.** The wide elastic kernel carries the pressure without the pressure-proportional
+    /// shear stiffness of `w_p`, but it hardly resists particle-scale disorder: its transform at
+    /// the particle wavenumber is about `e^{−π²}` of its mean, so rows can open and close at no
+    /// cost and the pressure becomes noise. `U_s` penalises exactly the part of the narrow strain
+    /// that the wide one does not see. Under a uniform compression of the lattice both strains
+    /// move together to first order (`c` is the ratio of their lattice dilatation sums), so
+    /// `ε_P − c ε_e` stays zero there and `U_s` adds no stress and no shear stiffness of its own
+    /// to a hydrostatically loaded liquid. It is a potential of positions only, so its force is
+    /// its exact negative gradient, pairwise and central, and the energy bound holds.
+    ///
+    /// **Decision: both strains one-sided.** Near a free surface or a shallow wall the wide
+    /// kernel sees missing neighbours that the narrow one does not (`ε_e < 0` while `ε_P ≥ 0`);
+    /// a two-sided difference would there read as a large strain and push the surface rows
+    /// apart. With `ε⁺` the stabiliser there is the published potential `½ α κ (ε_P⁺)²`.
+    pub fn with_elastic_stabiliser(mut self, alpha: f64) -> Self {
+        self.stabiliser = alpha;
+        let sp = self.lattice_sum(self.r_p, |r| r * self.dw_q(r, self.r_p));
+        let se = self.lattice_sum(self.r_e, |r| r * self.dw_e(r));
+        self.stabiliser_c = sp / se;
         self
     }
 
@@ -529,5 +590,53 @@ mod tests {
         }
         let gp = shear_curvature(&p, 0.0, |r| p.w_q(r, p.r_p));
         assert!((gp + 1.14).abs() < 0.01, "w_p along the axes: {gp}");
+    }
+
+    /// The stabiliser's strain `ε_P − c ε_e` is blind to a uniform compression of the lattice
+    /// at first order, so under a hydrostatic load its stress and the shear stiffness it adds
+    /// (`α κ d d''`) stay far below the published potential's (`κ ε_P ε_P''`).
+    #[test]
+    fn stabiliser_strain_ignores_uniform_compression_and_adds_no_shear_stiffness() {
+        let k = Kernels::new(2, 0.02, 3.5, 1.75, 3.5)
+            .with_gaussian_elastic_kernel(6.0, 2.0)
+            .with_elastic_stabiliser(1.0);
+        assert!(
+            k.stabiliser_c > 0.5 && k.stabiliser_c < 2.0,
+            "c = {}",
+            k.stabiliser_c
+        );
+        assert!(
+            (k.elastic_virial - 1.0).abs() < 1e-3,
+            "γ_e = {}",
+            k.elastic_virial
+        );
+        for e in [1e-4, 1e-3, 1e-2] {
+            let sc = 1.0 - e; // lattice spacing scaled by 1 − e
+            let w_p = |r: f64| k.w_q(r * sc, k.r_p);
+            let w_e = |r: f64| k.w_e(r * sc);
+            let (eps_p, eps_e) = (
+                k.lattice_sum(2.0 * k.r_p, w_p) - k.n0p,
+                k.lattice_sum(k.r_e * 1.2, w_e) - k.n0e,
+            );
+            let d = eps_p - k.stabiliser_c * eps_e;
+            assert!(eps_p > 0.0 && eps_e > 0.0);
+            // measured: |d| / ε_P = 2.8e-5, 2.8e-4, 2.9e-3 (c = 0.9978)
+            assert!(
+                d.abs() < 0.005 * eps_p,
+                "e = {e}: d = {d:e} against ε_P = {eps_p:e}"
+            );
+            for deg in [0.0, 22.5, 45.0] {
+                let th = deg * PI / 180.0;
+                let dpp =
+                    shear_curvature(&k, th, w_p) - k.stabiliser_c * shear_curvature(&k, th, w_e);
+                let published = eps_p * shear_curvature(&k, th, w_p);
+                let stabiliser = k.stabiliser * d * dpp;
+                // measured: 2.4e-5 to 3.0e-3 of the published stiffness
+                assert!(
+                    stabiliser.abs() < 0.005 * published.abs(),
+                    "e = {e}, {deg}°: stabiliser {stabiliser:e} against published {published:e}"
+                );
+            }
+        }
     }
 }

@@ -221,13 +221,15 @@ pub fn scene_kernels(scene: &Scene) -> Kernels {
     );
     let k = match scene.kernel.elastic() {
         ElasticKernel::Pressure => k,
-        ElasticKernel::Gaussian => k.with_gaussian_elastic_kernel(
-            scene.kernel.elastic_reach(),
-            scene
-                .kernel
-                .elastic_width
-                .unwrap_or(crate::scene::ELASTIC_WIDTH),
-        ),
+        ElasticKernel::Gaussian => k
+            .with_gaussian_elastic_kernel(
+                scene.kernel.elastic_reach(),
+                scene
+                    .kernel
+                    .elastic_width
+                    .unwrap_or(crate::scene::ELASTIC_WIDTH),
+            )
+            .with_elastic_stabiliser(scene.kernel.elastic_stabiliser.unwrap_or(0.0)),
     };
     match scene.kernel.viscosity_normalisation() {
         crate::scene::ViscosityNormalisation::Lattice => k,
@@ -251,6 +253,8 @@ pub struct Simulation<const D: usize> {
     pub neighbors: NeighborLists<D>,
     /// Volumetric strain `ε` per particle.
     pub strain: Vec<f64>,
+    /// The published strain `ε_P` per particle with the elastic stabiliser on (else empty).
+    pub strain_p: Vec<f64>,
     /// `n^a` per particle (surface tension only).
     pub n_a: Vec<f64>,
     /// `G` per particle (surface tension only).
@@ -275,6 +279,8 @@ pub struct Simulation<const D: usize> {
     forces: Vec<Vector<D>>,
     /// `κ ε⁺` per particle when the elastic force is explicit (own elastic kernel).
     elastic_pressure: Vec<f64>,
+    /// The stabiliser's pressures acting through `w_p` (stabiliser only).
+    stabiliser_pressure: Vec<f64>,
     u_star: Vec<Vector<D>>,
     solution: Vec<f64>,
     /// The mixed system of the last step (mixed formulation only; empty otherwise).
@@ -319,6 +325,7 @@ impl<const D: usize> Simulation<D> {
             particles,
             neighbors: NeighborLists::default(),
             strain: vec![],
+            strain_p: vec![],
             n_a: vec![],
             grad: vec![],
             effects,
@@ -331,6 +338,7 @@ impl<const D: usize> Simulation<D> {
             masses,
             forces: vec![],
             elastic_pressure: vec![],
+            stabiliser_pressure: vec![],
             u_star: vec![],
             solution: vec![],
             mixed: MixedSystem::default(),
@@ -426,6 +434,9 @@ impl<const D: usize> Simulation<D> {
     /// Volumetric strain, and `n^a`, `G` when surface tension is active (method.md §2 step 7).
     fn update_densities(&mut self) {
         densities::volumetric_strain(&self.kernels, &self.neighbors, &mut self.strain);
+        if self.kernels.stabiliser > 0.0 {
+            densities::pressure_kernel_strain(&self.kernels, &self.neighbors, &mut self.strain_p);
+        }
         if self.surface_tension.is_some() {
             let p = &self.particles;
             densities::surface_densities(
@@ -450,14 +461,36 @@ impl<const D: usize> Simulation<D> {
         &self.masses
     }
 
-    /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles (method.md §7).
+    /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles (method.md §7); with a separate
+    /// elastic kernel, [`elastic::own_kernel_energy`] (the stabiliser's `U_s` included).
     pub fn elastic_energy(&self) -> f64 {
+        let (p, m, e) = (&self.particles, &self.materials, &self.strain);
+        if self.kernels.elastic != ElasticKernel::Pressure {
+            return elastic::own_kernel_energy(&self.kernels, p, m, e, &self.strain_p);
+        }
         let v = self.kernels.volume;
-        let (t, k) = (&self.particles.type_id, &self.materials.bulk_modulus);
-        let e = &self.strain;
+        let (t, k) = (&p.type_id, &m.bulk_modulus);
         reduce::sum(e.len(), |i| {
             0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
         })
+    }
+
+    /// Explicit elastic forces into `f`, with `pi`, `pi_p` as scratch: `-V C (κ ε⁺)` with the
+    /// published kernel (method.md §7), else those of [`elastic::own_kernel_pressures`].
+    fn add_elastic_forces(&self, pi: &mut Vec<f64>, pi_p: &mut Vec<f64>, f: &mut [Vector<D>]) {
+        let (k, p, m, nl) = (
+            &self.kernels,
+            &self.particles,
+            &self.materials,
+            &self.neighbors,
+        );
+        if k.elastic == ElasticKernel::Pressure {
+            elastic::elastic_pressure(p, m, &self.strain, pi);
+        } else {
+            elastic::own_kernel_pressures(k, p, m, &self.strain, &self.strain_p, pi, pi_p);
+            elastic::add_narrow_kernel_forces(k, nl, pi_p, f);
+        }
+        elastic::add_elastic_forces(k, nl, pi, f);
     }
 
     /// Surface energy `U_A + U_G` (0 without surface tension).
@@ -487,9 +520,8 @@ impl<const D: usize> Simulation<D> {
         let nf = self.particles.n_fluid;
         let mut f = vec![Vector::<D>::zeros(); nf];
         self.add_explicit_forces(&mut f);
-        let mut pi = vec![];
-        elastic::elastic_pressure(&self.particles, &self.materials, &self.strain, &mut pi);
-        elastic::add_elastic_forces(&self.kernels, &self.neighbors, &pi, &mut f);
+        let (mut pi, mut pi_p) = (vec![], vec![]);
+        self.add_elastic_forces(&mut pi, &mut pi_p, &mut f);
         f
     }
 
@@ -581,14 +613,13 @@ impl<const D: usize> Simulation<D> {
             lap(&mut stages, "gravity");
         }
         if self.kernels.elastic != ElasticKernel::Pressure {
-            let p = &self.particles;
-            elastic::elastic_pressure(p, &self.materials, &self.strain, &mut self.elastic_pressure);
-            elastic::add_elastic_forces(
-                &self.kernels,
-                &self.neighbors,
-                &self.elastic_pressure,
-                &mut self.forces,
+            let (mut pi, mut pi_p) = (
+                std::mem::take(&mut self.elastic_pressure),
+                std::mem::take(&mut self.stabiliser_pressure),
             );
+            let mut f = std::mem::take(&mut self.forces);
+            self.add_elastic_forces(&mut pi, &mut pi_p, &mut f);
+            (self.elastic_pressure, self.stabiliser_pressure, self.forces) = (pi, pi_p, f);
             lap(&mut stages, "elastic");
         }
         // 12. explicit intermediate velocity
@@ -834,7 +865,8 @@ impl<const D: usize> Simulation<D> {
     }
 
     /// Pressure `P_k = λ_k D_k(u) + κ_k ε_k⁺` of every particle with the current velocities and
-    /// neighbour lists (method.md §4).
+    /// neighbour lists (method.md §4). With a separate elastic kernel the elastic part is the
+    /// pair forces' virial ([`elastic::virial_pressure`]), which also holds the stabiliser's.
     pub fn pressure(&self) -> Vec<f64> {
         let (k, p, nl, mats, strain) = (
             &self.kernels,
@@ -843,6 +875,11 @@ impl<const D: usize> Simulation<D> {
             &self.materials,
             &self.strain,
         );
+        let own_kernel = k.elastic != ElasticKernel::Pressure;
+        let (mut pi, mut pi_p) = (vec![], vec![]);
+        if own_kernel {
+            elastic::own_kernel_pressures(k, p, mats, strain, &self.strain_p, &mut pi, &mut pi_p);
+        }
         (0..p.len())
             .into_par_iter()
             .map(|i| {
@@ -853,7 +890,12 @@ impl<const D: usize> Simulation<D> {
                         d += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx.dot(&(p.u[i] - p.u[e.j as usize]));
                     }
                 }
-                mats.bulk_viscosity[t] * d + mats.bulk_modulus[t] * strain[i].max(0.0)
+                let elastic = if own_kernel {
+                    elastic::virial_pressure(k, nl, &pi, &pi_p, i)
+                } else {
+                    mats.bulk_modulus[t] * strain[i].max(0.0)
+                };
+                mats.bulk_viscosity[t] * d + elastic
             })
             .collect()
     }

@@ -304,10 +304,25 @@ fn walls_thinner_than_the_attraction_radius_warn_and_fail_with_strict() {
     expect_warning(
         &thin,
         &[
-            "warning: wall `tank` is 2.0 spacings thick, less than max(R_A, R_P) = 3.50 spacings",
+            "warning: wall `tank` is 2.0 spacings thick, less than max(R_A, R_P, R_E) = 3.50 spacings",
             "use at least 4 layers",
         ],
     );
+    // the Gaussian elastic kernel reaches R_E = 6 l, so a 4-layer tank is thin for it
+    let gaussian = edit(
+        GOOD,
+        "[solver]",
+        "[kernel]\nelastic = \"gaussian\"\nelastic_stabiliser = 1.0\n[solver]",
+    );
+    let out = expect_warning(
+        &gaussian,
+        &[
+            "warning: wall `tank` is 4.0 spacings thick, less than max(R_A, R_P, R_E) = 6.00 spacings",
+            "use at least 6 layers",
+            "stabiliser on (kernel.elastic_stabiliser = 1",
+        ],
+    );
+    assert!(!out.contains("3.50 spacings"), "{out}");
     expect_error(
         &thin,
         &["--strict"],

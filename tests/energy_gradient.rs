@@ -70,13 +70,25 @@ fn potential<const D: usize>(sim: &mut Simulation<D>) -> f64 {
 /// `squeeze` < 1 packs the cluster closer about its centre, so that a wide elastic kernel,
 /// which sees the cluster's free surface from deeper inside, still finds compressed particles.
 fn gradient_check<const D: usize>(kernel: &str, squeeze: f64) {
-    let text = format!("{}\n[kernel]\n{kernel}\n", cluster_scene(D));
+    gradient_check_with::<D>(kernel, squeeze, "");
+}
+
+/// [`gradient_check`] with `extra` scene text (a wall); with a wall the cluster is squeezed
+/// towards the middle of its bottom row, so that it presses on the wall.
+fn gradient_check_with<const D: usize>(kernel: &str, squeeze: f64, extra: &str) {
+    let text = format!("{}{extra}\n[kernel]\n{kernel}\n", cluster_scene(D));
     let mut sim = sim::<D>(scene(&text), 1e-8, SimulationOptions::default());
     let n = sim.particles.n_fluid;
-    assert!(n >= 36 && sim.particles.n_wall() == 0);
+    assert!(n >= 36 && (sim.particles.n_wall() == 0) == extra.is_empty());
     let l = sim.scene.spacing;
     let jitter = pseudo_random(n * D, 11);
-    let centre = sim.particles.x[..n].iter().sum::<mphflow::Vector<D>>() / n as f64;
+    let mut centre = sim.particles.x[..n].iter().sum::<mphflow::Vector<D>>() / n as f64;
+    if !extra.is_empty() {
+        centre[D - 1] = sim.particles.x[..n]
+            .iter()
+            .map(|x| x[D - 1])
+            .fold(f64::INFINITY, f64::min);
+    }
     for i in 0..n {
         sim.particles.x[i] = centre + squeeze * (sim.particles.x[i] - centre);
         for k in 0..D {
@@ -91,6 +103,12 @@ fn gradient_check<const D: usize>(kernel: &str, squeeze: f64) {
         sim.surface_energy() > 0.0 && sim.elastic_energy() > 0.0,
         "both potentials must take part"
     );
+    if !extra.is_empty() && !sim.strain_p.is_empty() {
+        assert!(
+            sim.strain_p[n..].iter().any(|e| *e > 0.0),
+            "the wall's stabiliser must take part"
+        );
+    }
     let forces = sim.conservative_forces();
     let h = 1e-6 * l;
     let mut max_err: f64 = 0.0;
@@ -140,4 +158,33 @@ fn gaussian_elastic_forces_are_minus_energy_gradient_3d() {
         "elastic = \"gaussian\"\nelastic_width = 1.2\nelastic_radius = 3.5",
         0.6,
     );
+}
+
+/// The Gaussian kernel with its particle-scale stabiliser `U_s` (issue 14): its force through
+/// `w_p` and its correction through `w_e` are the exact gradient of `U_s` too.
+#[test]
+fn stabilised_gaussian_elastic_forces_are_minus_energy_gradient_2d() {
+    gradient_check::<2>("elastic = \"gaussian\"\nelastic_stabiliser = 1.0", 0.6);
+}
+
+#[test]
+fn stabilised_gaussian_elastic_forces_are_minus_energy_gradient_3d() {
+    gradient_check::<3>(
+        "elastic = \"gaussian\"\nelastic_width = 1.2\nelastic_radius = 3.5\nelastic_stabiliser = 1.0",
+        0.6,
+    );
+}
+
+/// With a wall under the cluster, whose particles carry the Gaussian potential and the
+/// stabiliser too: the gradient of the sum is still the force on the fluid.
+#[test]
+fn stabilised_gaussian_elastic_forces_with_a_wall_are_minus_energy_gradient_2d() {
+    let floor = "[[wall]]\nname = \"floor\"\ndensity = 1000.0\nbulk_modulus = 3.0e3\nbulk_viscosity = 10.0\ngeometry = { shape = \"box\", min = [-0.2, -0.3], max = [0.8, 0.0] }\n";
+    gradient_check_with::<2>(
+        "elastic = \"gaussian\"\nelastic_stabiliser = 1.0",
+        0.8,
+        floor,
+    );
+    // and the same with the published kernel
+    gradient_check_with::<2>("", 0.8, floor);
 }

@@ -223,6 +223,11 @@ pub struct KernelRatios {
     /// Cut-off `R_E / l` of the Gaussian elastic kernel (6.0 unless set).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub elastic_radius: Option<f64>,
+    /// Stiffness `α = κ_s / κ` of the Gaussian kernel's particle-scale stabiliser
+    /// (`Kernels::with_elastic_stabiliser`; 0, off, unless set). Left out of the resolved
+    /// scene while unset, so the scene hashes of earlier Gaussian runs hold.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elastic_stabiliser: Option<f64>,
 }
 
 /// Default `kernel.elastic_width` (`h_e / l`).
@@ -374,6 +379,7 @@ impl Default for KernelRatios {
             elastic: None,
             elastic_width: None,
             elastic_radius: None,
+            elastic_stabiliser: None,
         }
     }
 }
@@ -490,7 +496,7 @@ pub struct Wall {
     pub surface_tension: f64,
     /// Geometry the wall particles fill.
     pub geometry: Shape,
-    /// Layers of particles for a `tank` geometry; `check` warns if `layers * l < max(R_A, R_P)`.
+    /// Layers of particles for a `tank` geometry; `check` warns if `layers * l < max(R_A, R_P, R_E)`.
     #[serde(default = "d_layers")]
     pub layers: usize,
     /// How the wall's particles enter the viscous term: `mirror` (mphflow's form) or `plain`
@@ -1133,6 +1139,7 @@ impl Scene {
                 for (key, v) in [
                     ("kernel.elastic_width", self.kernel.elastic_width),
                     ("kernel.elastic_radius", self.kernel.elastic_radius),
+                    ("kernel.elastic_stabiliser", self.kernel.elastic_stabiliser),
                 ] {
                     if v.is_some() {
                         return Err(bad(
@@ -1150,6 +1157,14 @@ impl Scene {
                         "kernel.elastic_width",
                         format!("must be at least 0.5 and at most {MAX_KERNEL_RATIO} (the Gaussian's width h_e in spacings; the default is {ELASTIC_WIDTH}), got {h}"),
                     ));
+                }
+                if let Some(a) = self.kernel.elastic_stabiliser {
+                    if !(0.0..=10.0).contains(&a) {
+                        return Err(bad(
+                            "kernel.elastic_stabiliser",
+                            format!("must be at least 0 (off) and at most 10 (the stabiliser's stiffness as a multiple of each material's bulk_modulus), got {a}"),
+                        ));
+                    }
                 }
                 if !(2.5 * h..=MAX_KERNEL_RATIO).contains(&r) {
                     return Err(bad(
@@ -1925,6 +1940,23 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
         );
         let e = err(TWO_PHASES, &["kernel.elastic=\"wendland\""]);
         assert!(e.contains("gaussian"), "{e}");
+        // the stabiliser: only with the Gaussian, 0..=10, 1 unless set
+        let e = err(TWO_PHASES, &["kernel.elastic_stabiliser=1.0"]);
+        assert!(
+            e.contains("`kernel.elastic_stabiliser`: applies only to the Gaussian"),
+            "{e}"
+        );
+        let e = err(
+            TWO_PHASES,
+            &[
+                "kernel.elastic=\"gaussian\"",
+                "kernel.elastic_stabiliser=-1",
+            ],
+        );
+        assert!(
+            e.contains("`kernel.elastic_stabiliser`: must be at least 0 (off)"),
+            "{e}"
+        );
     }
 
     #[test]
