@@ -97,8 +97,8 @@ pub struct Kernels {
 /// **Decision: the stabiliser is off unless set, and walls keep the thickness the scene gives
 /// them.** Both trade the bubble for the tank. At 25 particles per bubble diameter the rise
 /// under 4 m of liquid against 2 m is 0.997 without the stabiliser (0.993 with a 7-layer tank)
-/// and 0.930 / 0.922 with α = 0.1 / 1 (7 layers): in a disordered packing it brings back part of the pressure-proportional
-/// stiffness it avoids on a lattice. Walls thickened to 7 layers fix E3's floor rows but cost
+/// and 0.930 / 0.922 with α = 0.1 / 1 (7 layers): in a disordered packing it brings back most
+/// of the pressure-proportional stiffness it avoids on a lattice. Walls thickened to 7 layers fix E3's floor rows but cost
 /// the 12-per-diameter open tank 3 % (depth ratio 0.954 against 0.983 with 4 layers).
 /// Without either, Hysing's bubble at 25 per diameter rises at v_c(0.5) = 0.1775 under 2 m and
 /// 0.1769 under 4 m (published: 0.161 and 0.047; Hysing 0.196).
@@ -267,8 +267,11 @@ impl Kernels {
     /// that the wide one does not see. Under a uniform compression of the lattice both strains
     /// move together to first order (`c` is the ratio of their lattice dilatation sums), so
     /// `ε_P − c ε_e` stays zero there and `U_s` adds no stress and no shear stiffness of its own
-    /// to a hydrostatically loaded liquid. It is a potential of positions only, so its force is
-    /// its exact negative gradient, pairwise and central, and the energy bound holds.
+    /// to a hydrostatically loaded lattice. A flowing, disordered packing is not a lattice: there
+    /// the difference does not vanish under compression, and the stabiliser brings most of the
+    /// depth dependence back ([`ElasticKernel`]), which is why it is off unless set. It is a
+    /// potential of positions only, so its force is its exact negative gradient, pairwise and
+    /// central, and the energy bound holds.
     ///
     /// **Decision: both strains one-sided.** Near a free surface or a shallow wall the wide
     /// kernel sees missing neighbours that the narrow one does not (`ε_e < 0` while `ε_P ≥ 0`);

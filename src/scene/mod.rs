@@ -1940,7 +1940,7 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
         );
         let e = err(TWO_PHASES, &["kernel.elastic=\"wendland\""]);
         assert!(e.contains("gaussian"), "{e}");
-        // the stabiliser: only with the Gaussian, 0..=10, 1 unless set
+        // the stabiliser: only with the Gaussian, 0 (off, unless set) ..= 10
         let e = err(TWO_PHASES, &["kernel.elastic_stabiliser=1.0"]);
         assert!(
             e.contains("`kernel.elastic_stabiliser`: applies only to the Gaussian"),
