@@ -63,8 +63,8 @@ impl StepRecord {
 /// the steps before this row so that it pairs with `total_h` ([`StepRecord::flows`]):
 /// `dissipated_viscous` (Δt 2𝒟 of the μ term), `dissipated_bulk` (Δt 2𝒟 of the λ term),
 /// `damping_numerical` (`½ Σ m |u^{n+1} - u^n|²`), `wall_work` (work done by moving walls),
-/// `residual_work` (`Δt V r·U`, solver error) and `energy_budget` (`total_h + dissipated_viscous
-/// + dissipated_bulk + damping_numerical - wall_work`, constant for κ = σ = 0 up to
+/// `residual_work` (`Δt V r·U`, solver error) and `energy_budget`
+/// (`total_h + dissipated_viscous + dissipated_bulk + damping_numerical - wall_work`, constant for κ = σ = 0 up to
 /// `residual_work`); then `momentum_x`.., `angular_momentum_z` (or `_x`, `_y`, `_z` in 3D),
 /// `max_speed`, `solver_iterations`, `solver_inner_iterations`, `solver_relative_residual`, `solver_reason`, `ksp_type`,
 /// `pc_type`, and `seconds_<stage>` per active stage.

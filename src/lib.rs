@@ -25,7 +25,7 @@
 //! * [`simulation`]: the step pipeline composed from the scene.
 //! * [`reduce`]: parallel sums with the same bits for any thread count.
 //! * [`run_folder`]: a run folder belongs to one run (refusals, the folder lock).
-//! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`]:
+//! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`](mod@bench):
 //!   `mphflow bench` (solver strategies compared in one process); [`validate`]: `mphflow validate`
 //!   (validation cases against references, with a report); [`batch`] and [`sweep`]: `mphflow
 //!   batch` and `mphflow sweep` (many runs as child processes, see [`child`]).

@@ -77,7 +77,7 @@ where
     result
 }
 
-/// Removes the temporary files [`write_atomic`] leaves in `dir` when a process is killed
+/// Removes the temporary files `write_atomic` leaves in `dir` when a process is killed
 /// mid-write (`.name.<pid>.<n>.tmp`).
 pub fn remove_stale_temporaries(dir: &Path) -> io::Result<()> {
     for e in fs::read_dir(dir)?.flatten() {

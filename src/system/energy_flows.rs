@@ -1,6 +1,6 @@
 //! Energy flows of one implicit step (method.md §7, exact discrete balance), with moving walls.
 //!
-//! # Balance with moving walls (**[DERIVED]**, extends method.md §7)
+//! # Balance with moving walls (**\[DERIVED\]**, extends method.md §7)
 //!
 //! Let `U = u^{n+1}` (fluid, unknown) and `W` the prescribed wall velocities of the step. The
 //! assembled system (method.md §3.2) is, per volume, `M(U - u*) + (K + CΛCᵀ) U = K_fw W - C p - r`

@@ -358,7 +358,7 @@ pub fn dump_system(
     Ok(path)
 }
 
-/// Writes the mixed system ([`MixedSystem`]) to `dir/stem.bin` in PETSc binary format: the
+/// Writes the mixed system ([`MixedSystem`](crate::system::MixedSystem)) to `dir/stem.bin` in PETSc binary format: the
 /// matrix, the right-hand side, then the index sets of the fields `u` and `p` (`MatLoad`,
 /// `VecLoad`, `ISLoad`, `ISLoad`; `examples/fieldsplit_mixed.py` reads it). Returns the path.
 pub fn dump_mixed_system(
