@@ -50,16 +50,19 @@ pub fn own_kernel_pressures<const D: usize>(
         elastic_pressure(p, mats, strain_e, pi);
         return;
     }
-    let per_particle = (0..p.len()).into_par_iter().map(|i| {
-        let kappa = mats.bulk_modulus[p.type_id[i] as usize];
-        let (ee, ep) = (strain_e[i], strain_p[i]);
-        let s = k.stabiliser * kappa * stabiliser_strain(k, ee, ep);
-        let pi_i = kappa * ee.max(0.0) - if ee > 0.0 { k.stabiliser_c * s } else { 0.0 };
-        (pi_i, if ep > 0.0 { s } else { 0.0 })
-    });
-    let (a, b): (Vec<f64>, Vec<f64>) = per_particle.unzip();
-    *pi = a;
-    *pi_p = b;
+    // in place: the buffers are the step's, reused from one step to the next
+    pi.resize(p.len(), 0.0);
+    pi_p.resize(p.len(), 0.0);
+    pi.par_iter_mut()
+        .zip(pi_p.par_iter_mut())
+        .enumerate()
+        .for_each(|(i, (pi_i, pp_i))| {
+            let kappa = mats.bulk_modulus[p.type_id[i] as usize];
+            let (ee, ep) = (strain_e[i], strain_p[i]);
+            let s = k.stabiliser * kappa * stabiliser_strain(k, ee, ep);
+            *pi_i = kappa * ee.max(0.0) - if ee > 0.0 { k.stabiliser_c * s } else { 0.0 };
+            *pp_i = if ep > 0.0 { s } else { 0.0 };
+        });
 }
 
 /// Energy of a separate elastic kernel over all particles: `Σ ½ κ (ε_e⁺)² V` plus the
