@@ -226,5 +226,38 @@ fn stages(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, stages);
+/// Issue 15's 3D figure: the seconds of a whole `bubble_rise_3d` step spent outside the linear
+/// solve (neighbours, densities, effects, assembly, energy flows), under the pressure-Schur CG.
+/// Each measured step is a real step; the solve's own time, read from the step's stage times,
+/// is left out. Uses only APIs that older commits have too, so that this file can be dropped into
+/// an old checkout and run against it (`cargo bench --bench step -- outside_solve`).
+fn outside_solve_3d(c: &mut Criterion) {
+    #[cfg(feature = "petsc")]
+    mphflow::solver::petsc::initialize_for_tests().unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/bubble_rise_3d.toml");
+    let scene = Scene::load(&path, &["solver.backend=\"native\"".into()]).unwrap();
+    let mut sim = Simulation::<3>::new(scene, pressure_schur(), SimulationOptions::default());
+    sim.step().unwrap();
+    let mut g = c.benchmark_group(format!("bubble_rise_3d_{}particles", sim.particles.len()));
+    g.sample_size(10);
+    g.warm_up_time(std::time::Duration::from_millis(1));
+    g.bench_function("outside_solve", |b| {
+        b.iter_custom(|iters| {
+            let mut outside = 0.0;
+            for _ in 0..iters {
+                let record = sim.step().unwrap();
+                outside += record
+                    .stage_seconds
+                    .iter()
+                    .filter(|(stage, _)| *stage != "solve")
+                    .map(|(_, s)| s)
+                    .sum::<f64>();
+            }
+            std::time::Duration::from_secs_f64(outside)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, stages, outside_solve_3d);
 criterion_main!(benches);

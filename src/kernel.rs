@@ -117,6 +117,20 @@ pub enum ElasticKernel {
     Gaussian,
 }
 
+/// `x^n` for the small exponents of the kernel normalisations (`n` = D or D + 1), inlined
+/// where `powi` with a run-time exponent is a library call per kernel evaluation. The products
+/// are those of binary powering, as `powi`'s, so the values are bit for bit the same.
+#[inline(always)]
+fn int_pow(x: f64, n: usize) -> f64 {
+    match n {
+        1 => x,
+        2 => x * x,
+        3 => x * (x * x),
+        4 => (x * x) * (x * x),
+        _ => x.powi(n as i32),
+    }
+}
+
 /// `∫_{|x| < h} w(|x|) dV` in 2D or 3D (composite Simpson rule in r).
 fn radial_integral(dim: usize, h: f64, w: impl Fn(f64) -> f64) -> f64 {
     let n = 4096;
@@ -321,6 +335,13 @@ impl Kernels {
         (2.0 * self.r_p).max(self.r_v)
     }
 
+    /// The radii the pair loops cut neighbour lists at (`R_P`, `R_V`, `R_E`, and the surface
+    /// terms' `max(R_A, R_G)`), whose prefix lengths the lists store
+    /// ([`crate::neighbors::NeighborLists::cache_prefixes`]).
+    pub fn pair_radii(&self) -> [f64; 4] {
+        [self.r_p, self.r_v, self.r_e, self.r_a.max(self.r_g())]
+    }
+
     /// Radius the neighbour lists must reach: [`Kernels::r_max`] when the step assembles `C Λ Cᵀ`
     /// or `S` (their couplings reach `2 R_P`), else the widest single-pair radius,
     /// `max(R_A, R_P, R_V, R_E)`: the mixed form couples velocities within `R_V` and pressures
@@ -381,7 +402,7 @@ impl Kernels {
             return 0.0;
         }
         let s = r / h;
-        self.inv_s_a / h.powi(self.dim as i32) * s * (1.0 - s) * (1.0 - s)
+        self.inv_s_a / int_pow(h, self.dim) * s * (1.0 - s) * (1.0 - s)
     }
 
     /// Derivative `w_a'(r; R_A)`.
@@ -392,7 +413,7 @@ impl Kernels {
             return 0.0;
         }
         let s = r / h;
-        self.inv_s_a / h.powi(self.dim as i32 + 1) * (1.0 - s) * (1.0 - 3.0 * s)
+        self.inv_s_a / int_pow(h, self.dim + 1) * (1.0 - s) * (1.0 - 3.0 * s)
     }
 
     /// Quadratic kernel `w_q(r; h)` shared by `w_g`, `w_p`, `w_v` (method.md §1.1).
@@ -402,7 +423,7 @@ impl Kernels {
             return 0.0;
         }
         let s = 1.0 - r / h;
-        self.inv_s_q / h.powi(self.dim as i32) * s * s
+        self.inv_s_q / int_pow(h, self.dim) * s * s
     }
 
     /// Derivative `w_q'(r; h)`.
@@ -411,7 +432,7 @@ impl Kernels {
         if r >= h {
             return 0.0;
         }
-        -2.0 * self.inv_s_q / h.powi(self.dim as i32 + 1) * (1.0 - r / h)
+        -2.0 * self.inv_s_q / int_pow(h, self.dim + 1) * (1.0 - r / h)
     }
 
     /// `CofA_t` from a surface tension σ (N/m), method.md §5.
@@ -425,6 +446,21 @@ impl Kernels {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn int_pow_is_powi_bit_for_bit() {
+        let mut x = 0.0123_f64;
+        for _ in 0..2000 {
+            for n in 1..=5 {
+                assert_eq!(
+                    int_pow(x, n).to_bits(),
+                    x.powi(n as i32).to_bits(),
+                    "{x}^{n}"
+                );
+            }
+            x = x * 1.0137 + 1e-5;
+        }
+    }
 
     /// Radial integral of `w` over the ball of radius h, in 2D or 3D.
     fn integral(dim: usize, h: f64, w: impl Fn(f64) -> f64) -> f64 {

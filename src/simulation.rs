@@ -313,6 +313,8 @@ impl<const D: usize> Simulation<D> {
             .iter()
             .map(|t| materials.density[*t as usize] * kernels.volume)
             .collect();
+        let mut neighbors = NeighborLists::default();
+        neighbors.cache_prefixes(&kernels.pair_radii());
         let mut sim = Simulation {
             gravity: scene.active_gravity().map(|g| Gravity { g: to_vector(g) }),
             wall_motion: WallMotion::from_scene(&scene),
@@ -323,7 +325,7 @@ impl<const D: usize> Simulation<D> {
             materials,
             geometry,
             particles,
-            neighbors: NeighborLists::default(),
+            neighbors,
             strain: vec![],
             strain_p: vec![],
             n_a: vec![],
