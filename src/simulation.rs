@@ -643,10 +643,12 @@ impl<const D: usize> Simulation<D> {
             &self.particles,
             &self.materials,
         );
-        // In the mixed form `self.system` holds only M + K (pattern within R_V) and A = M + K +
-        // C Λ Cᵀ stays implicit (VelocitySystem::apply): C Λ Cᵀ is never assembled.
+        // In the mixed form, and for the native pressure-Schur CG, `self.system` holds only
+        // M + K (pattern within R_V) and A = M + K + C Λ Cᵀ stays implicit
+        // (VelocitySystem::apply): C Λ Cᵀ is never assembled.
         let mixed = self.solver.solves_mixed();
-        let reach = if mixed { k.r_v } else { k.matrix_reach() };
+        let implicit = mixed || self.solver.takes_implicit_coupling();
+        let reach = if implicit { k.r_v } else { k.matrix_reach() };
         self.assembler
             .pattern_within(k, nl, nf, reach, &mut self.system);
         lap(&mut stages, "assembly/pattern");
@@ -655,7 +657,7 @@ impl<const D: usize> Simulation<D> {
         if self.effects.walls {
             self.assembler.wall_pressure(k, nl, p, mats);
         }
-        let coupling = if mixed {
+        let coupling = if implicit {
             Coupling::InPressureRows
         } else {
             Coupling::Assembled
@@ -679,6 +681,10 @@ impl<const D: usize> Simulation<D> {
             let with_schur = self.solver.needs_schur_matrix();
             self.assembler
                 .pressure_coupling(k, nl, p, mats, dt, with_schur, &mut self.system);
+            if implicit && !mixed {
+                self.system
+                    .make_coupling_implicit(&self.assembler.wall_divergence);
+            }
             lap(&mut stages, "assembly/pressure_schur");
         }
         if mixed {

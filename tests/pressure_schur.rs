@@ -35,7 +35,8 @@ fn schur_solver(rtol: f64, inner_rtol: f64) -> Box<dyn LinearSolver> {
     ))
 }
 
-/// The system of the third step, with the pressure coupling assembled.
+/// The system of the third step, with the pressure coupling assembled. The pressure-Schur
+/// CG takes `C Λ Cᵀ` implicit: the step assembles only `M + K`.
 fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
     let mut sim = Simulation::<D>::new(
         scene,
@@ -45,6 +46,7 @@ fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
     for _ in 0..3 {
         sim.step().unwrap();
     }
+    assert!(sim.system.implicit_coupling);
     sim.system.clone()
 }
 
@@ -65,7 +67,7 @@ fn inverse_error(sys: &VelocitySystem) -> f64 {
         .map(|i| ((i * 7919) % 1000) as f64 / 1000.0 - 0.5)
         .collect();
     let mut ax = vec![0.0; n];
-    sys.matrix.mul_vec(&x, &mut ax);
+    sys.apply(&x, &mut ax);
     let mut pc = PressureSchur::new(SchurInner::Native {
         rtol: 1e-13,
         max_iterations: 100_000,
@@ -109,7 +111,8 @@ fn with_viscosity_the_preconditioner_is_not_exact_but_close() {
     assert!(e > 1e-12 && e < 0.05, "B A x differs from x by {e:e}");
 }
 
-/// Solves the same system with block-Jacobi CG and pressure-Schur CG at rtol 1e-10.
+/// Solves the same system with block-Jacobi CG (on the copy with `C Λ Cᵀ` assembled) and
+/// pressure-Schur CG (with `C Λ Cᵀ` implicit) at rtol 1e-10.
 fn compare_with_block_jacobi(
     sys: &VelocitySystem,
     mut schur: Box<dyn LinearSolver>,
@@ -123,7 +126,9 @@ fn compare_with_block_jacobi(
     );
     let n = sys.unknowns();
     let mut x_ref = vec![0.0; n];
-    let r_ref = reference.solve(sys, &mut x_ref).unwrap();
+    let assembled = sys.explicit();
+    assert!(!assembled.implicit_coupling);
+    let r_ref = reference.solve(&assembled, &mut x_ref).unwrap();
     assert!(r_ref.converged);
     let mut x = vec![0.0; n];
     let r = schur.solve(sys, &mut x).unwrap();

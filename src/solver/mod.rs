@@ -72,6 +72,13 @@ pub trait LinearSolver {
     /// the caller decides (the time loop stops the run).
     fn solve(&mut self, system: &VelocitySystem, x: &mut [f64])
         -> Result<SolveReport, SolverError>;
+    /// Whether [`LinearSolver::solve`] applies `A = M + K + C Λ Cᵀ` through
+    /// [`VelocitySystem::coupling`] ([`VelocitySystem::apply`]), so that the step assembles only
+    /// `M + K` and never the `2 R_P` reach of `C Λ Cᵀ` (the native pressure-Schur CG, which
+    /// needs the coupling anyway).
+    fn takes_implicit_coupling(&self) -> bool {
+        false
+    }
     /// Whether this solver takes the mixed system ([`LinearSolver::solve_mixed`]) instead.
     fn solves_mixed(&self) -> bool {
         false
@@ -100,14 +107,20 @@ pub struct SolverSettings {
 }
 
 /// Rejects systems with NaN or infinity before any backend sees them, and velocity systems
-/// whose `C Λ Cᵀ` is implicit (the mixed formulation's; only [`LinearSolver::solve_mixed`]
-/// takes those).
+/// whose `C Λ Cᵀ` is implicit (only [`LinearSolver::solve_mixed`] and the solvers that
+/// [`LinearSolver::takes_implicit_coupling`] take those).
 pub fn check_finite(system: &VelocitySystem) -> Result<(), SolverError> {
     if system.implicit_coupling {
         return Err(SolverError::Backend(
             "this velocity system holds only M + K (the mixed formulation's); solve its mixed system".into(),
         ));
     }
+    check_values(system)
+}
+
+/// The NaN and infinity checks of [`check_finite`] alone, for solvers that apply an implicit
+/// `C Λ Cᵀ` themselves.
+pub fn check_values(system: &VelocitySystem) -> Result<(), SolverError> {
     if let Some(p) = system.rhs.iter().position(|v| !v.is_finite()) {
         return Err(SolverError::NonFinite(format!(
             "right-hand side entry {p} (fluid particle {}) is {}",

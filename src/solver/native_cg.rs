@@ -9,7 +9,7 @@
 //! fixed symmetric preconditioner.
 
 use super::schur::{PressureSchur, SchurInner};
-use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
+use super::{check_finite, check_values, LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::reduce::dot;
 use crate::system::VelocitySystem;
 use rayon::prelude::*;
@@ -39,6 +39,8 @@ pub struct NativeCg {
     q: Vec<f64>,
     r_prev: Vec<f64>,
     schur: Option<PressureSchur>,
+    /// Work vectors of [`VelocitySystem::apply_with`] for an implicit `C Λ Cᵀ`.
+    coupling_scratch: (Vec<f64>, Vec<f64>),
 }
 
 impl NativeCg {
@@ -58,6 +60,7 @@ impl NativeCg {
         NativeCg {
             r_prev: vec![],
             schur,
+            coupling_scratch: (vec![], vec![]),
             settings,
             preconditioner,
             inv_diag: vec![],
@@ -135,6 +138,11 @@ impl LinearSolver for NativeCg {
         self.schur.is_some()
     }
 
+    /// The pressure-Schur CG has `C`, `Λ` at hand and applies `C Λ Cᵀ` through them.
+    fn takes_implicit_coupling(&self) -> bool {
+        self.schur.is_some()
+    }
+
     fn solve(&mut self, sys: &VelocitySystem, x: &mut [f64]) -> Result<SolveReport, SolverError> {
         let mut report = self.solve_cg(sys, x)?;
         if let Some(s) = &self.schur {
@@ -151,7 +159,11 @@ impl NativeCg {
         sys: &VelocitySystem,
         x: &mut [f64],
     ) -> Result<SolveReport, SolverError> {
-        check_finite(sys)?;
+        if self.schur.is_some() {
+            check_values(sys)?;
+        } else {
+            check_finite(sys)?;
+        }
         let n = sys.unknowns();
         assert_eq!(x.len(), n, "initial guess has the wrong length");
         let pc_name = match self.preconditioner {
@@ -190,6 +202,7 @@ impl NativeCg {
         let flexible = self.schur.is_some();
         let inv_diag = &self.inv_diag;
         let schur = &mut self.schur;
+        let scratch = &mut self.coupling_scratch;
         let mut precondition = |r: &[f64], z: &mut [f64]| -> Result<(), SolverError> {
             match schur {
                 Some(s) => s.apply(sys, r, z),
@@ -199,7 +212,7 @@ impl NativeCg {
                 }
             }
         };
-        sys.matrix.mul_vec(x, q);
+        sys.apply_with(x, q, scratch);
         r.par_iter_mut()
             .zip(sys.rhs.par_iter())
             .zip(q.par_iter())
@@ -213,7 +226,7 @@ impl NativeCg {
         p.copy_from_slice(z);
         let mut rz = dot(r, z);
         for it in 1..=self.settings.max_iterations {
-            sys.matrix.mul_vec(p, q);
+            sys.apply_with(p, q, scratch);
             let pq = dot(p, q);
             if pq.is_nan() || pq <= 0.0 || pq.is_infinite() {
                 return Ok(report(

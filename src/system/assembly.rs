@@ -7,7 +7,7 @@
 //! Wall particles are pressure carriers (columns of `C`) and viscous partners with prescribed
 //! velocities, which enter the right-hand side.
 
-use super::{BlockCsr, VelocitySystem};
+use super::{BlockCsr, RowSlots, VelocitySystem};
 use crate::kernel::{ElasticKernel, Kernels};
 use crate::neighbors::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
@@ -235,54 +235,55 @@ impl<const D: usize> VelocityAssembler<D> {
         rows.into_par_iter()
             .zip(sys.rhs.par_chunks_mut(D))
             .enumerate()
-            .for_each(|(i, (vals, rhs))| {
-                let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
-                let pos = |j: usize| {
-                    cols.binary_search(&(j as u32))
-                        .expect("pattern covers 2 R_P")
-                };
-                let rho = mats.density[p.type_id[i] as usize];
-                let di = pos(i);
-                for r in 0..D {
-                    vals[di * b2 + r * D + r] += rho / dt;
-                }
-                // Centre particles k ∈ {i} ∪ N_P(i), each with C_ik.
-                let mut add_centre = |kk: usize, c_ik: Vector<D>| {
-                    let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
-                    if lam == 0.0 || !couple {
-                        return;
+            .for_each_init(
+                || RowSlots::new(nf),
+                |slots, (i, (vals, rhs))| {
+                    let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
+                    slots.load(cols);
+                    let pos = |j: usize| slots.slot(cols, j, "the pattern covers 2 R_P");
+                    let rho = mats.density[p.type_id[i] as usize];
+                    let di = pos(i);
+                    for r in 0..D {
+                        vals[di * b2 + r * D + r] += rho / dt;
                     }
-                    if kk < nf {
-                        let q = pos(kk);
-                        add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_self[kk]);
-                    }
-                    for e in nl.within(kk, rp) {
-                        let j = e.j as usize;
-                        if j >= nf || e.r == 0.0 {
+                    // Centre particles k ∈ {i} ∪ N_P(i), each with C_ik.
+                    let mut add_centre = |kk: usize, c_ik: Vector<D>| {
+                        let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
+                        if lam == 0.0 || !couple {
+                            return;
+                        }
+                        if kk < nf {
+                            let q = pos(kk);
+                            add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_self[kk]);
+                        }
+                        for e in nl.within(kk, rp) {
+                            let j = e.j as usize;
+                            if j >= nf || e.r == 0.0 {
+                                continue;
+                            }
+                            // C_jk = g_kj e_jk = -g_kj e_kj
+                            let c_jk = (k.dw_q(e.r, rp) / e.r) * e.dx;
+                            let q = pos(j);
+                            add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_jk);
+                        }
+                    };
+                    add_centre(i, c_self[i]);
+                    let mut f = Vector::<D>::zeros();
+                    for e in nl.within(i, rp) {
+                        if e.r == 0.0 {
                             continue;
                         }
-                        // C_jk = g_kj e_jk = -g_kj e_kj
-                        let c_jk = (k.dw_q(e.r, rp) / e.r) * e.dx;
-                        let q = pos(j);
-                        add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_jk);
+                        let kk = e.j as usize;
+                        let g_over_r = -k.dw_q(e.r, rp) / e.r;
+                        add_centre(kk, g_over_r * e.dx);
+                        f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
                     }
-                };
-                add_centre(i, c_self[i]);
-                let mut f = Vector::<D>::zeros();
-                for e in nl.within(i, rp) {
-                    if e.r == 0.0 {
-                        continue;
+                    let b = (rho / dt) * u_star[i] - f;
+                    for r in 0..D {
+                        rhs[r] += b[r];
                     }
-                    let kk = e.j as usize;
-                    let g_over_r = -k.dw_q(e.r, rp) / e.r;
-                    add_centre(kk, g_over_r * e.dx);
-                    f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
-                }
-                let b = (rho / dt) * u_star[i] - f;
-                for r in 0..D {
-                    rhs[r] += b[r];
-                }
-            });
+                },
+            );
     }
 
     /// Keeps `M`, `C`, `Λ` and the diagonal of `S = Λ⁻¹ + Cᵀ M⁻¹ C` in `sys.coupling`, and `S`
@@ -326,37 +327,41 @@ impl<const D: usize> VelocityAssembler<D> {
         rows.into_par_iter()
             .zip(sys.rhs.par_chunks_mut(D))
             .enumerate()
-            .for_each(|(i, (vals, rhs))| {
-                let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
-                let pos = |j: usize| cols.binary_search(&(j as u32)).expect("pattern covers R_V");
-                let ti = p.type_id[i];
-                let di = pos(i);
-                for e in nl.within(i, rv) {
-                    if e.r == 0.0 {
-                        continue;
-                    }
-                    let j = e.j as usize;
-                    let mu = mats.mu_pair(ti, p.type_id[j]);
-                    if mu == 0.0 {
-                        continue;
-                    }
-                    // c_ij e eᵀ = c_ij / r² x xᵀ; wall pairs scaled by the no-slip factor
-                    let mut c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
-                    if j >= nf {
-                        c *= p.no_slip_factor(j, &e.dx);
-                    }
-                    add_outer(&mut vals[di * b2..(di + 1) * b2], c, &e.dx, &e.dx);
-                    if j < nf {
-                        let q = pos(j);
-                        add_outer(&mut vals[q * b2..(q + 1) * b2], -c, &e.dx, &e.dx);
-                    } else {
-                        let w = (c * e.dx.dot(&p.u[j])) * e.dx;
-                        for r in 0..D {
-                            rhs[r] += w[r];
+            .for_each_init(
+                || RowSlots::new(nf),
+                |slots, (i, (vals, rhs))| {
+                    let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
+                    slots.load(cols);
+                    let pos = |j: usize| slots.slot(cols, j, "the pattern covers R_V");
+                    let ti = p.type_id[i];
+                    let di = pos(i);
+                    for e in nl.within(i, rv) {
+                        if e.r == 0.0 {
+                            continue;
+                        }
+                        let j = e.j as usize;
+                        let mu = mats.mu_pair(ti, p.type_id[j]);
+                        if mu == 0.0 {
+                            continue;
+                        }
+                        // c_ij e eᵀ = c_ij / r² x xᵀ; wall pairs scaled by the no-slip factor
+                        let mut c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
+                        if j >= nf {
+                            c *= p.no_slip_factor(j, &e.dx);
+                        }
+                        add_outer(&mut vals[di * b2..(di + 1) * b2], c, &e.dx, &e.dx);
+                        if j < nf {
+                            let q = pos(j);
+                            add_outer(&mut vals[q * b2..(q + 1) * b2], -c, &e.dx, &e.dx);
+                        } else {
+                            let w = (c * e.dx.dot(&p.u[j])) * e.dx;
+                            for r in 0..D {
+                                rhs[r] += w[r];
+                            }
                         }
                     }
-                }
-            });
+                },
+            );
     }
 }
 

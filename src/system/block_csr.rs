@@ -136,3 +136,37 @@ impl BlockCsr {
         }
     }
 }
+
+/// Where each column of one sparse row is stored, by scatter into a table over all columns:
+/// [`RowSlots::slot`] is one load where a binary search over the row was (the assembly loops
+/// look up a slot per neighbour pair, or per pair of pairs). One table per thread, reloaded per
+/// row; a lookup checks that the column is in the row, as the search did.
+#[derive(Debug, Clone, Default)]
+pub struct RowSlots {
+    slot: Vec<u32>,
+}
+
+impl RowSlots {
+    /// A table for column indices below `columns`.
+    pub fn new(columns: usize) -> Self {
+        RowSlots {
+            slot: vec![0; columns],
+        }
+    }
+
+    /// Makes the table describe the row with these columns.
+    #[inline]
+    pub fn load(&mut self, cols: &[u32]) {
+        for (s, &c) in cols.iter().enumerate() {
+            self.slot[c as usize] = s as u32;
+        }
+    }
+
+    /// Position of column `j` in the loaded row `cols`; panics with `why` if the row lacks it.
+    #[inline]
+    pub fn slot(&self, cols: &[u32], j: usize, why: &str) -> usize {
+        let s = self.slot[j] as usize;
+        assert!(cols.get(s) == Some(&(j as u32)), "column {j}: {why}");
+        s
+    }
+}

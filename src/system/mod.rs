@@ -10,7 +10,7 @@ pub use assembly::{
     assemble_mixed_system, assemble_velocity_system, Coupling, SystemTerms, VelocityAssembler,
 };
 
-pub use block_csr::BlockCsr;
+pub use block_csr::{BlockCsr, RowSlots};
 pub use energy_flows::{pairwise_energy_flows, step_energy_flows, EnergyFlows};
 pub use mixed::MixedSystem;
 pub use pressure_coupling::PressureCoupling;
@@ -46,15 +46,26 @@ impl VelocitySystem {
 
     /// `y = A x`, with `A = M + K + C Λ Cᵀ` whether `C Λ Cᵀ` is assembled or implicit.
     pub fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_with(x, y, &mut (vec![], vec![]));
+    }
+
+    /// [`VelocitySystem::apply`] with the two work vectors of an implicit `C Λ Cᵀ` (`Cᵀ x`
+    /// per carrier, `C Λ Cᵀ x` per unknown) kept by the caller.
+    pub fn apply_with(&self, x: &[f64], y: &mut [f64], scratch: &mut (Vec<f64>, Vec<f64>)) {
         self.matrix.mul_vec(x, y);
         if self.implicit_coupling {
             let c = &self.coupling;
-            let mut t = vec![0.0; c.schur_rows()];
-            c.apply_ct(x, &mut t);
-            t.iter_mut().zip(&c.lambda).for_each(|(t, l)| *t *= l);
-            let mut ct = vec![0.0; x.len()];
-            c.apply_c(&t, &mut ct);
-            y.iter_mut().zip(&ct).for_each(|(y, v)| *y += v);
+            let (t, ct) = scratch;
+            t.resize(c.schur_rows(), 0.0);
+            c.apply_ct(x, t);
+            t.par_iter_mut()
+                .zip(c.lambda.par_iter())
+                .for_each(|(t, l)| *t *= l);
+            ct.resize(x.len(), 0.0);
+            c.apply_c(t, ct);
+            y.par_iter_mut()
+                .zip(ct.par_iter())
+                .for_each(|(y, v)| *y += v);
         }
     }
 

@@ -9,7 +9,7 @@
 //! such fluid particle and every such wall particle within `R_P` of a fluid particle. Particles
 //! with `λ_k = 0` contribute nothing to `C Λ Cᵀ` and are left out.
 
-use super::BlockCsr;
+use super::{BlockCsr, RowSlots};
 use crate::kernel::Kernels;
 use crate::neighbors::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
@@ -238,9 +238,9 @@ impl PressureCoupling {
         let (c_ptr, c_col, c_val) = (&self.c_ptr, &self.c_col, &self.c_val);
         let (ct_ptr, ct_row, ct_val) = (&self.ct_ptr, &self.ct_row, &self.ct_val);
         let (inertia, lambda) = (&self.inertia, &self.lambda);
-        rows.into_par_iter()
-            .enumerate()
-            .for_each(|(s, (cols, vals))| {
+        rows.into_par_iter().enumerate().for_each_init(
+            || RowSlots::new(ns),
+            |slots, (s, (cols, vals))| {
                 cols[0] = s as u32;
                 let mut m = 1;
                 for e in nl.of(particle[s] as usize) {
@@ -251,8 +251,9 @@ impl PressureCoupling {
                     }
                 }
                 cols.sort_unstable();
-                let d = cols.binary_search(&(s as u32)).expect("own column");
-                vals[d] = 1.0 / lambda[s];
+                slots.load(cols);
+                let cols = &*cols;
+                vals[slots.slot(cols, s, "S stores its diagonal")] = 1.0 / lambda[s];
                 for q in ct_ptr[s]..ct_ptr[s + 1] {
                     let i = ct_row[q] as usize;
                     let c_is = &ct_val[q * D..(q + 1) * D];
@@ -260,12 +261,15 @@ impl PressureCoupling {
                     for t in c_ptr[i]..c_ptr[i + 1] {
                         let c_il = &c_val[t * D..(t + 1) * D];
                         let dot: f64 = (0..D).map(|r| c_is[r] * c_il[r]).sum();
-                        let at = cols
-                            .binary_search(&c_col[t])
-                            .expect("carriers sharing a fluid neighbour lie within 2 R_P");
+                        let at = slots.slot(
+                            cols,
+                            c_col[t] as usize,
+                            "carriers sharing a fluid neighbour lie within 2 R_P",
+                        );
                         vals[at] += dot * inv_m;
                     }
                 }
-            });
+            },
+        );
     }
 }
