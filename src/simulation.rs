@@ -688,7 +688,7 @@ impl<const D: usize> Simulation<D> {
             lap(&mut stages, "assembly/pressure_schur");
         }
         if mixed {
-            self.mixed = MixedSystem::build(
+            self.mixed.rebuild(
                 &self.system,
                 &self.system.coupling,
                 &self.assembler.wall_divergence,

@@ -79,16 +79,23 @@ impl<const D: usize> VelocityAssembler<D> {
         let a = &mut sys.matrix;
         a.bs = D;
         a.row_ptr.clear();
-        a.row_ptr.push(0);
-        let mut acc = 0;
+        a.row_ptr.par_extend((0..=n_fluid).into_par_iter().map(|i| {
+            // row lengths, shifted by one for the prefix sum below
+            match i {
+                0 => 0,
+                i => {
+                    1 + nl
+                        .within(i - 1, reach)
+                        .iter()
+                        .filter(|e| (e.j as usize) < n_fluid)
+                        .count()
+                }
+            }
+        }));
         for i in 0..n_fluid {
-            acc += 1 + nl
-                .within(i, reach)
-                .iter()
-                .filter(|e| (e.j as usize) < n_fluid)
-                .count();
-            a.row_ptr.push(acc);
+            a.row_ptr[i + 1] += a.row_ptr[i];
         }
+        let acc = a.row_ptr[n_fluid];
         a.col_idx.clear();
         a.col_idx.resize(acc, 0);
         let mut rows: Vec<&mut [u32]> = Vec::with_capacity(n_fluid);
@@ -109,8 +116,11 @@ impl<const D: usize> VelocityAssembler<D> {
             }
             cols.sort_unstable();
         });
-        a.values.clear();
+        // zeroed in parallel: about 10⁸ bytes per 3D step
         a.values.resize(acc * D * D, 0.0);
+        a.values
+            .par_chunks_mut(1 << 14)
+            .for_each(|chunk| chunk.fill(0.0));
         sys.rhs.clear();
         sys.rhs.resize(n_fluid * D, 0.0);
     }

@@ -68,25 +68,47 @@ impl MixedSystem {
         coupling: &PressureCoupling,
         wall_divergence: &[f64],
     ) -> MixedSystem {
+        let mut mixed = MixedSystem::default();
+        mixed.rebuild(base, coupling, wall_divergence);
+        mixed
+    }
+
+    /// [`MixedSystem::build`] into this system's buffers, which the time loop reuses from step
+    /// to step (about 10⁷ matrix entries in 3D, which fresh allocations would page in anew).
+    pub fn rebuild(
+        &mut self,
+        base: &VelocitySystem,
+        coupling: &PressureCoupling,
+        wall_divergence: &[f64],
+    ) {
         let (d, nf) = (base.dim, base.n_fluid);
         let (n_u, n_q) = (d * nf, coupling.schur_rows());
         let a = &base.matrix;
         let b2 = d * d;
+        (self.dim, self.n_u, self.n_q) = (d, n_u, n_q);
         // Dₛ: 1/√diag(M + K) on u, 1/√diag(S) on q.
-        let mut scale = vec![0.0; n_u + n_q];
-        for i in 0..nf {
-            let (cols, vals) = (a.row_cols(i), a.row_values(i));
-            let at = cols.binary_search(&(i as u32)).expect("diagonal block");
-            for r in 0..d {
-                scale[d * i + r] = 1.0 / vals[at * b2 + r * d + r].sqrt();
-            }
-        }
+        let scale = &mut self.scale;
+        scale.clear();
+        scale.resize(n_u + n_q, 0.0);
+        scale[..n_u]
+            .par_chunks_mut(d)
+            .enumerate()
+            .for_each(|(i, s)| {
+                let (cols, vals) = (a.row_cols(i), a.row_values(i));
+                let at = cols.binary_search(&(i as u32)).expect("diagonal block");
+                for (r, s) in s.iter_mut().enumerate() {
+                    *s = 1.0 / vals[at * b2 + r * d + r].sqrt();
+                }
+            });
         for (q, s) in coupling.schur_diagonal.iter().enumerate() {
             scale[n_u + q] = 1.0 / s.sqrt();
         }
         // Row lengths: u rows hold their blocks' d columns and the C entries; q rows hold the
         // Cᵀ entries (d per fluid particle) and the diagonal.
-        let mut row_ptr = Vec::with_capacity(n_u + n_q + 1);
+        let m = &mut self.matrix;
+        m.bs = 1;
+        let row_ptr = &mut m.row_ptr;
+        row_ptr.clear();
         row_ptr.push(0usize);
         for i in 0..nf {
             let len = a.row_cols(i).len() * d + (coupling.c_ptr[i + 1] - coupling.c_ptr[i]);
@@ -99,10 +121,11 @@ impl MixedSystem {
             row_ptr.push(row_ptr.last().unwrap() + len);
         }
         let nnz = *row_ptr.last().unwrap();
-        let mut col_idx = vec![0u32; nnz];
-        let mut values = vec![0.0; nnz];
+        // every entry is written below
+        m.col_idx.resize(nnz, 0);
+        m.values.resize(nnz, 0.0);
         let mut rows: Vec<(usize, &mut [u32], &mut [f64])> = Vec::with_capacity(n_u + n_q);
-        let (mut cr, mut vr) = (&mut col_idx[..], &mut values[..]);
+        let (mut cr, mut vr) = (&mut m.col_idx[..], &mut m.values[..]);
         for (row, w) in row_ptr.windows(2).enumerate() {
             let (c, c2) = cr.split_at_mut(w[1] - w[0]);
             let (v, v2) = vr.split_at_mut(w[1] - w[0]);
@@ -110,54 +133,59 @@ impl MixedSystem {
             cr = c2;
             vr = v2;
         }
-        let sc = &scale;
-        rows.into_par_iter().for_each(|(row, cols, vals)| {
-            let mut m = 0;
-            let mut push = |c: usize, v: f64| {
-                cols[m] = c as u32;
-                vals[m] = sc[row] * v * sc[c];
-                m += 1;
-            };
-            if row < n_u {
-                let (i, r) = (row / d, row % d);
-                for (blk, &j) in a.row_cols(i).iter().enumerate() {
-                    let block = &a.row_values(i)[blk * b2..(blk + 1) * b2];
-                    for c in 0..d {
-                        push(d * j as usize + c, block[r * d + c]);
+        let sc = &*scale;
+        rows.into_par_iter()
+            .for_each_init(Vec::new, |tail, (row, cols, vals)| {
+                let mut m = 0;
+                let mut push = |c: usize, v: f64| {
+                    cols[m] = c as u32;
+                    vals[m] = sc[row] * v * sc[c];
+                    m += 1;
+                };
+                if row < n_u {
+                    let (i, r) = (row / d, row % d);
+                    for (blk, &j) in a.row_cols(i).iter().enumerate() {
+                        let block = &a.row_values(i)[blk * b2..(blk + 1) * b2];
+                        for c in 0..d {
+                            push(d * j as usize + c, block[r * d + c]);
+                        }
+                    }
+                    for p in coupling.c_ptr[i]..coupling.c_ptr[i + 1] {
+                        push(n_u + coupling.c_col[p] as usize, coupling.c_val[p * d + r]);
+                    }
+                } else {
+                    let q = row - n_u;
+                    // Cᵀ rows list their fluid particles in ascending order (a counting sort
+                    // over the rows of C), so the columns d·i + c ascend as written; the q
+                    // columns come after every u column, so the diagonal goes last
+                    for p in coupling.ct_ptr[q]..coupling.ct_ptr[q + 1] {
+                        let i = coupling.ct_row[p] as usize;
+                        for c in 0..d {
+                            push(d * i + c, -coupling.ct_val[p * d + c]);
+                        }
+                    }
+                    push(row, 1.0 / coupling.lambda[q]);
+                }
+                // u rows: block columns ascend, C columns (all ≥ n_u) follow; sort the C part.
+                if row < n_u {
+                    let first_q = cols.iter().position(|&c| c as usize >= n_u).unwrap_or(m);
+                    tail.clear();
+                    tail.extend(
+                        cols[first_q..m]
+                            .iter()
+                            .copied()
+                            .zip(vals[first_q..m].iter().copied()),
+                    );
+                    tail.sort_unstable_by_key(|e: &(u32, f64)| e.0);
+                    for (t, &(c, v)) in tail.iter().enumerate() {
+                        cols[first_q + t] = c;
+                        vals[first_q + t] = v;
                     }
                 }
-                for p in coupling.c_ptr[i]..coupling.c_ptr[i + 1] {
-                    push(n_u + coupling.c_col[p] as usize, coupling.c_val[p * d + r]);
-                }
-            } else {
-                let q = row - n_u;
-                // Cᵀ rows list their fluid particles in ascending order (a counting sort over
-                // the rows of C), so the columns d·i + c ascend as written; the q columns come
-                // after every u column, so the diagonal goes last
-                for p in coupling.ct_ptr[q]..coupling.ct_ptr[q + 1] {
-                    let i = coupling.ct_row[p] as usize;
-                    for c in 0..d {
-                        push(d * i + c, -coupling.ct_val[p * d + c]);
-                    }
-                }
-                push(row, 1.0 / coupling.lambda[q]);
-            }
-            // u rows: block columns ascend, C columns (all ≥ n_u) follow; sort the C part.
-            if row < n_u {
-                let first_q = cols.iter().position(|&c| c as usize >= n_u).unwrap_or(m);
-                let mut tail: Vec<(u32, f64)> = cols[first_q..m]
-                    .iter()
-                    .copied()
-                    .zip(vals[first_q..m].iter().copied())
-                    .collect();
-                tail.sort_unstable_by_key(|e| e.0);
-                for (t, (c, v)) in tail.into_iter().enumerate() {
-                    cols[first_q + t] = c;
-                    vals[first_q + t] = v;
-                }
-            }
-        });
-        let mut rhs = vec![0.0; n_u + n_q];
+            });
+        let rhs = &mut self.rhs;
+        rhs.clear();
+        rhs.resize(n_u + n_q, 0.0);
         for (k, b) in base.rhs.iter().enumerate() {
             rhs[k] = scale[k] * b;
         }
@@ -165,7 +193,8 @@ impl MixedSystem {
             let dw = wall_divergence.get(part as usize).copied().unwrap_or(0.0);
             rhs[n_u + q] = scale[n_u + q] * dw;
         }
-        let mut schur = coupling.schur.clone();
+        let schur = &mut self.schur;
+        schur.clone_from(&coupling.schur);
         for q in 0..schur.block_rows() {
             let (lo, hi) = (schur.row_ptr[q], schur.row_ptr[q + 1]);
             for t in lo..hi {
@@ -173,21 +202,7 @@ impl MixedSystem {
                 schur.values[t] *= scale[n_u + q] * scale[n_u + c];
             }
         }
-        MixedSystem {
-            dim: d,
-            n_u,
-            n_q,
-            matrix: BlockCsr {
-                bs: 1,
-                row_ptr,
-                col_idx,
-                values,
-            },
-            rhs,
-            scale,
-            schur,
-            particle: coupling.particle.clone(),
-        }
+        self.particle.clone_from(&coupling.particle);
     }
 
     /// Unknowns in all, `n_u + n_q`.
