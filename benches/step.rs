@@ -3,7 +3,9 @@
 //! `validation/hydrostatic` (one phase, gravity, walls; its domain fits both spacings), each at a coarse and a twice-finer spacing. Stages: neighbour search,
 //! densities (ε, and n^a, G), each explicit effect (surface tension, gravity), assembly of the
 //! velocity system, each linear solver (native CG, and PETSc GMRES + BoomerAMG and CG + Jacobi
-//! with the `petsc` feature), the energy flows, and the whole step.
+//! with the `petsc` feature), the energy flows, and the whole step. A 3D group,
+//! `bubble_rise_3d_*/outside_solve`, times what a step spends outside the linear solve
+//! (`docs/studies/default_strategy/outside_solve_3d.sh` runs it against an older commit).
 //!
 //! The machines are shared: compare stages and sizes against each other within one run
 //! (`cargo bench --bench step`, or `-- hydrostatic` for one group), not against old runs.

@@ -25,6 +25,10 @@
 //! 1e-6 → 2, one BoomerAMG V-cycle (`-schur_ksp_type preonly -schur_pc_type hypre`) → 206.
 //! An inexact inner solve makes `B` vary slightly from call to call, which the outer CG absorbs
 //! with the flexible `β` (see [`super::native_cg`]).
+//!
+//! The outer CG applies `A` with `C Λ Cᵀ` implicit ([`crate::system::VelocitySystem::apply_with`]):
+//! `C` and `Λ` are assembled for `B` anyway, and the step then builds only the `R_V` pattern of
+//! `M + K` instead of the `2 R_P` pairs of pairs of `C Λ Cᵀ`.
 
 use super::SolverError;
 use crate::reduce::dot;
