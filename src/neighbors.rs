@@ -1,9 +1,11 @@
 //! Cell-list neighbour search with periodic minimum image (method.md §2 step 6).
 //!
 //! One search per step at `R_max`; each particle's list is sorted by distance, so the sub-list
-//! within any smaller radius (e.g. `R_P`) is a prefix. Lists are stored in chunks of 256 particles
-//! and built in one parallel pass. Unlike the reference, axes with fewer than 3 cells visit each cell once
-//! (no double counting, method.md §9.8), and non-periodic axes have no minimum image.
+//! within any smaller radius (e.g. `R_P`) is a prefix. Lists are stored in chunks of 256
+//! particles and built in one parallel pass over cells of half the radius, visiting only the
+//! cells that come within the radius of the particle. Unlike the reference, periodic axes with
+//! fewer cells than the search spans visit each cell once (no double counting, method.md §9.8),
+//! and non-periodic axes have no minimum image.
 
 use crate::Vector;
 use rayon::prelude::*;
