@@ -170,3 +170,27 @@ impl RowSlots {
         s
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::RowSlots;
+
+    #[test]
+    fn row_slots_find_each_column_and_refuse_a_stale_one() {
+        let mut slots = RowSlots::new(10);
+        let first = [1u32, 4, 7, 9];
+        slots.load(&first);
+        for (s, &c) in first.iter().enumerate() {
+            assert_eq!(slots.slot(&first, c as usize, "test"), s);
+        }
+        // a new row: its columns resolve, and a column of only the old row is refused
+        let second = [0u32, 2, 7];
+        slots.load(&second);
+        assert_eq!(slots.slot(&second, 7, "test"), 2);
+        assert_eq!(slots.slot(&second, 2, "test"), 1);
+        let stale = std::panic::catch_unwind(|| slots.slot(&second, 9, "not in the row"));
+        assert!(stale.is_err());
+        let never = std::panic::catch_unwind(|| slots.slot(&second, 5, "not in the row"));
+        assert!(never.is_err());
+    }
+}
