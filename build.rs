@@ -185,6 +185,11 @@ mod petsc {
             "MatSetFromOptions",
             "MatXAIJSetPreallocation",
             "MatCreateSeqAIJWithArrays",
+            "MatCreateShell",
+            "MatShellSetOperation",
+            "MatShellGetContext",
+            "MatMult",
+            "MatMultTranspose",
             "MatSetOption",
             "MatSetValuesBlocked",
             "MatAssemblyBegin",
@@ -241,6 +246,7 @@ mod petsc {
             "KSPFGMRES",
             "PCFIELDSPLIT",
             "PetscTrFree",
+            "PETSC_ERR_LIB",
         ];
         let mut builder = bindgen::Builder::default()
             .header_contents("mphflow_petsc.h", "#include <petscksp.h>\n")

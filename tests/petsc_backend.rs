@@ -430,3 +430,89 @@ fn dump_into_a_missing_directory_is_a_backend_error() {
         "{result:?}"
     );
 }
+
+/// The mixed solver's operator is a shell over mphflow's own product (`Mat::shell_over`): its
+/// `MatMult` and `MatMultTranspose` equal those of PETSc's AIJ copy of the same matrix (one made
+/// over `CsrArrays`, one by insertion), on a non-symmetric matrix with empty and full rows.
+#[test]
+fn shell_operator_products_equal_petscs_aij() {
+    let _lock = petsc();
+    // 6 × 6, row 2 empty, row 5 full, no symmetry
+    let rows: [&[(u32, f64)]; 6] = [
+        &[(0, 4.0), (3, -1.5)],
+        &[(1, 2.0), (2, 0.25), (5, 3.0)],
+        &[],
+        &[(0, -2.0), (3, 5.0), (4, 1.0)],
+        &[(1, 0.5), (4, -3.0)],
+        &[(0, 1.0), (1, -1.0), (2, 2.0), (3, -2.0), (4, 3.0), (5, 7.0)],
+    ];
+    let mut a = BlockCsr {
+        bs: 1,
+        row_ptr: vec![0],
+        ..Default::default()
+    };
+    for row in rows {
+        for &(c, v) in row {
+            a.col_idx.push(c);
+            a.values.push(v);
+        }
+        a.row_ptr.push(a.col_idx.len());
+    }
+    let x: Vec<f64> = (0..6)
+        .map(|i| 1.0 + 0.5 * i as f64 - 0.1 * (i * i) as f64)
+        .collect();
+    let mut dense_ax = vec![0.0; 6];
+    let mut dense_atx = vec![0.0; 6];
+    for (i, row) in rows.iter().enumerate() {
+        for &(c, v) in row.iter() {
+            dense_ax[i] += v * x[c as usize];
+            dense_atx[c as usize] += v * x[i];
+        }
+    }
+    let mut arrays = petsc::CsrArrays::default();
+    arrays.refill(&a).unwrap();
+    let over_arrays = petsc::Mat::over_csr_arrays(&mut arrays).unwrap();
+    let inserted = petsc::Mat::from_block_csr_unsymmetric(&a).unwrap();
+    // SAFETY: `a` outlives `shell`, and nothing else holds it.
+    let shell = unsafe { petsc::Mat::shell_over(&a) }.unwrap();
+    let (mut xv, mut yv) = shell.create_vecs().unwrap();
+    xv.copy_from(&x).unwrap();
+    for (name, m) in [
+        ("shell", &shell),
+        ("aij over arrays", &over_arrays),
+        ("aij inserted", &inserted),
+    ] {
+        let mut y = vec![0.0; 6];
+        m.mult(&xv, &mut yv).unwrap();
+        yv.copy_to(&mut y).unwrap();
+        assert!(
+            relative_difference(&y, &dense_ax) < 1e-15,
+            "{name}: A x = {y:?}, expected {dense_ax:?}"
+        );
+        m.mult_transpose(&xv, &mut yv).unwrap();
+        yv.copy_to(&mut y).unwrap();
+        assert!(
+            relative_difference(&y, &dense_atx) < 1e-15,
+            "{name}: Aᵀ x = {y:?}, expected {dense_atx:?}"
+        );
+    }
+    // a block matrix is refused, not multiplied wrongly
+    let blocked = BlockCsr {
+        bs: 2,
+        row_ptr: vec![0, 1],
+        col_idx: vec![0],
+        values: vec![1.0, 0.0, 0.0, 1.0],
+    };
+    // SAFETY: refused before PETSc keeps any pointer.
+    let refused = unsafe { petsc::Mat::shell_over(&blocked) };
+    assert!(refused.is_err());
+    let mut arrays = petsc::CsrArrays::default();
+    let bad = BlockCsr {
+        bs: 1,
+        row_ptr: vec![0, 2, 2],
+        col_idx: vec![1, 0],
+        values: vec![1.0, 2.0],
+    };
+    let err = arrays.refill(&bad).unwrap_err().to_string();
+    assert!(err.contains("row 0"), "{err}");
+}

@@ -306,6 +306,8 @@ fn compare_mixed<const D: usize>(label: &str, scene: Scene) {
             "",
             "-fieldsplit_p_pc_type gamg",
             "-pc_fieldsplit_schur_fact_type lower -fieldsplit_u_pc_type sor",
+            // the operator's own blocks: the AIJ operator instead of mphflow's shell
+            "-pc_fieldsplit_off_diag_use_amat true",
         ],
     );
     petsc::set_option("-pc_fieldsplit_schur_precondition", Some("user")).unwrap();

@@ -29,19 +29,30 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the outer count unchanged),
 /// the Schur complement approximated by `selfp`, `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C` (an inner CG to 1e-6
 /// on it cuts the outer count to 2–3: the approximation is good, the V-cycle is the weak part),
-/// with one BoomerAMG V-cycle (the velocity form's settings, and `PRESSURE_SWEEPS`).
+/// with one BoomerAMG V-cycle (the velocity form's settings, under [`PRESSURE_AMG`]).
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
      -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition selfp \
      -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \
      -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type hypre";
 
-/// BoomerAMG's smoothing sweeps per level on the `p` split, by dimension (index `dim - 2`), set
-/// at the first solve, when the dimension is known. In 2D two sweeps took the outer count from
-/// 32 to 23 (0.02) and from 79 to 52 (0.005) at the same or less time per step; in 3D
-/// (`bubble_rise_3d`) they took it from 27 to 19.5 but cost 20 % more per step, so 3D keeps one.
-/// No other coarsening, interpolation, threshold, cycle or smoother setting measured moved the
-/// count by more than 10 %.
-pub const PRESSURE_SWEEPS: [usize; 2] = [2, 1];
+/// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`), set at the first
+/// solve, when the dimension is known, above the velocity form's [`BOOMERAMG_DEFAULTS`].
+/// - 2D: two smoothing sweeps per level took the outer count from 32 to 23 (0.02) and from 79 to
+///   52 (0.005) at the same or less time per step. No other coarsening, interpolation,
+///   threshold, cycle or smoother setting moved the count by more than 10 %; a threshold of 0.9
+///   cost 13–15 % more time per step at 0.02 and 0.01.
+/// - 3D (`bubble_rise_3d`): two sweeps took the count from 27 to 19.5 but cost 20 % more per
+///   step, so 3D keeps one. `selfp` couples every particle with those within 2 R_P there (about
+///   180), and the V-cycle is the most expensive part of the solve: a strength threshold of 0.9,
+///   at most 2 interpolation weights per row and aggressive coarsening on 2 levels make it
+///   cheaper at the same count (26 against 27), 0.85–0.88× the time per step
+///   (docs/studies/default_strategy/README.md).
+pub const PRESSURE_AMG: [&str; 2] = [
+    "-fieldsplit_p_pc_hypre_boomeramg_grid_sweeps_all 2",
+    "-fieldsplit_p_pc_hypre_boomeramg_grid_sweeps_all 1 \
+     -fieldsplit_p_pc_hypre_boomeramg_strong_threshold 0.9 \
+     -fieldsplit_p_pc_hypre_boomeramg_P_max 2 -fieldsplit_p_pc_hypre_boomeramg_agg_nl 2",
+];
 
 /// Whether a PETSc run whose scene leaves `[solver] formulation` unset solves the mixed system:
 /// yes unless a `-pc_type` other than `fieldsplit` is asked for (on the command line, in
@@ -71,8 +82,11 @@ pub struct MixedKsp {
     /// The default options this solver put in the database, taken out again on drop so that a
     /// later solver (another `bench` strategy) does not inherit them.
     defaults: Vec<String>,
-    /// [`PRESSURE_SWEEPS`] still to be set (at the first solve, which knows the dimension).
-    sweeps_pending: bool,
+    /// BoomerAMG's defaults on the `p` split ([`PRESSURE_AMG`], then [`BOOMERAMG_DEFAULTS`])
+    /// still to be set, at the first solve, which knows the dimension.
+    p_amg_pending: bool,
+    /// PETSc's copy of the matrix, refilled every solve (the Mat over it lives for one solve).
+    arrays: CsrArrays,
 }
 
 impl Drop for MixedKsp {
@@ -98,30 +112,34 @@ impl MixedKsp {
         runtime::insert_with_lowest_precedence(&petsc.options)?;
         let pc_is_fieldsplit = !runtime::option_is_set("-pc_type")?
             || Self::option_value_is("-pc_type", "fieldsplit")?;
-        let mut defaults = vec![];
-        if pc_is_fieldsplit {
-            defaults = runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?;
-            // BoomerAMG's settings of the velocity form, on the p split while it is hypre's
-            if !runtime::option_is_set("-fieldsplit_p_pc_hypre_type")?
-                && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
-            {
-                let prefixed: String = BOOMERAMG_DEFAULTS
-                    .split_whitespace()
-                    .map(|w| match w.strip_prefix('-') {
-                        Some(name) => format!("-fieldsplit_p_{name}"),
-                        None => w.to_string(),
-                    })
-                    .collect::<Vec<_>>()
-                    .join(" ");
-                defaults.extend(runtime::insert_with_lowest_precedence(&prefixed)?);
-            }
-        }
+        let defaults = if pc_is_fieldsplit {
+            runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?
+        } else {
+            vec![]
+        };
         Ok(MixedKsp {
             rtol: settings.rtol,
             max_iterations: settings.max_iterations,
-            sweeps_pending: pc_is_fieldsplit,
+            p_amg_pending: pc_is_fieldsplit,
             defaults,
+            arrays: CsrArrays::default(),
         })
+    }
+
+    /// Whether an option asks a PC to use the operator (not the preconditioning matrix) for its
+    /// blocks: `-pc_use_amat`, `-pc_fieldsplit_diag_use_amat`, `-pc_fieldsplit_off_diag_use_amat`.
+    fn pc_uses_amat() -> Result<bool, PetscError> {
+        for name in [
+            "-pc_use_amat",
+            "-pc_fieldsplit_diag_use_amat",
+            "-pc_fieldsplit_off_diag_use_amat",
+        ] {
+            let value = runtime::option_value(name)?.map(|v| v.to_ascii_lowercase());
+            if value.is_some_and(|v| !matches!(v.as_str(), "false" | "no" | "0")) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
     }
 
     fn option_value_is(name: &str, value: &str) -> Result<bool, PetscError> {
@@ -144,29 +162,53 @@ impl MixedKsp {
                 y.len()
             )));
         }
-        if std::mem::take(&mut self.sweeps_pending)
+        // BoomerAMG's settings on the p split while it is hypre's BoomerAMG: this dimension's,
+        // then the velocity form's (each only where no other source set it)
+        if std::mem::take(&mut self.p_amg_pending)
             && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
+            && runtime::option_value("-fieldsplit_p_pc_hypre_type")?
+                .is_none_or(|t| t == "boomeramg")
         {
-            let sweeps = PRESSURE_SWEEPS[sys.dim.clamp(2, 3) - 2];
+            let prefixed: String = BOOMERAMG_DEFAULTS
+                .split_whitespace()
+                .map(|w| match w.strip_prefix('-') {
+                    Some(name) => format!("-fieldsplit_p_{name}"),
+                    None => w.to_string(),
+                })
+                .collect::<Vec<_>>()
+                .join(" ");
+            let this_dim = PRESSURE_AMG[sys.dim.clamp(2, 3) - 2];
             self.defaults
-                .extend(runtime::insert_with_lowest_precedence(&format!(
-                    "-fieldsplit_p_pc_hypre_boomeramg_grid_sweeps_all {sweeps}"
-                ))?);
+                .extend(runtime::insert_with_lowest_precedence(this_dim)?);
+            self.defaults
+                .extend(runtime::insert_with_lowest_precedence(&prefixed)?);
         }
         // One AIJ over mphflow's own arrays (no insertion), unless `-mat_type` asks for another
         // type. A MATNEST of the four field blocks was measured too and was slower: 0.114 against
         // 0.108 s per solve at `bubble_rise` spacing 0.02, 3.44 against 2.89 s in 3D.
-        // Declared before the KSP, so dropped after it: the Mat points into these arrays.
-        let mut arrays = match runtime::option_value("-mat_type")? {
-            None => CsrArrays::new(&sys.matrix)?,
-            Some(_) => None,
-        };
+        // The Mat points into `self.arrays`, which outlive it (the Mat and the KSP holding it
+        // are dropped at the end of this call).
+        let over_arrays = runtime::option_value("-mat_type")?.is_none();
+        if over_arrays {
+            self.arrays.refill(&sys.matrix)?;
+        }
         let ksp = Ksp::create()?;
         let pc = ksp.pc()?;
-        let a = match arrays.as_mut() {
-            Some(arrays) => Mat::over_csr_arrays(arrays)?,
-            None => Mat::from_block_csr_unsymmetric(&sys.matrix)?,
+        let a = if over_arrays {
+            Mat::over_csr_arrays(&mut self.arrays)?
+        } else {
+            Mat::from_block_csr_unsymmetric(&sys.matrix)?
         };
+        // The Krylov method's operator: mphflow's parallel product, unless a PC is told to take
+        // its blocks from the operator (which a shell cannot give) or `-mat_type` is set.
+        let shell = if over_arrays && !Self::pc_uses_amat()? {
+            // SAFETY: `sys.matrix` is borrowed for this whole call, and the KSP, the only holder
+            // of the shell, is destroyed before the call returns.
+            Some(unsafe { Mat::shell_over(&sys.matrix)? })
+        } else {
+            None
+        };
+        let amat = shell.as_ref().unwrap_or(&a);
         let (fields_u, fields_p) = (
             IndexSet::range(0, sys.n_u)?,
             IndexSet::range(sys.n_u, sys.n_q)?,
@@ -185,7 +227,7 @@ impl MixedKsp {
                 ksp.0,
                 ffi::PetscBool::PETSC_TRUE,
             ))?;
-            check(ffi::KSPSetOperators(ksp.0, a.0, a.0))?;
+            check(ffi::KSPSetOperators(ksp.0, amat.0, a.0))?;
             check(ffi::KSPSetFromOptions(ksp.0))?;
         }
         let mut schur_pre = None;

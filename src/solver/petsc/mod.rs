@@ -29,7 +29,7 @@ mod objects;
 mod runtime;
 
 pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS};
-pub use objects::{BinaryViewer, IndexSet, Ksp, Mat, Vector};
+pub use objects::{BinaryViewer, CsrArrays, IndexSet, Ksp, Mat, Vector};
 pub use runtime::{
     clear_option, finalize, initialize, initialize_for_tests, options_left, set_option, PetscError,
 };

@@ -44,7 +44,10 @@ fn check_columns(a: &BlockCsr) -> Result<(), PetscError> {
 }
 
 /// A scalar CSR matrix in PETSc's index type, for [`Mat::over_csr_arrays`]; the values are a
-/// copy, since PETSc may scale a matrix in place (`-ksp_diagonal_scale`).
+/// copy, since PETSc may scale a matrix in place (`-ksp_diagonal_scale`). The mixed solver keeps
+/// one and refills it every solve ([`CsrArrays::refill`]): in 3D it holds about 10⁷ entries,
+/// which fresh allocations would page in anew each step.
+#[derive(Default)]
 pub struct CsrArrays {
     n_cols: usize,
     row_ptr: Vec<ffi::PetscInt>,
@@ -53,29 +56,135 @@ pub struct CsrArrays {
 }
 
 impl CsrArrays {
-    /// `None` when `a` is not scalar (block size 1); an error when it is malformed.
-    pub fn new(a: &BlockCsr) -> Result<Option<CsrArrays>, PetscError> {
-        if a.bs != 1 {
-            return Ok(None);
-        }
+    /// Copies the scalar (block size 1) matrix `a` into these buffers, in parallel; an error
+    /// when `a` is not scalar or is malformed (columns out of range or not ascending).
+    pub fn refill(&mut self, a: &BlockCsr) -> Result<(), PetscError> {
+        use rayon::prelude::*;
         let rows = a.block_rows();
-        if a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() {
+        if a.bs != 1 || a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() {
             return Err(PetscError::wrapper(
-                "malformed matrix (row_ptr or values length)",
+                "malformed scalar matrix (block size, row_ptr or values length)",
             ));
         }
-        check_columns(a)?;
-        Ok(Some(CsrArrays {
-            n_cols: rows,
-            row_ptr: a
-                .row_ptr
-                .iter()
-                .map(|&p| petsc_int(p, "stored entries"))
-                .collect::<Result<_, _>>()?,
-            cols: a.col_idx.iter().map(|&c| c as ffi::PetscInt).collect(),
-            values: a.values.clone(),
-        }))
+        petsc_int(a.stored_blocks(), "stored entries")?;
+        petsc_int(rows, "matrix rows")?;
+        self.n_cols = rows;
+        self.row_ptr.clear();
+        // fits: the last (largest) entry was checked above
+        self.row_ptr
+            .extend(a.row_ptr.iter().map(|&p| p as ffi::PetscInt));
+        self.values.resize(a.values.len(), 0.0);
+        self.values
+            .par_chunks_mut(1 << 16)
+            .zip(a.values.par_chunks(1 << 16))
+            .for_each(|(d, s)| d.copy_from_slice(s));
+        self.cols.resize(a.col_idx.len(), 0);
+        // one task per row, columns converted and checked on the way
+        let mut out: Vec<&mut [ffi::PetscInt]> = Vec::with_capacity(rows);
+        let mut rest = &mut self.cols[..];
+        for w in a.row_ptr.windows(2) {
+            let (row, tail) = rest.split_at_mut(w[1] - w[0]);
+            out.push(row);
+            rest = tail;
+        }
+        let bad = out
+            .into_par_iter()
+            .enumerate()
+            .with_min_len(256)
+            .map(|(i, dst)| {
+                let src = a.row_cols(i);
+                for (d, &c) in dst.iter_mut().zip(src) {
+                    *d = c as ffi::PetscInt;
+                }
+                let bad = src.last().is_some_and(|&c| c as usize >= rows)
+                    || src.windows(2).any(|w| w[0] >= w[1]);
+                (i, bad)
+            })
+            .find_any(|&(_, bad)| bad)
+            .map(|(i, _)| i);
+        match bad {
+            Some(i) => Err(PetscError::wrapper(format!(
+                "row {i} has columns out of range or not ascending"
+            ))),
+            None => Ok(()),
+        }
     }
+}
+
+/// `y = A x` or `y = Aᵀ x` for a [`Mat::shell_over`] matrix; a panic becomes a PETSc error.
+///
+/// # Safety
+/// `m` is a shell Mat made by [`Mat::shell_over`] (its context a live scalar [`BlockCsr`]); `x`
+/// and `y` are distinct Vecs of its size (PETSc checks both before calling).
+unsafe fn shell_product(
+    m: ffi::Mat,
+    x: ffi::Vec,
+    y: ffi::Vec,
+    transpose: bool,
+) -> ffi::PetscErrorCode {
+    let run = || -> ffi::PetscErrorCode {
+        let mut ctx: *mut std::ffi::c_void = ptr::null_mut();
+        let (mut xp, mut yp): (*const f64, *mut f64) = (ptr::null(), ptr::null_mut());
+        // SAFETY: as the function's contract; the arrays are lent until restored below.
+        unsafe {
+            let code = ffi::MatShellGetContext(m, &mut ctx as *mut _ as *mut std::ffi::c_void);
+            if code != 0 {
+                return code;
+            }
+            let a = &*(ctx as *const BlockCsr);
+            let n = a.block_rows();
+            let code = ffi::VecGetArrayRead(x, &mut xp);
+            if code != 0 {
+                return code;
+            }
+            let code = ffi::VecGetArray(y, &mut yp);
+            if code != 0 {
+                ffi::VecRestoreArrayRead(x, &mut xp);
+                return code;
+            }
+            let (xs, ys) = if n == 0 {
+                (&[][..], &mut [][..])
+            } else {
+                (
+                    std::slice::from_raw_parts(xp, n),
+                    std::slice::from_raw_parts_mut(yp, n),
+                )
+            };
+            if transpose {
+                ys.fill(0.0);
+                for (i, &xi) in xs.iter().enumerate() {
+                    for (&c, &v) in a.row_cols(i).iter().zip(a.row_values(i)) {
+                        ys[c as usize] += v * xi;
+                    }
+                }
+            } else {
+                a.mul_vec(xs, ys);
+            }
+            let code = ffi::VecRestoreArray(y, &mut yp);
+            let code2 = ffi::VecRestoreArrayRead(x, &mut xp);
+            if code != 0 {
+                code
+            } else {
+                code2
+            }
+        }
+    };
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(run))
+        .unwrap_or(ffi::PETSC_ERR_LIB as ffi::PetscErrorCode)
+}
+
+unsafe extern "C" fn shell_mult(m: ffi::Mat, x: ffi::Vec, y: ffi::Vec) -> ffi::PetscErrorCode {
+    // SAFETY: PETSc calls this only as the MatMult of a `shell_over` Mat.
+    unsafe { shell_product(m, x, y, false) }
+}
+
+unsafe extern "C" fn shell_mult_transpose(
+    m: ffi::Mat,
+    x: ffi::Vec,
+    y: ffi::Vec,
+) -> ffi::PetscErrorCode {
+    // SAFETY: PETSc calls this only as the MatMultTranspose of a `shell_over` Mat.
+    unsafe { shell_product(m, x, y, true) }
 }
 
 impl Drop for Mat {
@@ -111,7 +220,7 @@ impl Mat {
         let cols = petsc_int(arrays.n_cols, "matrix columns")?;
         let mut m = Mat(ptr::null_mut());
         // SAFETY: CSR arrays of n rows with ascending in-range columns (checked in
-        // `CsrArrays::new`); PETSc keeps pointers to them and does not free them. The caller
+        // `CsrArrays::refill`); PETSc keeps pointers to them and does not free them. The caller
         // keeps `arrays` alive, and unmoved, until every KSP that holds this Mat is destroyed.
         check(unsafe {
             ffi::MatCreateSeqAIJWithArrays(
@@ -125,6 +234,68 @@ impl Mat {
             )
         })?;
         Ok(m)
+    }
+
+    /// A `shell` Mat whose products are mphflow's own, over the scalar (block size 1) matrix `a`:
+    /// `MatMult` is the parallel [`BlockCsr::mul_vec`], `MatMultTranspose` a serial scatter (for
+    /// the Krylov methods that need it). PETSc's `seqaij` product runs on one thread; in 3D
+    /// (`bubble_rise_3d`) the outer products of the mixed solve took about 0.8 s per step there.
+    /// Preconditioners are built from a separate assembled Pmat.
+    ///
+    /// # Safety
+    /// PETSc keeps a pointer to `a`: `a` must stay alive and unchanged until every object that
+    /// holds the returned Mat (a KSP, a PC) is destroyed.
+    pub unsafe fn shell_over(a: &BlockCsr) -> Result<Mat, PetscError> {
+        if a.bs != 1 {
+            return Err(PetscError::wrapper(format!(
+                "a shell operator needs a scalar matrix, not block size {}",
+                a.bs
+            )));
+        }
+        ensure_running()?;
+        let n = petsc_int(a.block_rows(), "matrix rows")?;
+        let mut m = Mat(ptr::null_mut());
+        // SAFETY: valid communicator and out-pointer; the context is `a`, which the caller keeps
+        // alive (see above); the callbacks have MatMult's and MatMultTranspose's signature.
+        unsafe {
+            check(ffi::MatCreateShell(
+                ffi::PETSC_COMM_WORLD,
+                n,
+                n,
+                n,
+                n,
+                a as *const BlockCsr as *mut std::ffi::c_void,
+                &mut m.0,
+            ))?;
+            type MultFn = unsafe extern "C" fn(ffi::Mat, ffi::Vec, ffi::Vec) -> ffi::PetscErrorCode;
+            let ops: [(ffi::MatOperation, MultFn); 2] = [
+                (ffi::MatOperation::MATOP_MULT, shell_mult),
+                (
+                    ffi::MatOperation::MATOP_MULT_TRANSPOSE,
+                    shell_mult_transpose,
+                ),
+            ];
+            for (op, f) in ops {
+                check(ffi::MatShellSetOperation(
+                    m.0,
+                    op,
+                    Some(std::mem::transmute::<MultFn, unsafe extern "C" fn()>(f)),
+                ))?;
+            }
+        }
+        Ok(m)
+    }
+
+    /// `y = A x` (`MatMult`).
+    pub fn mult(&self, x: &Vector, y: &mut Vector) -> Result<(), PetscError> {
+        // SAFETY: valid Mat and Vecs; PETSc checks their sizes.
+        check(unsafe { ffi::MatMult(self.0, x.0, y.0) })
+    }
+
+    /// `y = Aᵀ x` (`MatMultTranspose`).
+    pub fn mult_transpose(&self, x: &Vector, y: &mut Vector) -> Result<(), PetscError> {
+        // SAFETY: valid Mat and Vecs; PETSc checks their sizes.
+        check(unsafe { ffi::MatMultTranspose(self.0, x.0, y.0) })
     }
 
     /// As [`Mat::from_block_csr`] for a matrix that is not symmetric (the mixed system).
