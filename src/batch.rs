@@ -2,7 +2,9 @@
 //! each into `OUT/<scene stem>/`, then `OUT/summary.md` and `OUT/summary.csv`. A failing scene
 //! does not stop the others.
 
-use crate::child::{read_diagnostics, run_child, run_parallel, ChildOutcome, RunDiagnostics};
+use crate::child::{
+    read_diagnostics, run_child, run_parallel, threads_per_run, ChildOutcome, RunDiagnostics,
+};
 use anyhow::{Context, Result};
 use std::ffi::OsString;
 use std::fmt::Write as _;
@@ -100,6 +102,7 @@ pub fn run_batch(opts: &BatchOptions, mut done: impl FnMut(&BatchRow)) -> Result
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let exe = std::env::current_exe().context("cannot locate the mphflow executable")?;
+    let threads = threads_per_run(default_jobs(), opts.jobs.min(opts.scenes.len()));
     let work = |_: usize, scene: &PathBuf| -> BatchRow {
         let name = stem(scene);
         let run_dir = opts.out.join(&name);
@@ -121,7 +124,7 @@ pub fn run_batch(opts: &BatchOptions, mut done: impl FnMut(&BatchRow)) -> Result
             args.extend(opts.petsc_options.iter().map(OsString::from));
         }
         let log = opts.out.join(format!("{name}.log"));
-        let outcome = run_child(&exe, &args, &log).unwrap_or_else(|e| ChildOutcome {
+        let outcome = run_child(&exe, &args, &log, threads).unwrap_or_else(|e| ChildOutcome {
             ok: false,
             wall: Default::default(),
             peak_rss_kib: None,

@@ -1,7 +1,9 @@
 //! Runs of `mphflow run` as child processes, for `mphflow batch` and `mphflow sweep`.
 //!
-//! Each run is a separate process of this binary with `RAYON_NUM_THREADS=1`, so runs in
-//! parallel do not compete for threads and a crash (or an abort inside PETSc) ends only its run.
+//! Each run is a separate process of this binary with `RAYON_NUM_THREADS` set to its share of the
+//! cores ([`threads_per_run`]), so runs in parallel do not compete for threads and a run alone
+//! (`sweep --timing`, `--jobs 1`) gets every core, as `mphflow run` would. A crash (or an abort
+//! inside PETSc) ends only its run.
 //! Its stdout and stderr go to a log file; its run folder is read back afterwards
 //! ([`read_diagnostics`], [`final_phase_observables`]).
 
@@ -24,8 +26,21 @@ pub struct ChildOutcome {
     pub reason: Option<String>,
 }
 
-/// Runs `exe args...` with one rayon thread, stdout and stderr into `log`, and waits for it.
-pub fn run_child(exe: &Path, args: &[OsString], log: &Path) -> Result<ChildOutcome> {
+/// Rayon threads for each of `jobs` runs at a time on `cores` cores: `cores / jobs`, at least 1.
+/// Before 2026-12-17 every child had one thread, so `sweep --timing` measured mphflow's own
+/// (Rayon-parallel) stages and the native CG on one core, against a `mphflow run` on all.
+pub fn threads_per_run(cores: usize, jobs: usize) -> usize {
+    (cores / jobs.max(1)).max(1)
+}
+
+/// Runs `exe args...` with `threads` rayon threads, stdout and stderr into `log`, and waits for
+/// it.
+pub fn run_child(
+    exe: &Path,
+    args: &[OsString],
+    log: &Path,
+    threads: usize,
+) -> Result<ChildOutcome> {
     let file = std::fs::File::create(log)
         .with_context(|| format!("cannot create the log file {}", log.display()))?;
     let err = file
@@ -34,7 +49,7 @@ pub fn run_child(exe: &Path, args: &[OsString], log: &Path) -> Result<ChildOutco
     let start = Instant::now();
     let child = Command::new(exe)
         .args(args)
-        .env("RAYON_NUM_THREADS", "1")
+        .env("RAYON_NUM_THREADS", threads.max(1).to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::from(file))
         .stderr(Stdio::from(err))
@@ -375,6 +390,24 @@ mod tests {
             error_line(toml).as_deref(),
             Some("b.toml: TOML parse error at line 4, column 1: unknown field `x`")
         );
+    }
+
+    #[test]
+    fn a_run_gets_its_share_of_the_cores() {
+        assert_eq!(threads_per_run(2, 1), 2);
+        assert_eq!(threads_per_run(2, 2), 1);
+        assert_eq!(threads_per_run(2, 5), 1);
+        assert_eq!(threads_per_run(16, 3), 5);
+        assert_eq!(threads_per_run(4, 0), 4);
+        // and the child process sees it
+        let dir = std::env::temp_dir().join(format!("mphflow-child-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("env.log");
+        let args: Vec<OsString> = vec!["-c".into(), "echo threads=$RAYON_NUM_THREADS".into()];
+        let outcome = run_child(Path::new("/bin/sh"), &args, &log, 3).unwrap();
+        assert!(outcome.ok);
+        assert_eq!(std::fs::read_to_string(&log).unwrap().trim(), "threads=3");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

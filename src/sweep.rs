@@ -16,8 +16,8 @@
 
 use crate::bench::Strategy;
 use crate::child::{
-    final_phase_observables, read_diagnostics, run_child, run_parallel, safe_name, ChildOutcome,
-    PhaseObservables, RunDiagnostics,
+    final_phase_observables, read_diagnostics, run_child, run_parallel, safe_name, threads_per_run,
+    ChildOutcome, PhaseObservables, RunDiagnostics,
 };
 use crate::output::plot::{write_charts, Chart, Series, SeriesStyle};
 use crate::scene::Scene;
@@ -559,6 +559,7 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let exe = std::env::current_exe().context("cannot locate the mphflow executable")?;
     let jobs = if opts.timing { 1 } else { opts.jobs.max(1) };
+    let threads = threads_per_run(crate::batch::default_jobs(), jobs.min(points.len()));
     let work = |_: usize, p: &Point| -> SweepRun {
         let mut run = SweepRun {
             point: p.clone(),
@@ -572,14 +573,15 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
             return run;
         }
         let log = opts.out.join("runs").join(format!("{}.log", p.label));
-        run.outcome = Some(
-            run_child(&exe, &p.args, &log).unwrap_or_else(|e| ChildOutcome {
-                ok: false,
-                wall: Default::default(),
-                peak_rss_kib: None,
-                reason: Some(format!("{e:#}")),
-            }),
-        );
+        run.outcome =
+            Some(
+                run_child(&exe, &p.args, &log, threads).unwrap_or_else(|e| ChildOutcome {
+                    ok: false,
+                    wall: Default::default(),
+                    peak_rss_kib: None,
+                    reason: Some(format!("{e:#}")),
+                }),
+            );
         run.diagnostics = read_diagnostics(&p.run_dir).ok();
         if run.outcome.as_ref().is_some_and(|o| o.ok) {
             match final_phase_observables(&p.run_dir, type_id, dim) {
