@@ -145,7 +145,7 @@ fn main() -> anyhow::Result<()> {
             });
         }
         charts.push(Chart {
-            title: format!("{label}: time per step against particle count (one thread)"),
+            title: format!("{label}: time per step against particle count"),
             x_label: "log10(fluid particles)".into(),
             y_label: "log10(seconds per step)".into(),
             series: time_series,

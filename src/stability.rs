@@ -39,6 +39,15 @@
 //! stiffness) instability of hysing_case2.toml, which κ dt ≤ 2λ does not cover; more gas viscosity
 //! (ratio 10, μ_g = 1) suppresses it. Speeds of 2–6 v_ref at ratios ≥ 100 with
 //! μ ratio ≥ 10 are single gas particles churning while `H` still falls (hysing_case2.toml).
+//! Those PETSc figures are the velocity form's GMRES + BoomerAMG, the default then.
+//!
+//! With PETSc's default since issue 15, the mixed form's Schur fieldsplit (commit 8fe61eb,
+//! `docs/studies/stability_matrix/`): 15 of 15 cells pass, dH+/KE = 0 everywhere, and the
+//! 10000 × 100 cell regains 1.1 % of its peak kinetic energy (fastest particle 12.4 v_ref,
+//! 14.0 iterations per step) where the velocity form regained 38 %. A likely reason, not tested:
+//! its stopping test is on a residual scaled row by row, so the gas rows, 10⁴ times lighter, are
+//! solved to rtol as the liquid's are; an unscaled `‖r‖/‖b‖` lets them carry far larger
+//! relative errors.
 
 use crate::output::plot::{write_heatmap, HeatMap};
 use crate::scene::Scene;

@@ -1133,6 +1133,17 @@ const MARTIN_MOYCE: [(f64, f64); 15] = [
 
 /// E4: front Z = x_front/a against T = t√(2g/a); each Martin & Moyce point with 1 ≤ T ≤ 3
 /// within ±8 %. The front is the largest x of the fluid particles on the floor (y < 2 l) + l/2.
+///
+/// Known flaw of the quick level (measured 2026-12-17, issue 14): a/l = 12.5 is not a whole
+/// number, so the column holds 12 particles across (0.96 a; 13 if the lattice is shifted by a
+/// whole number of spacings, which rounds the other way). With 12 the front lags: converged
+/// solves (native CG at rtol 1e-10, PETSc's default at 1e-6 and 1e-9) give Z(2.547) = 2.732,
+/// outside the gate, and the native CG at its rtol 1e-6 on the unscaled residual passes at 2.839
+/// only because it is looser. At whole a/l (16, 20, 25, the lattice anchored at −6 l) every
+/// solver gives Z(1.219) = 1.597–1.636, 8.4–11 % above Martin & Moyce (the full level's
+/// failure), and Z(1.997), Z(2.547) within the gate. The level stays until issue 14 fixes the
+/// early front: a whole a/l at the quick level would fail T = 1.219 as the full level does
+/// (`docs/validation/dam_break_levels.md` has the table).
 fn dam_break(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     let a: f64 = 0.146;
     let g: f64 = 9.81;
