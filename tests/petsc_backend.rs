@@ -515,4 +515,13 @@ fn shell_operator_products_equal_petscs_aij() {
     };
     let err = arrays.refill(&bad).unwrap_err().to_string();
     assert!(err.contains("row 0"), "{err}");
+    // a row_ptr that does not end at the stored entries is refused, not followed
+    let short = BlockCsr {
+        bs: 1,
+        row_ptr: vec![0, 1, 3],
+        col_idx: vec![0, 1],
+        values: vec![1.0, 2.0],
+    };
+    let err = arrays.refill(&short).unwrap_err().to_string();
+    assert!(err.contains("malformed"), "{err}");
 }

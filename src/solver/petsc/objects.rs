@@ -61,7 +61,12 @@ impl CsrArrays {
     pub fn refill(&mut self, a: &BlockCsr) -> Result<(), PetscError> {
         use rayon::prelude::*;
         let rows = a.block_rows();
-        if a.bs != 1 || a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() {
+        if a.bs != 1
+            || a.row_ptr.first() != Some(&0)
+            || a.row_ptr.last() != Some(&a.stored_blocks())
+            || a.row_ptr.windows(2).any(|w| w[1] < w[0])
+            || a.values.len() != a.stored_blocks()
+        {
             return Err(PetscError::wrapper(
                 "malformed scalar matrix (block size, row_ptr or values length)",
             ));
