@@ -101,7 +101,8 @@ impl Strategy {
 }
 
 /// `solver` with `[solver]` keys set from `KEY=VALUE` words (a value that is not TOML is a
-/// string, so `preconditioner=pressure-schur` needs no quotes).
+/// string, so `preconditioner=pressure-schur` needs no quotes); `pc_lag=N` sets
+/// `[solver.petsc] pc_lag`.
 fn with_settings(solver: &crate::scene::Solver, settings: &[&str]) -> Result<crate::scene::Solver> {
     let mut table = toml::Table::try_from(solver)?;
     for w in settings {
@@ -112,6 +113,16 @@ fn with_settings(solver: &crate::scene::Solver, settings: &[&str]) -> Result<cra
             .ok()
             .and_then(|mut t| t.remove("v"))
             .unwrap_or_else(|| toml::Value::String(value.into()));
+        if key == "pc_lag" {
+            // `[solver.petsc] pc_lag`, the one `[solver.petsc]` key that is not a PETSc option
+            let petsc = table
+                .entry("petsc")
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            if let Some(petsc) = petsc.as_table_mut() {
+                petsc.insert(key.into(), value);
+            }
+            continue;
+        }
         table.insert(key.into(), value);
     }
     table
@@ -354,4 +365,24 @@ pub fn stage_markdown(rows: &[BenchRow]) -> String {
         s += &format!(" **{:.4}** |", r.step_seconds);
     }
     s + "\n"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pc_lag_goes_to_the_petsc_table_and_other_keys_stay_in_solver() {
+        let mut solver = crate::scene::Solver::default();
+        solver.petsc.options = "-ksp_monitor".into();
+        let s = with_settings(&solver, &["pc_lag=5", "rtol=1e-8"]).unwrap();
+        assert_eq!(s.petsc.pc_lag, Some(5));
+        assert_eq!(
+            s.petsc.options, "-ksp_monitor",
+            "the scene's options are kept"
+        );
+        assert_eq!(s.rtol, 1e-8);
+        let e = with_settings(&solver, &["pc_lagg=5"]).unwrap_err();
+        assert!(format!("{e:#}").contains("unknown"), "{e:#}");
+    }
 }

@@ -470,7 +470,7 @@ mod petsc_cli {
         assert!(ok, "{err}");
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
         assert!(csv.lines().nth(1).unwrap().contains(",cg,gamg,"), "{csv}");
-        // lagging the preconditioner is the velocity system's; the mixed default says so
+        // the preconditioner is lagged in either formulation
         let (ok, _, err) = mphflow(&[
             "run",
             &file,
@@ -481,10 +481,7 @@ mod petsc_cli {
             "--pc-lag",
             "5",
         ]);
-        assert!(
-            !ok && err.contains("pc_lag = 5") && err.contains("--formulation velocity"),
-            "{err}"
-        );
+        assert!(ok, "{err}");
         let (ok, _, err) = mphflow(&[
             "run",
             &file,

@@ -281,14 +281,69 @@ fn mixed_pair<const D: usize>(scene: Scene) -> (VelocitySystem, MixedSystem) {
 }
 
 fn mixed_solver(rtol: f64) -> MixedKsp {
+    lagged_mixed_solver(rtol, None)
+}
+
+fn lagged_mixed_solver(rtol: f64, pc_lag: Option<usize>) -> MixedKsp {
     MixedKsp::new(
         &SolverSettings {
             rtol,
             max_iterations: 50_000,
         },
-        &PetscSettings::default(),
+        &PetscSettings {
+            options: String::new(),
+            pc_lag,
+        },
     )
     .unwrap()
+}
+
+/// `pc_lag = 3` on the mixed system, with an exact LU preconditioner so that a fresh one
+/// converges in one iteration and a kept (stale) one needs more: steps 1 and 4 build, 2, 3, 5
+/// and 6 reuse, and the positions still follow the velocity form (native CG) to 1e-6 spacing,
+/// as do those of the default fieldsplit under the same lag.
+#[test]
+fn mixed_pc_lag_keeps_the_preconditioner_and_the_answer() {
+    let _g = petsc();
+    let scene = case("bubble_rise.toml", &["spacing=0.04", "solver.rtol=1e-10"]);
+    let l = scene.spacing;
+    let mut reference =
+        Simulation::<2>::new(scene.clone(), native(1e-10), SimulationOptions::default());
+    petsc::set_option("-pc_type", Some("lu")).unwrap();
+    let mut lu = Simulation::<2>::new(
+        scene.clone(),
+        Box::new(lagged_mixed_solver(1e-10, Some(3))),
+        SimulationOptions::default(),
+    );
+    let mut lu_iterations = vec![];
+    for _ in 0..6 {
+        reference.step().unwrap();
+        let r = lu.step().unwrap();
+        assert!(r.solve.converged, "{:?}", r.solve);
+        lu_iterations.push(r.solve.iterations);
+    }
+    petsc::clear_option("-pc_type").unwrap();
+    let fresh: Vec<bool> = lu_iterations.iter().map(|&n| n == 1).collect();
+    assert_eq!(
+        fresh,
+        [true, false, false, true, false, false],
+        "iterations per step {lu_iterations:?}"
+    );
+    assert_same_positions("mixed, LU lagged 3", &reference, &lu, l);
+    let mut fieldsplit = Simulation::<2>::new(
+        scene,
+        Box::new(lagged_mixed_solver(1e-10, Some(3))),
+        SimulationOptions::default(),
+    );
+    for _ in 0..6 {
+        let r = fieldsplit.step().unwrap();
+        assert!(
+            r.solve.converged && r.solve.inner_iterations > 0,
+            "{:?}",
+            r.solve
+        );
+    }
+    assert_same_positions("mixed default, lagged 3", &reference, &fieldsplit, l);
 }
 
 /// The mixed solve at rtol 1e-10 under each fieldsplit variant against the velocity form: the

@@ -852,7 +852,9 @@ pub struct PetscSettings {
     /// PETSc options as written on a command line (lowest precedence).
     #[serde(default)]
     pub options: String,
-    /// Rebuild the preconditioner only every N steps (1: every step).
+    /// Rebuild the preconditioner only every N steps (1: every step). In the mixed form a change
+    /// of either field's size (a wall particle coming within or leaving `R_P` of the fluid)
+    /// rebuilds it too, and so does a kept one that fails to converge.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pc_lag: Option<usize>,
 }

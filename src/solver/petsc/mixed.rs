@@ -11,9 +11,13 @@
 //! applicable"): Golub–Kahan needs a symmetric saddle point, and this one is negated on its
 //! pressure rows (see [`MixedSystem`]) and has `Λ⁻¹` on its pressure block.
 //!
-//! Each solve builds a new KSP: the splits' index sets change with the particle count every step,
-//! and a set-up PCFIELDSPLIT cannot take new ones. The options database is read each time, so
-//! `-ksp_view` shows every solve.
+//! Each solve builds a new KSP (the options database is read each time, so `-ksp_view` shows
+//! every solve): a set-up PCFIELDSPLIT cannot take index sets of other sizes, and the `p` field
+//! changes size whenever a wall particle comes within or leaves `R_P` of the fluid. With
+//! `[solver.petsc] pc_lag = N` (`--pc-lag N`) the KSP and its preconditioner are kept for up to
+//! `N` solves while both fields keep their sizes: the Krylov method then runs on the current
+//! operator (the shell over this step's matrix) and applies the preconditioner built from an
+//! earlier step's, so each solve still meets `rtol` on its own system.
 
 use super::objects::{CsrArrays, IndexSet, Ksp, Mat};
 use super::runtime::{self, check, PetscError};
@@ -85,8 +89,30 @@ pub struct MixedKsp {
     /// BoomerAMG's defaults on the `p` split ([`PRESSURE_AMG`], then [`BOOMERAMG_DEFAULTS`])
     /// still to be set, at the first solve, which knows the dimension.
     p_amg_pending: bool,
-    /// PETSc's copy of the matrix, refilled every solve (the Mat over it lives for one solve).
+    /// PETSc's copy of the matrix, refilled at every preconditioner build (the Mat over it
+    /// lives as long as that preconditioner).
     arrays: CsrArrays,
+    /// Rebuild the preconditioner every `pc_lag` solves (1: every solve).
+    pc_lag: usize,
+    /// The KSP and preconditioner kept for the next solves under `pc_lag > 1`.
+    kept: Option<KeptSetup>,
+}
+
+/// A set-up KSP kept for later solves of a system with the same field sizes (`pc_lag`).
+struct KeptSetup {
+    ksp: Ksp,
+    /// The assembled Pmat the preconditioner was built from, over [`MixedKsp::arrays`]; those
+    /// are not refilled while it lives.
+    pmat: Mat,
+    /// The splits' index sets and `user` Schur matrix, alive as long as the PC that holds them.
+    _fields: (IndexSet, IndexSet),
+    _schur_pre: Option<Mat>,
+    /// `(n_u, n_q)` of the system it was built for.
+    sizes: (usize, usize),
+    /// Solves since it was built, that one included.
+    solves: usize,
+    /// The `p` split's total iterations after the previous solve (PETSc sums them from set-up).
+    inner_total: usize,
 }
 
 impl Drop for MixedKsp {
@@ -103,11 +129,6 @@ impl MixedKsp {
     /// The mixed solver; the scene's `[solver.petsc] options` and then [`MIXED_DEFAULTS`] join
     /// the options database at lowest precedence. Needs [`super::initialize`] first.
     pub fn new(settings: &SolverSettings, petsc: &PetscSettings) -> Result<MixedKsp, SolverError> {
-        if let Some(lag) = petsc.pc_lag.filter(|&lag| lag > 1) {
-            return Err(SolverError::Backend(format!(
-                "[solver.petsc] pc_lag = {lag} (--pc-lag) reuses the velocity system's preconditioner, but this run solves the mixed system, which needs a new fieldsplit every step (its fields change size with the particles): add --formulation velocity (or a -pc_type) to lag the velocity system's preconditioner, or drop --pc-lag"
-            )));
-        }
         runtime::ensure_running()?;
         runtime::insert_with_lowest_precedence(&petsc.options)?;
         let pc_is_fieldsplit = !runtime::option_is_set("-pc_type")?
@@ -123,6 +144,8 @@ impl MixedKsp {
             p_amg_pending: pc_is_fieldsplit,
             defaults,
             arrays: CsrArrays::default(),
+            pc_lag: petsc.pc_lag.unwrap_or(1).max(1),
+            kept: None,
         })
     }
 
@@ -183,12 +206,34 @@ impl MixedKsp {
             self.defaults
                 .extend(runtime::insert_with_lowest_precedence(&prefixed)?);
         }
+        let sizes = (sys.n_u, sys.n_q);
+        let over_arrays = runtime::option_value("-mat_type")?.is_none();
+        let shell_allowed = over_arrays && !Self::pc_uses_amat()?;
+        let keep = self.pc_lag > 1 && shell_allowed;
+        if self
+            .kept
+            .as_ref()
+            .is_some_and(|k| !keep || k.sizes != sizes || k.solves >= self.pc_lag)
+        {
+            // its Pmat points into `self.arrays`: gone before they are refilled
+            self.kept = None;
+        }
+        let mut stale = None;
+        if let Some(kept) = self.kept.as_mut() {
+            let report = Self::solve_kept(kept, sys, y)?;
+            if report.converged {
+                return Ok(report);
+            }
+            // the kept preconditioner did not converge on this system: a fresh one solves it,
+            // and the report counts both attempts
+            self.kept = None;
+            stale = Some(report);
+        }
         // One AIJ over mphflow's own arrays (no insertion), unless `-mat_type` asks for another
         // type. A MATNEST of the four field blocks was measured too and was slower: 0.114 against
         // 0.108 s per solve at `bubble_rise` spacing 0.02, 3.44 against 2.89 s in 3D.
         // The Mat points into `self.arrays`, which outlive it (the Mat and the KSP holding it
-        // are dropped at the end of this call).
-        let over_arrays = runtime::option_value("-mat_type")?.is_none();
+        // are dropped at the end of this call, or in `self.kept` before the next refill).
         if over_arrays {
             self.arrays.refill(&sys.matrix)?;
         }
@@ -201,15 +246,16 @@ impl MixedKsp {
         };
         // The Krylov method's operator: mphflow's parallel product, unless a PC is told to take
         // its blocks from the operator (which a shell cannot give) or `-mat_type` is set.
-        let shell = if over_arrays && !Self::pc_uses_amat()? {
-            // SAFETY: `sys.matrix` is borrowed for this whole call, and the KSP, the only holder
-            // of the shell, is destroyed before the call returns.
+        let shell = if shell_allowed {
+            // SAFETY: `sys.matrix` is borrowed for this whole call; the KSP, the only holder of
+            // the shell, is destroyed before the call returns or has its operator set back to
+            // the Pmat (`release_operator`).
             Some(unsafe { Mat::shell_over(&sys.matrix)? })
         } else {
             None
         };
         let amat = shell.as_ref().unwrap_or(&a);
-        let (fields_u, fields_p) = (
+        let fields = (
             IndexSet::range(0, sys.n_u)?,
             IndexSet::range(sys.n_u, sys.n_q)?,
         );
@@ -234,8 +280,8 @@ impl MixedKsp {
         if ksp.preconditioner()? == "fieldsplit" {
             // SAFETY: as above; the splits are named `u` and `p` for the option prefixes.
             unsafe {
-                check(ffi::PCFieldSplitSetIS(pc, c"u".as_ptr(), fields_u.0))?;
-                check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields_p.0))?;
+                check(ffi::PCFieldSplitSetIS(pc, c"u".as_ptr(), fields.0 .0))?;
+                check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields.1 .0))?;
             }
             // only a Schur fieldsplit has a Schur preconditioner to ask about (GetSchurPre errs
             // for additive, multiplicative and gkb), so the option is read directly
@@ -257,21 +303,74 @@ impl MixedKsp {
                 schur_pre = Some(s);
             }
         }
-        let (mut xv, mut bv) = a.create_vecs()?;
+        let mut kept = KeptSetup {
+            ksp,
+            pmat: a,
+            _fields: fields,
+            _schur_pre: schur_pre,
+            sizes,
+            solves: 0,
+            inner_total: 0,
+        };
+        let mut solved = Self::run_solve(&mut kept, sys, y);
+        if keep && solved.as_ref().is_ok_and(|r| r.converged) {
+            kept.release_operator()?;
+            self.kept = Some(kept);
+        }
+        drop(shell);
+        if let (Ok(report), Some(stale)) = (solved.as_mut(), stale) {
+            report.iterations += stale.iterations;
+            report.inner_iterations += stale.inner_iterations;
+        }
+        solved
+    }
+
+    /// A solve on the kept preconditioner: this step's shell operator, the earlier Pmat.
+    fn solve_kept(
+        kept: &mut KeptSetup,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, PetscError> {
+        // SAFETY: `sys.matrix` is borrowed for this whole call, and the KSP's operator is set back
+        // to the Pmat before it returns.
+        let shell = unsafe { Mat::shell_over(&sys.matrix)? };
+        // SAFETY: valid KSP and Mats of equal sizes (checked by the caller through `sizes`).
+        unsafe {
+            check(ffi::KSPSetOperators(kept.ksp.0, shell.0, kept.pmat.0))?;
+            check(ffi::KSPSetReusePreconditioner(
+                kept.ksp.0,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+        }
+        let solved = Self::run_solve(kept, sys, y);
+        kept.release_operator()?;
+        solved
+    }
+
+    /// Solves with `kept`'s KSP, whose operators are set, and counts the solve.
+    fn run_solve(
+        kept: &mut KeptSetup,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, PetscError> {
+        let ksp = &kept.ksp;
+        let (mut xv, mut bv) = kept.pmat.create_vecs()?;
         bv.copy_from(&sys.rhs)?;
         xv.copy_from(y)?;
         // SAFETY: valid KSP and Vecs of the operator's size.
         check(unsafe { ffi::KSPSolve(ksp.0, bv.0, xv.0) })?;
         xv.copy_to(y)?;
-        drop(schur_pre);
+        kept.solves += 1;
         let (iterations, converged, reason) = ksp.outcome()?;
         // gkb has no sub-KSP for the pressure; PETSc refuses it before a solve anyway
         let gkb = Self::option_value_is("-pc_fieldsplit_type", "gkb")?;
-        let inner_iterations = if gkb {
+        let total = if gkb {
             0
         } else {
             ksp.last_split_total_iterations()?.unwrap_or(0)
         };
+        let inner_iterations = total.saturating_sub(kept.inner_total);
+        kept.inner_total = total;
         Ok(SolveReport {
             iterations,
             inner_iterations,
@@ -281,6 +380,21 @@ impl MixedKsp {
             method: ksp.method()?,
             preconditioner: ksp.preconditioner()?,
         })
+    }
+}
+
+impl KeptSetup {
+    /// Sets the KSP's operator back to the Pmat, so that it holds no shell over a matrix that
+    /// is about to go; the preconditioner stays as it is (reuse is set for the next solve).
+    fn release_operator(&mut self) -> Result<(), PetscError> {
+        // SAFETY: valid KSP and Mat.
+        unsafe {
+            check(ffi::KSPSetReusePreconditioner(
+                self.ksp.0,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+            check(ffi::KSPSetOperators(self.ksp.0, self.pmat.0, self.pmat.0))
+        }
     }
 }
 
