@@ -346,6 +346,35 @@ fn mixed_pc_lag_keeps_the_preconditioner_and_the_answer() {
     assert_same_positions("mixed default, lagged 3", &reference, &fieldsplit, l);
 }
 
+/// A kept (lagged) fieldsplit is not reused for a system whose fields have other sizes: two
+/// scenes' mixed systems alternate through one solver with `pc_lag = 10`, and every solve
+/// converges to the answer of a fresh solver.
+#[test]
+fn mixed_pc_lag_rebuilds_when_the_fields_change_size() {
+    let _g = petsc();
+    let systems = [
+        mixed_pair::<2>(case("bubble_rise.toml", &["spacing=0.04"])).1,
+        mixed_pair::<2>(case("bubble_rise.toml", &["spacing=0.05"])).1,
+    ];
+    assert_ne!(systems[0].n_q, systems[1].n_q);
+    let solve = |ksp: &mut MixedKsp, sys: &MixedSystem| {
+        let mut y = vec![];
+        sys.scaled_guess(&vec![0.0; sys.n_u], &mut y);
+        let rep = ksp.solve_mixed(sys, &mut y).unwrap();
+        assert!(rep.converged, "{rep:?}");
+        let mut u = vec![0.0; sys.n_u];
+        sys.velocities(&y, &mut u);
+        u
+    };
+    let mut lagged = lagged_mixed_solver(1e-10, Some(10));
+    for k in [0, 1, 0, 1] {
+        let u = solve(&mut lagged, &systems[k]);
+        let fresh = solve(&mut mixed_solver(1e-10), &systems[k]);
+        let d = rel_diff(&u, &fresh);
+        assert!(d <= 1e-8, "system {k}: lagged and fresh differ by {d:e}");
+    }
+}
+
 /// The mixed solve at rtol 1e-10 under each fieldsplit variant against the velocity form: the
 /// velocities agree to 1e-8 (issue 15). The reference is the native CG at rtol 1e-13, as in
 /// `compare`: at 1e-10 on the unscaled residual its own gas velocities are off by about
