@@ -209,7 +209,7 @@ pub fn check(scene: &Scene) -> CheckReport {
             have / 1073741824.0
         ));
     }
-    // CFL: initial speeds, and the free-fall speed over the fluid's extent along g
+    // CFL: initial speeds, and the free-fall speed over the domain's extent
     let u0 = scene
         .regions
         .iter()
@@ -224,9 +224,14 @@ pub fn check(scene: &Scene) -> CheckReport {
                 .map_or(0.0, |v| v.iter().map(|c| c * c).sum::<f64>().sqrt())
         }))
         .fold(0.0, f64::max);
-    let g = scene
-        .active_gravity()
-        .map_or(0.0, |g| g.iter().map(|c| c * c).sum::<f64>().sqrt());
+    // the largest acceleration of a uniform force: gravity, or a phase's body force f / ρ on top
+    let norm = |v: &[f64]| v.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let g = scene.active_gravity().map_or(0.0, norm)
+        + scene
+            .phases
+            .iter()
+            .map(|p| p.body_force.as_deref().map_or(0.0, norm) / p.density)
+            .fold(0.0, f64::max);
     let height: f64 = (0..d)
         .map(|a| scene.domain.max[a] - scene.domain.min[a])
         .fold(0.0, f64::max);

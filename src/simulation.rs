@@ -7,7 +7,7 @@
 
 use crate::densities;
 use crate::diagnostics::StepRecord;
-use crate::effects::{elastic, Gravity, PeriodicWrap, SurfaceTension, WallMotion};
+use crate::effects::{elastic, BodyForce, Gravity, PeriodicWrap, SurfaceTension, WallMotion};
 use crate::kernel::{cof_k, ElasticKernel, Kernels};
 use crate::neighbors::{BoxGeometry, NeighborLists};
 use crate::particles::{MaterialTable, Particles};
@@ -137,6 +137,8 @@ pub struct ActiveEffects {
     pub surface_tension: bool,
     /// g ≠ 0.
     pub gravity: bool,
+    /// Some phase has a non-zero `body_force`.
+    pub body_force: bool,
     /// Some wall moves.
     pub wall_motion: bool,
     /// Some axis is periodic.
@@ -156,6 +158,11 @@ impl ActiveEffects {
         ActiveEffects {
             surface_tension: m.iter().any(|m| m.surface_tension > 0.0),
             gravity: scene.active_gravity().is_some(),
+            body_force: m.iter().any(|m| {
+                m.body_force
+                    .as_ref()
+                    .is_some_and(|f| f.iter().any(|c| *c != 0.0))
+            }),
             wall_motion: scene.walls.iter().any(|w| {
                 w.velocity
                     .as_ref()
@@ -179,6 +186,7 @@ impl ActiveEffects {
             (self.periodic_wrap, "periodic_wrap"),
             (self.surface_tension, "surface_tension"),
             (self.gravity, "gravity"),
+            (self.body_force, "body_force"),
             (self.elasticity, "elasticity"),
             (self.walls, "wall_terms"),
             (self.viscosity, "viscosity"),
@@ -271,6 +279,7 @@ pub struct Simulation<const D: usize> {
     pub energy_flows: EnergyFlows,
     surface_tension: Option<SurfaceTension>,
     gravity: Option<Gravity<D>>,
+    body_force: Option<BodyForce<D>>,
     wall_motion: Option<WallMotion<D>>,
     periodic: Option<PeriodicWrap<D>>,
     assembler: VelocityAssembler<D>,
@@ -317,6 +326,7 @@ impl<const D: usize> Simulation<D> {
         neighbors.cache_prefixes(&kernels.pair_radii());
         let mut sim = Simulation {
             gravity: scene.active_gravity().map(|g| Gravity { g: to_vector(g) }),
+            body_force: BodyForce::of(&scene.materials(), kernels.volume),
             wall_motion: WallMotion::from_scene(&scene),
             periodic: effects.periodic_wrap.then_some(PeriodicWrap { geometry }),
             surface_tension: effects.surface_tension.then(SurfaceTension::default),
@@ -509,11 +519,17 @@ impl<const D: usize> Simulation<D> {
         )
     }
 
-    /// Gravity potential `-Σ m g·x` from unwrapped positions (0 without gravity).
+    /// Potential of the uniform external forces from unwrapped positions: gravity's
+    /// `-Σ m g·x` plus the body forces' `-Σ V f·x` (0 without either).
     pub fn gravity_energy(&self) -> f64 {
-        self.gravity.as_ref().map_or(0.0, |g| {
-            g.potential(&self.masses, &self.particles.x_unwrapped)
-        })
+        let p = &self.particles;
+        self.gravity
+            .as_ref()
+            .map_or(0.0, |g| g.potential(&self.masses, &p.x_unwrapped))
+            + self
+                .body_force
+                .as_ref()
+                .map_or(0.0, |b| b.potential(&p.type_id, &p.x_unwrapped, p.n_fluid))
     }
 
     /// Conservative forces on fluid particles at the current positions: surface tension, gravity
@@ -542,6 +558,9 @@ impl<const D: usize> Simulation<D> {
         }
         if let Some(g) = &self.gravity {
             g.add_forces(&self.masses, f);
+        }
+        if let Some(b) = &self.body_force {
+            b.add_forces(&p.type_id, f);
         }
     }
 
@@ -613,6 +632,10 @@ impl<const D: usize> Simulation<D> {
         if let Some(g) = &self.gravity {
             g.add_forces(&self.masses, &mut self.forces);
             lap(&mut stages, "gravity");
+        }
+        if let Some(b) = &self.body_force {
+            b.add_forces(&self.particles.type_id, &mut self.forces);
+            lap(&mut stages, "body_force");
         }
         if self.kernels.elastic != ElasticKernel::Pressure {
             let (mut pi, mut pi_p) = (

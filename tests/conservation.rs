@@ -194,3 +194,41 @@ angular_velocity = [2.0]
     }
     assert!(worst < 1e-8, "relative angular momentum drift {worst:e}");
 }
+
+/// A body force on one phase of the periodic box: the momentum grows by exactly the impulse
+/// `Δt Σ V f` per step (the pair forces and the implicit solve conserve it), and only that
+/// phase is pushed.
+#[test]
+fn a_body_force_adds_exactly_its_impulse_to_the_momentum() {
+    let f = mphflow::Vector::<2>::new(3.0, -2.0);
+    let text = periodic_box().replace(
+        "name = \"light\"\n",
+        "name = \"light\"\nbody_force = [3.0, -2.0]\n",
+    );
+    let mut sim = sim::<2>(scene(&text), 1e-13, SimulationOptions::default());
+    assert!(sim.effects.body_force && !sim.effects.gravity);
+    let light = sim
+        .materials
+        .names
+        .iter()
+        .position(|n| n == "light")
+        .unwrap() as u16;
+    let n_light = sim.particles.type_id[..sim.particles.n_fluid]
+        .iter()
+        .filter(|t| **t == light)
+        .count();
+    assert!(n_light > 10);
+    let impulse = sim.scene.dt * n_light as f64 * sim.kernels.volume * f;
+    let p0 = sim.momentum();
+    let steps = 100;
+    for _ in 0..steps {
+        sim.step().unwrap();
+    }
+    let gained = sim.momentum() - p0;
+    let expected = steps as f64 * impulse;
+    let err = (gained - expected).norm() / expected.norm();
+    assert!(
+        err < 1e-6,
+        "momentum gained {gained:?}, impulse {expected:?} ({err:e})"
+    );
+}

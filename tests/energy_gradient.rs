@@ -76,7 +76,12 @@ fn gradient_check<const D: usize>(kernel: &str, squeeze: f64) {
 /// [`gradient_check`] with `extra` scene text (a wall); with a wall the cluster is squeezed
 /// towards the middle of its bottom row, so that it presses on the wall.
 fn gradient_check_with<const D: usize>(kernel: &str, squeeze: f64, extra: &str) {
-    let text = format!("{}{extra}\n[kernel]\n{kernel}\n", cluster_scene(D));
+    gradient_check_of::<D>(&cluster_scene(D), kernel, squeeze, extra);
+}
+
+/// [`gradient_check_with`] on the given cluster scene text.
+fn gradient_check_of<const D: usize>(cluster: &str, kernel: &str, squeeze: f64, extra: &str) {
+    let text = format!("{cluster}{extra}\n[kernel]\n{kernel}\n");
     let mut sim = sim::<D>(scene(&text), 1e-8, SimulationOptions::default());
     let n = sim.particles.n_fluid;
     assert!(n >= 36 && (sim.particles.n_wall() == 0) == extra.is_empty());
@@ -187,4 +192,29 @@ fn stabilised_gaussian_elastic_forces_with_a_wall_are_minus_energy_gradient_2d()
     );
     // and the same with the published kernel
     gradient_check_with::<2>("", 0.8, floor);
+}
+
+/// A body force on phase `b` (and gravity on both): its potential `-Σ V f·x` joins the energy
+/// whose gradient the forces are, in 2D and 3D.
+#[test]
+fn body_forces_are_minus_energy_gradient() {
+    for d in [2usize, 3] {
+        let f = if d == 2 {
+            "[40.0, 3000.0]"
+        } else {
+            "[40.0, -25.0, 3000.0]"
+        };
+        let cluster = cluster_scene(d).replace(
+            "density = 500.0\n",
+            &format!("density = 500.0\nbody_force = {f}\n"),
+        );
+        assert!(cluster.contains("body_force"));
+        let s = scene(&cluster);
+        assert!(mphflow::simulation::ActiveEffects::of(&s).body_force);
+        if d == 2 {
+            gradient_check_of::<2>(&cluster, "", 1.0, "");
+        } else {
+            gradient_check_of::<3>(&cluster, "", 1.0, "");
+        }
+    }
 }

@@ -73,6 +73,7 @@ const KEYS: &[&str] = &[
     "bulk_modulus",
     "bulk_viscosity",
     "surface_tension",
+    "body_force",
     "geometry",
     "shape",
     "center",

@@ -418,6 +418,11 @@ pub struct Material {
     /// Surface tension σ (N/m) of a flat free surface of this type, ≥ 0 (method.md §5).
     #[serde(default)]
     pub surface_tension: f64,
+    /// A uniform body force per unit volume `f` (N/m³, `dim` components) on this phase's
+    /// particles, beside gravity: `F_i += V f` ([`crate::effects::BodyForce`]). A `[[phase]]`
+    /// key (walls do not move); absent or zero means no body-force pass.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body_force: Option<Vec<f64>>,
 }
 
 /// A primitive on which lattice particles are selected.
@@ -657,6 +662,7 @@ impl Wall {
             bulk_modulus: self.bulk_modulus,
             bulk_viscosity: self.bulk_viscosity,
             surface_tension: self.surface_tension,
+            body_force: None,
         }
     }
 }
@@ -1239,6 +1245,9 @@ impl Scene {
         for (i, p) in self.phases.iter().enumerate() {
             let key = format!("phase[{i}] ({})", p.name);
             check_material(&key, p)?;
+            if let Some(f) = &p.body_force {
+                vec_len(&format!("{key}.body_force"), f, d)?;
+            }
             if !names.insert(p.name.clone()) {
                 return Err(bad(
                     &format!("{key}.name"),

@@ -84,6 +84,13 @@ pub fn registry() -> Vec<CaseSpec> {
             run: depth_independence,
         },
         CaseSpec {
+            name: "forced_disk",
+            title: "a body-forced disk of one fluid against a grid solution (issue 14)",
+            // joins the quick set once the default form passes it (issue 14)
+            in_quick_set: false,
+            run: forced_disk,
+        },
+        CaseSpec {
             name: "shear_drop",
             title: "C1 2D drop in simple shear: D against Ca (viscosity ratio 1)",
             in_quick_set: false,
@@ -1079,6 +1086,92 @@ fn depth_independence(opts: &ValidateOptions) -> Result<CaseRunOutput> {
         ],
     };
     Ok(finish(&run, per(l, 0.5, "bubble diameter"), outcome))
+}
+
+/// The grid solution of `cases/validation/forced_disk.toml` (t, y_c, v_c), every 0.05 s:
+/// `docs/validation/forced_disk/grid_200.txt` (h = 0.005; h = 0.01 agrees to 3e-5).
+const FORCED_DISK_GRID: [[f64; 3]; 11] = [
+    [0.0, 0.5, 0.0],
+    [0.05, 0.5004, 0.01591],
+    [0.1, 0.50156, 0.03058],
+    [0.15, 0.50344, 0.04444],
+    [0.2, 0.50599, 0.05766],
+    [0.25, 0.50919, 0.07032],
+    [0.3, 0.51301, 0.08249],
+    [0.35, 0.51743, 0.09423],
+    [0.4, 0.52242, 0.10554],
+    [0.45, 0.52797, 0.11644],
+    [0.5, 0.53405, 0.12699],
+];
+
+/// Issue 14: one fluid driven by a body force on a disk (no density or viscosity jump, no
+/// surface tension, no hydrostatic pressure) against a converged grid solution
+/// (`docs/validation/lattice-rigidity.md` §5). v_c(0.5) is gated at ±3 % (a decision: the
+/// tolerance of the depth-independence gate; validation.md has no such case), y_c(0.5) reported.
+/// Measured with the throw-away probe of §5 before this scene existed: the published kernel
+/// 0.1349 / 0.1375 / 0.1380 at 12 / 25 / 40 per diameter, the Gaussian 0.1185 / 0.1197 / 0.1191.
+fn forced_disk(opts: &ValidateOptions) -> Result<CaseRunOutput> {
+    let mut run = CaseRun::start(
+        "forced_disk.toml",
+        pick(opts, &["spacing=0.04"], &["spacing=0.02"]),
+        opts,
+        "forced_disk",
+    )?;
+    let disk = fluid_type(&run.sim, "disk")?;
+    let mut s = Sampler::every(0.05, run.sim.scene.end_time);
+    run.run(|sim| {
+        s.offer(sim, |sim| {
+            let p = &sim.particles;
+            let idx = measure::of_type(&p.type_id, p.n_fluid, disk);
+            let c: Vector<2> = measure::mean_of(&idx, |i| p.x[i]);
+            let v: Vector<2> = measure::mean_of(&idx, |i| p.u[i]);
+            [c[1], v[1]]
+        })
+    })?;
+    let samples = s.values;
+    let at = |t: f64, k: usize| {
+        interpolate(
+            &samples.iter().map(|(s, v)| (*s, v[k])).collect::<Vec<_>>(),
+            t,
+        )
+    };
+    let grid = |k: usize| {
+        FORCED_DISK_GRID
+            .iter()
+            .map(|r| (r[0], r[k]))
+            .collect::<Vec<_>>()
+    };
+    let l = run.spacing();
+    let outcome = CaseOutcome {
+        quantities: vec![
+            Quantity::new("v_c(0.5) of the disk", 0.12699, at(0.5, 1), Tolerance::Relative(0.03)),
+            Quantity::new("y_c(0.5) of the disk", 0.53405, at(0.5, 0), Tolerance::Report),
+        ],
+        charts: vec![
+            chart(
+                "disk velocity v_c",
+                "t",
+                "v_c",
+                vec![
+                    line("v_c", samples.iter().map(|(t, v)| (*t, v[1])).collect()),
+                    markers("grid solution", grid(2)),
+                ],
+            ),
+            chart(
+                "disk centroid y_c",
+                "t",
+                "y_c",
+                vec![
+                    line("y_c", samples.iter().map(|(t, v)| (*t, v[0])).collect()),
+                    markers("grid solution", grid(1)),
+                ],
+            ),
+        ],
+        notes: vec![
+            "A body force of 882 N/m³ on the disk of one fluid (ρ 1000, μ 10), no gravity; the grid solution (docs/validation/forced_disk/grid_reference.py, MAC grid and projection, h = 0.005) carries the disk with its mean velocity. The particles' disk holds 1.4 % less area than the circle at 25 per diameter.".into(),
+        ],
+    };
+    Ok(finish(&run, per(l, 0.5, "disk diameter"), outcome))
 }
 
 /// Hysing test case 2: no reference numbers (validation.md); it must reach t = 3 with every
