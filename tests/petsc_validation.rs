@@ -309,27 +309,38 @@ fn mixed_pc_lag_keeps_the_preconditioner_and_the_answer() {
     let l = scene.spacing;
     let mut reference =
         Simulation::<2>::new(scene.clone(), native(1e-10), SimulationOptions::default());
-    petsc::set_option("-pc_type", Some("lu")).unwrap();
-    let mut lu = Simulation::<2>::new(
-        scene.clone(),
-        Box::new(lagged_mixed_solver(1e-10, Some(3))),
-        SimulationOptions::default(),
-    );
-    let mut lu_iterations = vec![];
     for _ in 0..6 {
         reference.step().unwrap();
-        let r = lu.step().unwrap();
-        assert!(r.solve.converged, "{:?}", r.solve);
-        lu_iterations.push(r.solve.iterations);
     }
-    petsc::clear_option("-pc_type").unwrap();
-    let fresh: Vec<bool> = lu_iterations.iter().map(|&n| n == 1).collect();
-    assert_eq!(
-        fresh,
-        [true, false, false, true, false, false],
-        "iterations per step {lu_iterations:?}"
-    );
-    assert_same_positions("mixed, LU lagged 3", &reference, &lu, l);
+    // the shell operator, and an AIJ copy as the operator (`-mat_type`)
+    for extra in [None, Some(("-mat_type", "aij"))] {
+        petsc::set_option("-pc_type", Some("lu")).unwrap();
+        if let Some((name, value)) = extra {
+            petsc::set_option(name, Some(value)).unwrap();
+        }
+        let mut lu = Simulation::<2>::new(
+            scene.clone(),
+            Box::new(lagged_mixed_solver(1e-10, Some(3))),
+            SimulationOptions::default(),
+        );
+        let mut lu_iterations = vec![];
+        for _ in 0..6 {
+            let r = lu.step().unwrap();
+            assert!(r.solve.converged, "{extra:?}: {:?}", r.solve);
+            lu_iterations.push(r.solve.iterations);
+        }
+        petsc::clear_option("-pc_type").unwrap();
+        if let Some((name, _)) = extra {
+            petsc::clear_option(name).unwrap();
+        }
+        let fresh: Vec<bool> = lu_iterations.iter().map(|&n| n == 1).collect();
+        assert_eq!(
+            fresh,
+            [true, false, false, true, false, false],
+            "{extra:?}: iterations per step {lu_iterations:?}"
+        );
+        assert_same_positions("mixed, LU lagged 3", &reference, &lu, l);
+    }
     let mut fieldsplit = Simulation::<2>::new(
         scene,
         Box::new(lagged_mixed_solver(1e-10, Some(3))),

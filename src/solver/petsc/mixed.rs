@@ -209,7 +209,7 @@ impl MixedKsp {
         let sizes = (sys.n_u, sys.n_q);
         let over_arrays = runtime::option_value("-mat_type")?.is_none();
         let shell_allowed = over_arrays && !Self::pc_uses_amat()?;
-        let keep = self.pc_lag > 1 && shell_allowed;
+        let keep = self.pc_lag > 1;
         if self
             .kept
             .as_ref()
@@ -220,7 +220,7 @@ impl MixedKsp {
         }
         let mut stale = None;
         if let Some(kept) = self.kept.as_mut() {
-            let report = Self::solve_kept(kept, sys, y)?;
+            let report = Self::solve_kept(kept, sys, y, shell_allowed)?;
             if report.converged {
                 return Ok(report);
             }
@@ -325,18 +325,24 @@ impl MixedKsp {
         solved
     }
 
-    /// A solve on the kept preconditioner: this step's shell operator, the earlier Pmat.
+    /// A solve on the kept preconditioner: this step's operator (the shell over it, or an AIJ
+    /// copy where `-mat_type` or a `use_amat` option rules the shell out), the earlier Pmat.
     fn solve_kept(
         kept: &mut KeptSetup,
         sys: &MixedSystem,
         y: &mut [f64],
+        shell_allowed: bool,
     ) -> Result<SolveReport, PetscError> {
-        // SAFETY: `sys.matrix` is borrowed for this whole call, and the KSP's operator is set back
-        // to the Pmat before it returns.
-        let shell = unsafe { Mat::shell_over(&sys.matrix)? };
+        let amat = if shell_allowed {
+            // SAFETY: `sys.matrix` is borrowed for this whole call, and the KSP's operator is set
+            // back to the Pmat before it returns.
+            unsafe { Mat::shell_over(&sys.matrix)? }
+        } else {
+            Mat::from_block_csr_unsymmetric(&sys.matrix)?
+        };
         // SAFETY: valid KSP and Mats of equal sizes (checked by the caller through `sizes`).
         unsafe {
-            check(ffi::KSPSetOperators(kept.ksp.0, shell.0, kept.pmat.0))?;
+            check(ffi::KSPSetOperators(kept.ksp.0, amat.0, kept.pmat.0))?;
             check(ffi::KSPSetReusePreconditioner(
                 kept.ksp.0,
                 ffi::PetscBool::PETSC_TRUE,
