@@ -28,7 +28,8 @@ pub struct StepRecord {
     pub elastic: f64,
     /// Surface energy `U_A + U_G`.
     pub surface: f64,
-    /// Gravity potential `-Σ m g·x`.
+    /// Potential of the uniform external forces: gravity's `-Σ m g·x` plus any phase body
+    /// force's `-Σ V f·x` (column `gravity_potential`).
     pub gravity: f64,
     /// Staggered total `H^n`.
     pub total_h: f64,
