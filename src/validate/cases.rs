@@ -864,19 +864,24 @@ fn shear_drop_ratio(opts: &ValidateOptions) -> Result<CaseRunOutput> {
 // ---------------------------------------------------------------- Hysing rising bubble
 
 /// Per-sample bubble figures: (t, y_c, v_c, circularity, area).
+/// The mean height and the mean vertical velocity of the fluid particles of type `t`.
+fn mean_height_and_rise(sim: &Simulation<2>, t: u16) -> [f64; 2] {
+    let p = &sim.particles;
+    let idx = measure::of_type(&p.type_id, p.n_fluid, t);
+    let c: Vector<2> = measure::mean_of(&idx, |i| p.x[i]);
+    let v: Vector<2> = measure::mean_of(&idx, |i| p.u[i]);
+    [c[1], v[1]]
+}
+
 fn bubble_series(run: &mut CaseRun, interval: f64) -> Result<Vec<(f64, [f64; 4])>> {
     let gas = fluid_type(&run.sim, "gas")?;
     let t_end = run.sim.scene.end_time;
     let mut s = Sampler::every(interval, t_end);
     run.run(|sim| {
         s.offer(sim, |sim| {
-            let p = &sim.particles;
-            let l = sim.scene.spacing;
-            let idx = measure::of_type(&p.type_id, p.n_fluid, gas);
-            let c: Vector<2> = measure::mean_of(&idx, |i| p.x[i]);
-            let v: Vector<2> = measure::mean_of(&idx, |i| p.u[i]);
-            let shape = drop_interface(sim, gas, l);
-            [c[1], v[1], shape.circularity(), shape.area]
+            let [y, v] = mean_height_and_rise(sim, gas);
+            let shape = drop_interface(sim, gas, sim.scene.spacing);
+            [y, v, shape.circularity(), shape.area]
         })
     })?;
     Ok(s.values)
@@ -1119,15 +1124,7 @@ fn forced_disk(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     )?;
     let disk = fluid_type(&run.sim, "disk")?;
     let mut s = Sampler::every(0.05, run.sim.scene.end_time);
-    run.run(|sim| {
-        s.offer(sim, |sim| {
-            let p = &sim.particles;
-            let idx = measure::of_type(&p.type_id, p.n_fluid, disk);
-            let c: Vector<2> = measure::mean_of(&idx, |i| p.x[i]);
-            let v: Vector<2> = measure::mean_of(&idx, |i| p.u[i]);
-            [c[1], v[1]]
-        })
-    })?;
+    run.run(|sim| s.offer(sim, |sim| mean_height_and_rise(sim, disk)))?;
     let samples = s.values;
     let at = |t: f64, k: usize| {
         interpolate(
