@@ -1094,78 +1094,112 @@ fn depth_independence(opts: &ValidateOptions) -> Result<CaseRunOutput> {
 }
 
 /// The grid solution of `cases/validation/forced_disk.toml` (t, y_c, v_c), every 0.05 s:
-/// `docs/validation/forced_disk/grid_200.txt` (h = 0.005; h = 0.01 agrees to 3e-5).
+/// `docs/validation/forced_disk/grid_200_material.txt` (h = 0.005, the disk carried by marker
+/// points as material fluid; h = 0.01 gives v_c(0.5) = 0.12643, a rigid disk 0.12699).
 const FORCED_DISK_GRID: [[f64; 3]; 11] = [
     [0.0, 0.5, 0.0],
-    [0.05, 0.5004, 0.01591],
-    [0.1, 0.50156, 0.03058],
-    [0.15, 0.50344, 0.04444],
-    [0.2, 0.50599, 0.05766],
-    [0.25, 0.50919, 0.07032],
-    [0.3, 0.51301, 0.08249],
-    [0.35, 0.51743, 0.09423],
-    [0.4, 0.52242, 0.10554],
-    [0.45, 0.52797, 0.11644],
-    [0.5, 0.53405, 0.12699],
+    [0.05, 0.50041, 0.0159],
+    [0.1, 0.50157, 0.03056],
+    [0.15, 0.50345, 0.04442],
+    [0.2, 0.50601, 0.05764],
+    [0.25, 0.50921, 0.0703],
+    [0.3, 0.51303, 0.08246],
+    [0.35, 0.51745, 0.09415],
+    [0.4, 0.52244, 0.1054],
+    [0.45, 0.52799, 0.11621],
+    [0.5, 0.53406, 0.12659],
 ];
 
+/// The grid's v_c(0.5) at a hundredth of the force (8.82 N/m³), h = 0.005
+/// (`docs/validation/forced_disk/grid_200_material_F100.txt`).
+const FORCED_DISK_GRID_F100: f64 = 0.00126843;
+
 /// Issue 14: one fluid driven by a body force on a disk (no density or viscosity jump, no
-/// surface tension, no hydrostatic pressure) against a converged grid solution
-/// (`docs/validation/lattice-rigidity.md` §5). v_c(0.5) is gated at ±3 % (a decision: the
-/// tolerance of the depth-independence gate; validation.md has no such case), y_c(0.5) reported.
-/// Measured with the throw-away probe of §5 before this scene existed: the published kernel
-/// 0.1349 / 0.1375 / 0.1380 at 12 / 25 / 40 per diameter, the Gaussian 0.1185 / 0.1197 / 0.1191.
+/// surface tension) against a converged grid solution (`docs/validation/lattice-rigidity.md`
+/// §5–6). Four runs, each v_c(0.5) gated at ±3 % (a decision: the tolerance of the
+/// depth-independence gate; validation.md has no such case):
+/// - as given: the grid's 0.12659;
+/// - at a hundredth of the force, where no particle moves more than 0.01 spacing: the method's
+///   operators on the initial lattice, against the grid at that force (the flow is Stokes-like:
+///   the grid's v_c/F changes by 0.3 % between the two forces);
+/// - under a hydrostatic head: gravity 0.98 (Hysing's) and 9.81 m/s². The disk is as dense as
+///   the liquid, so gravity adds ρg(H − y) and nothing else, and the answer is the grid's
+///   0.12659 again. This is issue 14's depth test in one fluid: a lattice whose shear stiffness
+///   grows with the pressure fails it.
 fn forced_disk(opts: &ValidateOptions) -> Result<CaseRunOutput> {
-    let mut run = CaseRun::start(
-        "forced_disk.toml",
-        pick(opts, &["spacing=0.04"], &["spacing=0.02"]),
-        opts,
-        "forced_disk",
-    )?;
-    let disk = fluid_type(&run.sim, "disk")?;
-    let mut s = Sampler::every(0.05, run.sim.scene.end_time);
-    run.run(|sim| s.offer(sim, |sim| mean_height_and_rise(sim, disk)))?;
-    let samples = s.values;
-    let at = |t: f64, k: usize| {
-        interpolate(
-            &samples.iter().map(|(s, v)| (*s, v[k])).collect::<Vec<_>>(),
-            t,
-        )
-    };
+    let variants: [(&str, &[&str], f64, f64); 4] = [
+        ("as given", &[], 1.0, FORCED_DISK_GRID[10][2]),
+        (
+            "at F/100 (100 v_c)",
+            &["phase.disk.body_force=[0.0, 8.82]"],
+            100.0,
+            100.0 * FORCED_DISK_GRID_F100,
+        ),
+        (
+            "under Hysing's head (g = 0.98)",
+            &["gravity=[0.0, -0.98]"],
+            1.0,
+            FORCED_DISK_GRID[10][2],
+        ),
+        (
+            "under a water head (g = 9.81)",
+            &["gravity=[0.0, -9.81]"],
+            1.0,
+            FORCED_DISK_GRID[10][2],
+        ),
+    ];
+    let spacing = pick(opts, &["spacing=0.04"], &["spacing=0.02"]);
+    let (mut quantities, mut v_lines, mut y_c) = (vec![], vec![], vec![]);
+    let mut last = None;
+    for (label, extra, scale, expected) in variants {
+        let mut o = spacing.to_vec();
+        o.extend_from_slice(extra);
+        let mut run = CaseRun::start("forced_disk.toml", &o, opts, "forced_disk")?;
+        let disk = fluid_type(&run.sim, "disk")?;
+        let mut s = Sampler::every(0.05, run.sim.scene.end_time);
+        run.run(|sim| s.offer(sim, |sim| mean_height_and_rise(sim, disk)))?;
+        let v: Vec<(f64, f64)> = s.values.iter().map(|(t, v)| (*t, scale * v[1])).collect();
+        quantities.push(Quantity::new(
+            &format!("v_c(0.5) of the disk, {label}"),
+            expected,
+            interpolate(&v, 0.5),
+            Tolerance::Relative(0.03),
+        ));
+        if y_c.is_empty() {
+            y_c = s.values.iter().map(|(t, v)| (*t, v[0])).collect();
+        }
+        v_lines.push(line(label, v));
+        last = Some(run);
+    }
+    quantities.push(Quantity::new(
+        "y_c(0.5) of the disk, as given",
+        FORCED_DISK_GRID[10][1],
+        interpolate(&y_c, 0.5),
+        Tolerance::Report,
+    ));
     let grid = |k: usize| {
         FORCED_DISK_GRID
             .iter()
             .map(|r| (r[0], r[k]))
             .collect::<Vec<_>>()
     };
+    v_lines.push(markers("grid solution", grid(2)));
+    let run = last.expect("four runs");
     let l = run.spacing();
     let outcome = CaseOutcome {
-        quantities: vec![
-            Quantity::new("v_c(0.5) of the disk", 0.12699, at(0.5, 1), Tolerance::Relative(0.03)),
-            Quantity::new("y_c(0.5) of the disk", 0.53405, at(0.5, 0), Tolerance::Report),
-        ],
+        quantities,
         charts: vec![
+            chart("disk velocity v_c", "t", "v_c", v_lines),
             chart(
-                "disk velocity v_c",
-                "t",
-                "v_c",
-                vec![
-                    line("v_c", samples.iter().map(|(t, v)| (*t, v[1])).collect()),
-                    markers("grid solution", grid(2)),
-                ],
-            ),
-            chart(
-                "disk centroid y_c",
+                "disk centroid y_c, as given",
                 "t",
                 "y_c",
-                vec![
-                    line("y_c", samples.iter().map(|(t, v)| (*t, v[0])).collect()),
-                    markers("grid solution", grid(1)),
-                ],
+                vec![line("y_c", y_c), markers("grid solution", grid(1))],
             ),
         ],
         notes: vec![
-            "A body force of 882 N/m³ on the disk of one fluid (ρ 1000, μ 10), no gravity; the grid solution (docs/validation/forced_disk/grid_reference.py, MAC grid and projection, h = 0.005) carries the disk with its mean velocity. The particles' disk holds 1.4 % less area than the circle at 25 per diameter.".into(),
+            "A body force of 882 N/m³ on the disk of one fluid (ρ 1000, μ 10), no gravity unless said; the grid solution (docs/validation/forced_disk/grid_reference.py, MAC grid and projection, h = 0.005) carries the disk as material fluid on marker points. The particles' disk holds 1.4 % less area than the circle at 25 per diameter.".into(),
+            "At F/100 the particles move a hundredth of a spacing: that run checks the discrete operators on the initial lattice. Under gravity the disk is as dense as the liquid, so gravity adds a hydrostatic pressure and nothing else; v_c must not change.".into(),
         ],
     };
     Ok(finish(&run, per(l, 0.5, "disk diameter"), outcome))
