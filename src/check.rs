@@ -176,6 +176,15 @@ pub fn check(scene: &Scene) -> CheckReport {
     };
     let _ = writeln!(
         t,
+        "bulk-term divergence: {} (kernel.divergence)",
+        match k.divergence {
+            crate::kernel::BulkDivergence::Plain => "plain, D_k = Σ g e·(u_k − u_j) (method.md §3.1)",
+            crate::kernel::BulkDivergence::Isotropic =>
+                "isotropic, D_k with each neighbourhood's second moment made isotropic (L_k = (tr B_k/d) B_k⁻¹)",
+        }
+    );
+    let _ = writeln!(
+        t,
         "linear system: {}{} ([solver] formulation, --formulation), backend {}",
         match scene.solver.formulation() {
             crate::scene::Formulation::Velocity => "velocity, A = M + K + C Λ Cᵀ",

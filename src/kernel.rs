@@ -53,6 +53,43 @@ pub struct Kernels {
     /// Lattice virial `γ_e = −(1/d) Σ_m r w_e'(r)` of the elastic kernel (1 in the continuum):
     /// the mean stress of a uniform elastic pressure `π` is `γ_e π`.
     pub elastic_virial: f64,
+    /// How the bulk-viscosity term measures the divergence `D_k` (see [`BulkDivergence`]).
+    pub divergence: BulkDivergence,
+}
+
+/// How the bulk-viscosity term `λ_k D_k` measures the divergence of particle `k` (scene key
+/// `kernel.divergence`; `plain` unless set).
+///
+/// `plain` is method.md §3.1's `D_k = Σ_j g_kj e_kj·(u_k − u_j)` (`g = −w_p'`, `R_P = 1.75 l`).
+/// For a linear velocity field `u = A x` it gives `D_k = B_k : A` with the neighbourhood's
+/// second moment `B_k = Σ_j (g_kj/r_kj) x_kj ⊗ x_kj`. On a lattice `B_k` is isotropic and a
+/// divergence-free `A` gives 0; once the particles have moved, `B_k` is not, and a shear reads
+/// as a divergence. With λ/μ = 10⁴ (Hysing's tank, the forced disk), an anisotropy of 1 % in
+/// `B_k` already resists shear like a second viscosity: the incompressibility constraint locks.
+///
+/// `isotropic` measures `D̃_k = Σ_j (L_k g_kj e_kj)·(u_k − u_j)` with
+/// `L_k = (tr B_k / d) B_k⁻¹`: exact (`(tr B_k/d) tr A`) for every linear field on any set of
+/// neighbours, `L_k = I` on the perfect lattice. **Decisions:** `L_k` keeps the plain measure's
+/// size (`tr B_k/d`), so a compression reads as before; `B_k`'s eigenvalues are clamped below
+/// at a quarter of their mean, so a particle with neighbours on one side only (a free surface,
+/// a splash) is amplified at most 4× along the missing direction. The λ term stays a
+/// dissipation function `½ Σ λ D̃² V ≥ 0`, so the velocity system stays symmetric positive
+/// definite and the energy cannot grow; `D̃_k` is a sum of pair differences, so momentum is
+/// conserved, and `Σ_j (L_k g_kj/r_kj) x_kj ⊗ x_kj = (tr B_k/d) I` is symmetric, so a rigid
+/// rotation reads as 0 and angular momentum is conserved too (`tests/conservation.rs`).
+///
+/// Measured (`docs/validation/lattice-rigidity.md` §6, with `kernel.elastic = "gaussian"`, 12
+/// per diameter): the forced disk's v_c(0.5) goes from 0.1185 to 0.1268 (grid 0.1266), Hysing
+/// case 1's bubble from 0.179 to 0.1968 (Hysing 0.1963) at every depth. **Opt-in, outside both
+/// forms**: the published form keeps `plain` (issue 12).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BulkDivergence {
+    /// method.md §3.1's `D_k`, as published.
+    #[default]
+    Plain,
+    /// `D_k` with the neighbourhood's second moment made isotropic.
+    Isotropic,
 }
 
 /// Which weight function measures the volumetric strain `ε` of the elastic potential
@@ -206,6 +243,7 @@ impl Kernels {
             stabiliser: 0.0,
             stabiliser_c: 1.0,
             elastic_virial: 1.0,
+            divergence: BulkDivergence::Plain,
         };
         k.n0a = k.lattice_sum(r_a, |r| k.w_a(r));
         k.n0p = k.lattice_sum(r_p, |r| k.w_q(r, r_p));
@@ -265,6 +303,12 @@ impl Kernels {
         self.e_norm = self.volume / shape_integral;
         self.n0e = self.lattice_sum(self.r_e, |r| self.w_e(r));
         self.elastic_virial = -self.lattice_sum(self.r_e, |r| r * self.dw_e(r)) / self.dim as f64;
+        self
+    }
+
+    /// The bulk term's divergence measure ([`BulkDivergence`]).
+    pub fn with_bulk_divergence(mut self, d: BulkDivergence) -> Self {
+        self.divergence = d;
         self
     }
 

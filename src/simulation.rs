@@ -239,6 +239,7 @@ pub fn scene_kernels(scene: &Scene) -> Kernels {
             )
             .with_elastic_stabiliser(scene.kernel.elastic_stabiliser.unwrap_or(0.0)),
     };
+    let k = k.with_bulk_divergence(scene.kernel.divergence.unwrap_or_default());
     match scene.kernel.viscosity_normalisation() {
         crate::scene::ViscosityNormalisation::Lattice => k,
         crate::scene::ViscosityNormalisation::Continuum => k.with_continuum_viscosity(),
@@ -907,6 +908,12 @@ impl<const D: usize> Simulation<D> {
             &self.strain,
         );
         let own_kernel = k.elastic != ElasticKernel::Pressure;
+        // this step's measure (the plain one before the first step)
+        let plain = crate::system::DivergenceMetric::default();
+        let metric = match &self.assembler.divergence {
+            m if m.covers(p.len()) => m,
+            _ => &plain,
+        };
         let (mut pi, mut pi_p) = (vec![], vec![]);
         if own_kernel {
             elastic::own_kernel_pressures(k, p, mats, strain, &self.strain_p, &mut pi, &mut pi_p);
@@ -918,7 +925,8 @@ impl<const D: usize> Simulation<D> {
                 let mut d = 0.0;
                 for e in nl.within(i, k.r_p) {
                     if e.r > 0.0 {
-                        d += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx.dot(&(p.u[i] - p.u[e.j as usize]));
+                        let c = metric.apply(i, (-k.dw_q(e.r, k.r_p) / e.r) * e.dx);
+                        d += c.dot(&(p.u[i] - p.u[e.j as usize]));
                     }
                 }
                 let elastic = if own_kernel {

@@ -142,6 +142,15 @@ fn wrong_type_names_the_line_and_the_type_wanted() {
         &[],
         &["line 1", "dim = 2.5", "a whole number"],
     );
+    // an enumerated key lists its values
+    expect_error(
+        &edit(GOOD, "[solver]", "[kernel]\ndivergence = \"iso\"\n[solver]"),
+        &[],
+        &[
+            "divergence = \"iso\"",
+            "unknown variant `iso`, expected `plain` or `isotropic`",
+        ],
+    );
 }
 
 #[test]

@@ -8,6 +8,16 @@ use mphflow::simulation::SimulationOptions;
 /// the solver-residual term `Δt V |r·U|` of method.md §7 (bounded by `Δt V rtol ||b|| ||U||`).
 #[test]
 fn energy_never_increases_without_elasticity_and_surface_tension() {
+    energy_never_increases("");
+}
+
+/// The same with the isotropic divergence: the λ term is still a dissipation `½ Σ λ D̃² V`.
+#[test]
+fn energy_never_increases_with_the_isotropic_divergence() {
+    energy_never_increases("[kernel]\ndivergence = \"isotropic\"\n");
+}
+
+fn energy_never_increases(kernel: &str) {
     let text = r#"
 dim = 2
 spacing = 0.05
@@ -41,8 +51,9 @@ velocity = [0.5, 0.2]
 phase = "light"
 geometry = { shape = "circle", center = [0.25, 0.3], radius = 0.12 }
 "#;
+    let text = format!("{text}{kernel}");
     let rtol = 1e-10;
-    let mut sim = sim::<2>(scene(text), rtol, SimulationOptions::default());
+    let mut sim = sim::<2>(scene(&text), rtol, SimulationOptions::default());
     assert!(
         !sim.effects.surface_tension
             && !sim.effects.elasticity
@@ -127,6 +138,13 @@ fn periodic_box_conserves_linear_momentum_with_the_gaussian_elastic_kernel() {
     periodic_momentum("[kernel]\nelastic = \"gaussian\"\nelastic_radius = 5.0\n");
 }
 
+#[test]
+fn periodic_box_conserves_linear_momentum_with_the_isotropic_divergence() {
+    periodic_momentum(
+        "[kernel]\nelastic = \"gaussian\"\nelastic_radius = 5.0\ndivergence = \"isotropic\"\n",
+    );
+}
+
 fn periodic_momentum(kernel: &str) {
     let text = format!("{}{kernel}", periodic_box());
     let mut sim = sim::<2>(scene(&text), 1e-13, SimulationOptions::default());
@@ -159,6 +177,14 @@ fn free_rotating_disk_conserves_angular_momentum() {
 #[test]
 fn free_rotating_disk_conserves_angular_momentum_with_the_gaussian_elastic_kernel() {
     rotating_disk("[kernel]\nelastic = \"gaussian\"\n");
+}
+
+/// The same with the isotropic divergence of the bulk term (`Σ_j L_k g e ⊗ x` is symmetric,
+/// so the λ forces exert no torque), alone and with the Gaussian.
+#[test]
+fn free_rotating_disk_conserves_angular_momentum_with_the_isotropic_divergence() {
+    rotating_disk("[kernel]\ndivergence = \"isotropic\"\n");
+    rotating_disk("[kernel]\nelastic = \"gaussian\"\ndivergence = \"isotropic\"\n");
 }
 
 fn rotating_disk(kernel: &str) {

@@ -314,6 +314,20 @@ fn budget_closes_with_a_rotating_tank() {
     }
 }
 
+/// The rotating tank with the isotropic divergence of the bulk term: the walls' λ forces act
+/// through `L_k C` while the elastic ones keep the plain `C`, and the energy flows measure the
+/// same `D̃`; the budget closes only if all three agree.
+#[test]
+fn budget_closes_with_a_rotating_tank_and_the_isotropic_divergence() {
+    let text = format!(
+        "{}[kernel]\ndivergence = \"isotropic\"\n",
+        rotating_tank(0.5)
+    );
+    let c = closure::<2>(&text, 150);
+    assert_closes(&c);
+    assert!(c.wall_work > 0.0, "the tank spins the fluid up: {c:?}");
+}
+
 /// The 3D code path: a periodic Couette box with a lid translating obliquely, and gravity. The
 /// periodic width (8 l) exceeds 2 R_max, so every pair has one minimum image.
 #[test]

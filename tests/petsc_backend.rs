@@ -143,6 +143,7 @@ fn lattice_system(dim: usize, side: usize, seed: u64) -> VelocitySystem {
         matrix: a,
         rhs,
         coupling: Default::default(),
+        divergence: Default::default(),
         implicit_coupling: false,
     }
 }

@@ -468,6 +468,12 @@ fn mixed_form_agrees_with_velocity_form_2d() {
         "2D density ratio 1, moving walls",
         case("bubble_rise.toml", &single),
     );
+    let mut isotropic = single.to_vec();
+    isotropic.push("kernel.divergence=\"isotropic\"");
+    compare_mixed::<2>(
+        "2D density ratio 1, moving walls, isotropic divergence",
+        case("bubble_rise.toml", &isotropic),
+    );
 }
 
 #[test]

@@ -33,6 +33,23 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
     );
     assert_eq!(default.kernel.elastic(), ElasticKernel::Pressure);
     assert!(!default.to_toml().contains("[method]"));
+    // unset, the divergence measure is the published one and stays out of the resolved scene
+    assert_eq!(default.kernel.divergence, None);
+    assert!(!default.to_toml().contains("divergence"));
+    let iso = Scene::load(
+        &bubble(),
+        &[
+            "method.form=\"published\"".into(),
+            "kernel.divergence=\"isotropic\"".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(
+        iso.form_departures(),
+        vec!["kernel.divergence = \"isotropic\"".to_string()]
+    );
+    let built = mphflow::simulation::scene_kernels(&iso);
+    assert_eq!(built.divergence, mphflow::kernel::BulkDivergence::Isotropic);
     let published = Scene::load(&bubble(), &["method.form=\"published\"".into()]).unwrap();
     assert_eq!(
         published.walls[0].viscous_boundary(),
@@ -43,6 +60,7 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
         ViscosityNormalisation::Continuum
     );
     assert_eq!(published.kernel.elastic(), ElasticKernel::Pressure);
+    assert_eq!(published.kernel.divergence, None);
     assert!(published.form_departures().is_empty());
     // the resolved scene round-trips, so checkpoints of either form hash the same on resume
     let again = Scene::from_toml_str(&published.to_toml(), "resolved", &[]).unwrap();

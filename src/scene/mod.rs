@@ -7,7 +7,7 @@
 
 pub mod fill;
 
-use crate::kernel::ElasticKernel;
+use crate::kernel::{BulkDivergence, ElasticKernel};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -228,6 +228,11 @@ pub struct KernelRatios {
     /// scene while unset, so the scene hashes of earlier Gaussian runs hold.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub elastic_stabiliser: Option<f64>,
+    /// The bulk term's divergence measure ([`BulkDivergence`]): `"plain"` (unset: both forms,
+    /// the published method) or the opt-in `"isotropic"`. Left out of the resolved scene while
+    /// unset, so earlier scene hashes hold.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divergence: Option<BulkDivergence>,
 }
 
 /// Default `kernel.elastic_width` (`h_e / l`).
@@ -380,6 +385,7 @@ impl Default for KernelRatios {
             elastic_width: None,
             elastic_radius: None,
             elastic_stabiliser: None,
+            divergence: None,
         }
     }
 }
@@ -954,6 +960,9 @@ impl Scene {
         }
         if self.kernel.elastic() == ElasticKernel::Gaussian {
             out.push("kernel.elastic = \"gaussian\"".into());
+        }
+        if self.kernel.divergence == Some(BulkDivergence::Isotropic) {
+            out.push("kernel.divergence = \"isotropic\"".into());
         }
         for w in &self.walls {
             let v = w.viscous_boundary();

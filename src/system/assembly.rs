@@ -7,7 +7,7 @@
 //! Wall particles are pressure carriers (columns of `C`) and viscous partners with prescribed
 //! velocities, which enter the right-hand side.
 
-use super::{BlockCsr, RowSlots, VelocitySystem};
+use super::{BlockCsr, DivergenceMetric, RowSlots, VelocitySystem};
 use crate::kernel::{ElasticKernel, Kernels};
 use crate::neighbors::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
@@ -45,6 +45,9 @@ pub struct VelocityAssembler<const D: usize> {
     /// Wall-velocity part `d_k^w = Σ_j g_kj e_kj · (u_k[k wall] - u_j[j wall])` of the
     /// divergence of each particle (zero without walls), so that `p_k` holds `λ_k d_k^w`.
     pub wall_divergence: Vec<f64>,
+    /// The bulk term's divergence measure ([`DivergenceMetric`]), from
+    /// [`Self::explicit_pressure`]; copied into the system by [`Self::inertia_and_pressure`].
+    pub divergence: DivergenceMetric,
 }
 
 impl<const D: usize> VelocityAssembler<D> {
@@ -140,6 +143,8 @@ impl<const D: usize> VelocityAssembler<D> {
         strain: &[f64],
     ) {
         let n = p.len();
+        self.divergence.update(k, nl, n);
+        let metric = &self.divergence;
         self.c_self.clear();
         self.c_self.par_extend((0..n).into_par_iter().map(|i| {
             let mut c = Vector::<D>::zeros();
@@ -148,7 +153,7 @@ impl<const D: usize> VelocityAssembler<D> {
                     c += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx;
                 }
             }
-            c
+            metric.apply(i, c)
         }));
         self.explicit_pressure.clear();
         if k.elastic != ElasticKernel::Pressure {
@@ -172,6 +177,7 @@ impl<const D: usize> VelocityAssembler<D> {
         mats: &MaterialTable,
     ) {
         let nf = p.n_fluid;
+        let metric = &self.divergence;
         self.wall_divergence.clear();
         self.wall_divergence.resize(p.len(), 0.0);
         self.explicit_pressure
@@ -199,7 +205,9 @@ impl<const D: usize> VelocityAssembler<D> {
                     } else {
                         Vector::<D>::zeros()
                     };
-                    d += (-k.dw_q(e.r, k.r_p) / e.r) * e.dx.dot(&(ui - uj));
+                    d += metric
+                        .apply(i, (-k.dw_q(e.r, k.r_p) / e.r) * e.dx)
+                        .dot(&(ui - uj));
                 }
                 *dw = d;
                 *pk += lam * d;
@@ -231,6 +239,8 @@ impl<const D: usize> VelocityAssembler<D> {
         let col_idx = &a.col_idx;
         let rows = split_rows(&mut a.values, row_ptr, b2);
         let c_self = &self.c_self;
+        let metric = &self.divergence;
+        sys.divergence.clone_from(metric);
         let pk = &self.explicit_pressure;
         let dw = &self.wall_divergence;
         // p_k without λ_k d_k^w when the pressure rows carry it (mixed form)
@@ -239,6 +249,16 @@ impl<const D: usize> VelocityAssembler<D> {
                 pk[kk]
             } else {
                 pk[kk] - mats.bulk_viscosity[p.type_id[kk] as usize] * dw[kk]
+            }
+        };
+        // With the isotropic measure only the λ part λ_k d_k^w of p_k acts through L_k C; the
+        // elastic part κ ε⁺ stays the gradient of U_el (plain C).
+        let split = !metric.is_plain() && couple && !dw.is_empty();
+        let bulk_of = |kk: usize| {
+            if split {
+                mats.bulk_viscosity[p.type_id[kk] as usize] * dw[kk]
+            } else {
+                0.0
             }
         };
         let rp = k.r_p;
@@ -272,7 +292,7 @@ impl<const D: usize> VelocityAssembler<D> {
                                 continue;
                             }
                             // C_jk = g_kj e_jk = -g_kj e_kj
-                            let c_jk = (k.dw_q(e.r, rp) / e.r) * e.dx;
+                            let c_jk = metric.apply(kk, (k.dw_q(e.r, rp) / e.r) * e.dx);
                             let q = pos(j);
                             add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_jk);
                         }
@@ -285,8 +305,15 @@ impl<const D: usize> VelocityAssembler<D> {
                         }
                         let kk = e.j as usize;
                         let g_over_r = -k.dw_q(e.r, rp) / e.r;
-                        add_centre(kk, g_over_r * e.dx);
-                        f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
+                        add_centre(kk, metric.apply(kk, g_over_r * e.dx));
+                        if split {
+                            let (bi, bk) = (bulk_of(i), bulk_of(kk));
+                            f += (g_over_r * (p_of(i) - bi + p_of(kk) - bk)) * e.dx
+                                + metric.apply(i, (g_over_r * bi) * e.dx)
+                                + metric.apply(kk, (g_over_r * bk) * e.dx);
+                        } else {
+                            f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
+                        }
                     }
                     let b = (rho / dt) * u_star[i] - f;
                     for r in 0..D {
@@ -310,8 +337,16 @@ impl<const D: usize> VelocityAssembler<D> {
         with_schur: bool,
         sys: &mut VelocitySystem,
     ) {
-        sys.coupling
-            .assemble(k, nl, p, mats, &self.c_self, dt, with_schur);
+        sys.coupling.assemble(
+            k,
+            nl,
+            p,
+            mats,
+            &self.c_self,
+            &self.divergence,
+            dt,
+            with_schur,
+        );
     }
 
     /// Adds the viscous block `K` and its wall right-hand side `Σ_wall c_ij e eᵀ u_j`

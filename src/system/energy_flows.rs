@@ -89,6 +89,7 @@ fn bulk_terms<const D: usize>(
     mats: &MaterialTable,
     u_new: &[f64],
     walls_move: bool,
+    metric: &super::DivergenceMetric,
 ) -> (f64, f64, f64) {
     let nf = p.n_fluid;
     let weight = PressureWeight::new(k);
@@ -111,17 +112,17 @@ fn bulk_terms<const D: usize>(
             if e.r == 0.0 || (is_wall && j >= nf && !walls_move) {
                 continue;
             }
-            let g = weight.g_over_r(e.r);
+            let c = metric.apply(kk, weight.g_over_r(e.r) * e.dx);
             if j < nf {
                 touches_fluid = true;
-                d_fluid += g * e.dx.dot(&(uk_fluid - fluid_new(j)));
+                d_fluid += c.dot(&(uk_fluid - fluid_new(j)));
                 if walls_move && is_wall {
-                    d_wall += g * e.dx.dot(&uk_wall);
+                    d_wall += c.dot(&uk_wall);
                 }
             } else {
-                d_fluid += g * e.dx.dot(&uk_fluid);
+                d_fluid += c.dot(&uk_fluid);
                 if walls_move {
-                    d_wall += g * e.dx.dot(&(uk_wall - p.u[j]));
+                    d_wall += c.dot(&(uk_wall - p.u[j]));
                 }
             }
         }
@@ -178,7 +179,7 @@ pub fn step_energy_flows<const D: usize>(
     let au = &scratch[..];
     let [u_a_u, u_b] = reduce::sums(u_new.len(), |i| [au[i] * u_new[i], sys.rhs[i] * u_new[i]]);
 
-    let (bulk, wall_bulk, u_cc_u) = bulk_terms(k, nl, p, mats, u_new, walls_move);
+    let (bulk, wall_bulk, u_cc_u) = bulk_terms(k, nl, p, mats, u_new, walls_move, &sys.divergence);
     // Uᵀ K U of the assembled matrix
     let u_k_u = u_a_u - u_m_u - u_cc_u;
 
@@ -282,10 +283,10 @@ pub fn pairwise_energy_flows<const D: usize>(
         let wall_only = |i: usize| if i < nf { Vector::<D>::zeros() } else { p.u[i] };
         let (mut d, mut d_wall) = (0.0, 0.0);
         for e in list.iter().filter(|e| e.r > 0.0) {
-            let g_over_r = -k.dw_q(e.r, k.r_p) / e.r;
+            let c = sys.divergence.apply(kk, (-k.dw_q(e.r, k.r_p) / e.r) * e.dx);
             let j = e.j as usize;
-            d += g_over_r * e.dx.dot(&(velocity(kk) - velocity(j)));
-            d_wall += g_over_r * e.dx.dot(&(wall_only(kk) - wall_only(j)));
+            d += c.dot(&(velocity(kk) - velocity(j)));
+            d_wall += c.dot(&(wall_only(kk) - wall_only(j)));
         }
         bulk += lam * d * d;
         wall_work += lam * d * d_wall;

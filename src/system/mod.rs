@@ -2,6 +2,7 @@
 
 pub mod assembly;
 pub mod block_csr;
+pub mod divergence;
 pub mod energy_flows;
 pub mod mixed;
 pub mod pressure_coupling;
@@ -11,6 +12,7 @@ pub use assembly::{
 };
 
 pub use block_csr::{BlockCsr, RowSlots};
+pub use divergence::DivergenceMetric;
 pub use energy_flows::{pairwise_energy_flows, step_energy_flows, EnergyFlows};
 pub use mixed::MixedSystem;
 pub use pressure_coupling::PressureCoupling;
@@ -33,6 +35,8 @@ pub struct VelocitySystem {
     /// `M`, `C`, `Λ` and `S = Λ⁻¹ + Cᵀ M⁻¹ C`, assembled only for the pressure-Schur
     /// preconditioner and the mixed formulation (empty otherwise).
     pub coupling: PressureCoupling,
+    /// The bulk term's divergence measure of this step ([`DivergenceMetric`]; plain: empty).
+    pub divergence: DivergenceMetric,
     /// `matrix` holds only `M + K` and `A = matrix + C Λ Cᵀ` is applied through `coupling`
     /// ([`VelocitySystem::apply`]): the mixed formulation never assembles `C Λ Cᵀ`.
     pub implicit_coupling: bool,
@@ -141,6 +145,7 @@ impl VelocitySystem {
             matrix: m,
             rhs: self.rhs.clone(),
             coupling: self.coupling.clone(),
+            divergence: self.divergence.clone(),
             implicit_coupling: false,
         }
     }

@@ -95,7 +95,8 @@ impl PressureCoupling {
     }
 
     /// Fills `M`, `C`, `Λ`, the diagonal of `S` and, when `with_schur`, `S` itself from the
-    /// neighbour lists (method.md §3.2). `c_self[k]` is `C_kk = Σ_{m ∈ N_P(k)} g_km e_km`.
+    /// neighbour lists (method.md §3.2). `c_self[k]` is `C_kk = Σ_{m ∈ N_P(k)} g_km e_km`, and
+    /// every column of `C` carries its centre's `L_k` ([`super::DivergenceMetric`]).
     #[allow(clippy::too_many_arguments)]
     pub fn assemble<const D: usize>(
         &mut self,
@@ -104,6 +105,7 @@ impl PressureCoupling {
         p: &Particles<D>,
         mats: &MaterialTable,
         c_self: &[crate::Vector<D>],
+        metric: &super::DivergenceMetric,
         dt: f64,
         with_schur: bool,
     ) {
@@ -151,7 +153,7 @@ impl PressureCoupling {
                     continue;
                 }
                 self.c_col.push(row_of[kk]);
-                let c = (-k.dw_q(e.r, rp) / e.r) * e.dx;
+                let c = metric.apply(kk, (-k.dw_q(e.r, rp) / e.r) * e.dx);
                 self.c_val.extend(c.iter());
             }
             self.c_ptr.push(self.c_col.len());

@@ -393,6 +393,7 @@ pub fn load_system(path: &Path) -> Result<VelocitySystem, SolverError> {
         matrix,
         rhs,
         coupling: Default::default(),
+        divergence: Default::default(),
         implicit_coupling: false,
     })
 }
