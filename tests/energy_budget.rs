@@ -332,6 +332,16 @@ fn budget_closes_with_a_rotating_tank_and_the_isotropic_divergence() {
 /// periodic width (8 l) exceeds 2 R_max, so every pair has one minimum image.
 #[test]
 fn budget_closes_in_3d_with_a_translating_wall_and_gravity() {
+    budget_in_3d("");
+}
+
+/// The same with the isotropic divergence (its 3D metric path).
+#[test]
+fn budget_closes_in_3d_with_the_isotropic_divergence() {
+    budget_in_3d("[kernel]\ndivergence = \"isotropic\"\n");
+}
+
+fn budget_in_3d(kernel: &str) {
     let text = format!(
         r#"
 dim = 3
@@ -363,7 +373,7 @@ geometry = {{ shape = "box", min = [0.0, 0.0, 0.0], max = [0.8, 0.5, 0.8] }}
 [[region]]
 phase = "light"
 geometry = {{ shape = "box", min = [0.0, 0.3, 0.0], max = [0.8, 0.5, 0.8] }}
-"#
+{kernel}"#
     );
     let c = closure::<3>(&text, 50);
     assert_closes(&c);

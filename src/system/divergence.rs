@@ -69,11 +69,25 @@ pub fn isotropic_metric<const D: usize>(b: &SMatrix<f64, D, D>) -> SMatrix<f64, 
     if mean.is_nan() || mean <= 0.0 {
         return SMatrix::identity();
     }
-    let mut eig = DMatrix::from_column_slice(D, D, b.as_slice()).symmetric_eigen();
-    for v in eig.eigenvalues.iter_mut() {
-        *v = mean / v.max(0.25 * mean);
+    let clamp = |v: f64| mean / v.max(0.25 * mean);
+    // fixed-size decompositions for 2D and 3D (no allocation per particle)
+    match D {
+        2 => {
+            let mut e = nalgebra::Matrix2::from_column_slice(b.as_slice()).symmetric_eigen();
+            e.eigenvalues.apply(|v| *v = clamp(*v));
+            SMatrix::from_column_slice(e.recompose().as_slice())
+        }
+        3 => {
+            let mut e = nalgebra::Matrix3::from_column_slice(b.as_slice()).symmetric_eigen();
+            e.eigenvalues.apply(|v| *v = clamp(*v));
+            SMatrix::from_column_slice(e.recompose().as_slice())
+        }
+        _ => {
+            let mut e = DMatrix::from_column_slice(D, D, b.as_slice()).symmetric_eigen();
+            e.eigenvalues.apply(|v| *v = clamp(*v));
+            SMatrix::from_column_slice(e.recompose().as_slice())
+        }
     }
-    SMatrix::from_column_slice(eig.recompose().as_slice())
 }
 
 #[cfg(test)]
@@ -170,6 +184,24 @@ mod tests {
                 assert!(plain > 0.05 * scale, "plain {plain} against {scale}");
             }
         }
+    }
+
+    /// `L B = (tr B / d) I` for a well-conditioned `B`, in 2D and 3D (the fixed-size paths).
+    #[test]
+    fn the_metric_inverts_the_anisotropy_in_2d_and_3d() {
+        let b2 = SMatrix::<f64, 2, 2>::new(1.2, 0.3, 0.3, 0.9);
+        let l2 = isotropic_metric(&b2);
+        assert!(
+            (l2 * b2 - SMatrix::<f64, 2, 2>::identity() * 1.05).norm() < 1e-12,
+            "{l2}"
+        );
+        let b3 = SMatrix::<f64, 3, 3>::new(1.1, 0.2, -0.1, 0.2, 0.9, 0.05, -0.1, 0.05, 1.0);
+        let l3 = isotropic_metric(&b3);
+        assert!(
+            (l3 * b3 - SMatrix::<f64, 3, 3>::identity() * 1.0).norm() < 1e-12,
+            "{l3}"
+        );
+        assert!((l3 - l3.transpose()).norm() < 1e-14, "L is symmetric");
     }
 
     #[test]
