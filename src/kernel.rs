@@ -81,7 +81,10 @@ pub struct Kernels {
 /// Measured (`docs/validation/lattice-rigidity.md` §6, with `kernel.elastic = "gaussian"`, 12
 /// per diameter): the forced disk's v_c(0.5) goes from 0.1185 to 0.1268 (grid 0.1266), Hysing
 /// case 1's bubble from 0.179 to 0.1968 (Hysing 0.1963) at every depth. **Opt-in, outside both
-/// forms**: the published form keeps `plain` (issue 12).
+/// forms**: the published form keeps `plain` (issue 12). Not the default: with the Gaussian the
+/// λ term is the only particle-scale resistance, and under the isotropic measure Hysing 1's gas
+/// pairs up at 25 per diameter after t ≈ 0.6 (30 % of gas particles within 0.7 l of another at
+/// t = 0.7, against 15 %; the run stops at t ≈ 1.8 with a particle outside the domain).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BulkDivergence {
