@@ -167,6 +167,9 @@ mod tests {
 
     #[test]
     fn divergence_free_linear_fields_read_zero_on_a_jittered_set() {
+        let expansion = divergences(0.3, [[1.0, 0.0], [0.0, 1.0]]);
+        let scale = expansion.iter().map(|v| v.1.abs()).fold(0.0, f64::max);
+        assert!(scale > 0.0);
         // a pure shear, a simple shear and a rigid rotation
         for a in [
             [[1.0, 0.0], [0.0, -1.0]],
@@ -177,8 +180,6 @@ mod tests {
             let plain = d.iter().map(|v| v.0.abs()).fold(0.0, f64::max);
             let iso = d.iter().map(|v| v.1.abs()).fold(0.0, f64::max);
             // the plain measure reads a shear as divergence; the isotropic one does not
-            let expansion = divergences(0.3, [[1.0, 0.0], [0.0, 1.0]]);
-            let scale = expansion.iter().map(|v| v.1.abs()).fold(0.0, f64::max);
             assert!(iso < 1e-9 * scale, "isotropic {iso} against {scale}");
             if a[0][1] != -a[1][0] {
                 assert!(plain > 0.05 * scale, "plain {plain} against {scale}");
