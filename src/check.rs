@@ -183,6 +183,18 @@ pub fn check(scene: &Scene) -> CheckReport {
                 "isotropic, D_k with each neighbourhood's second moment made isotropic (L_k = (tr B_k/d) B_k⁻¹)",
         }
     );
+    let _ = if k.core > 0.0 {
+        writeln!(
+            t,
+            "repulsive core: on, r_c = {:.4} m, κ_c = {} × the smaller κ of a pair, damped to {:.4} m (kernel.core, kernel.core_radius); its energy bound holds while pairs close at under {:.3} m/s",
+            k.r_core,
+            k.core,
+            crate::effects::repulsive_core::DAMPING_REACH * k.r_core,
+            (crate::effects::repulsive_core::DAMPING_REACH - 1.0) * k.r_core / scene.dt
+        )
+    } else {
+        writeln!(t, "repulsive core: off (kernel.core)")
+    };
     let _ = writeln!(
         t,
         "linear system: {}{} ([solver] formulation, --formulation), backend {}",

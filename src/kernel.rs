@@ -55,6 +55,11 @@ pub struct Kernels {
     pub elastic_virial: f64,
     /// How the bulk-viscosity term measures the divergence `D_k` (see [`BulkDivergence`]).
     pub divergence: BulkDivergence,
+    /// Stiffness `β = κ_c / κ` of the repulsive core (0: off, the default; see
+    /// [`Kernels::with_repulsive_core`]).
+    pub core: f64,
+    /// Radius `r_c` of the repulsive core (m).
+    pub r_core: f64,
 }
 
 /// How the bulk-viscosity term `λ_k D_k` measures the divergence of particle `k` (scene key
@@ -247,6 +252,8 @@ impl Kernels {
             stabiliser_c: 1.0,
             elastic_virial: 1.0,
             divergence: BulkDivergence::Plain,
+            core: 0.0,
+            r_core: 0.0,
         };
         k.n0a = k.lattice_sum(r_a, |r| k.w_a(r));
         k.n0p = k.lattice_sum(r_p, |r| k.w_q(r, r_p));
@@ -306,6 +313,14 @@ impl Kernels {
         self.e_norm = self.volume / shape_integral;
         self.n0e = self.lattice_sum(self.r_e, |r| self.w_e(r));
         self.elastic_virial = -self.lattice_sum(self.r_e, |r| r * self.dw_e(r)) / self.dim as f64;
+        self
+    }
+
+    /// The repulsive core `U_c = Σ_{r < r_c} ½ β min(κ_i, κ_j) V (1 − r/r_c)²` with
+    /// `r_c = radius · l` ([`crate::effects::RepulsiveCore`]; `beta = 0`: off).
+    pub fn with_repulsive_core(mut self, beta: f64, radius: f64) -> Self {
+        self.core = beta;
+        self.r_core = radius * self.spacing;
         self
     }
 
@@ -382,11 +397,24 @@ impl Kernels {
         (2.0 * self.r_p).max(self.r_v)
     }
 
-    /// The radii the pair loops cut neighbour lists at (`R_P`, `R_V`, `R_E`, and the surface
-    /// terms' `max(R_A, R_G)`), whose prefix lengths the lists store
-    /// ([`crate::neighbors::NeighborLists::cache_prefixes`]).
-    pub fn pair_radii(&self) -> [f64; 4] {
-        [self.r_p, self.r_v, self.r_e, self.r_a.max(self.r_g())]
+    /// The radii the pair loops cut neighbour lists at (`R_P`, `R_V`, `R_E`, the surface
+    /// terms' `max(R_A, R_G)`, the repulsive core's `r_c` and `r_d`, `R_P` when off), whose prefix
+    /// lengths the lists store ([`crate::neighbors::NeighborLists::cache_prefixes`]).
+    pub fn pair_radii(&self) -> [f64; 6] {
+        let core = if self.core > 0.0 {
+            self.r_core
+        } else {
+            self.r_p
+        };
+        let damping = core * crate::effects::repulsive_core::DAMPING_REACH;
+        [
+            self.r_p,
+            self.r_v,
+            self.r_e,
+            self.r_a.max(self.r_g()),
+            core,
+            damping,
+        ]
     }
 
     /// Radius the neighbour lists must reach: [`Kernels::r_max`] when the step assembles `C Λ Cᵀ`

@@ -7,7 +7,9 @@
 
 use crate::densities;
 use crate::diagnostics::StepRecord;
-use crate::effects::{elastic, BodyForce, Gravity, PeriodicWrap, SurfaceTension, WallMotion};
+use crate::effects::{
+    elastic, BodyForce, Gravity, PeriodicWrap, RepulsiveCore, SurfaceTension, WallMotion,
+};
 use crate::kernel::{cof_k, ElasticKernel, Kernels};
 use crate::neighbors::{BoxGeometry, NeighborLists};
 use crate::particles::{MaterialTable, Particles};
@@ -149,6 +151,8 @@ pub struct ActiveEffects {
     pub walls: bool,
     /// Some κ > 0.
     pub elasticity: bool,
+    /// `kernel.core` > 0 and some κ > 0 (the repulsive core).
+    pub repulsive_core: bool,
 }
 
 impl ActiveEffects {
@@ -175,6 +179,8 @@ impl ActiveEffects {
             viscosity: m.iter().any(|m| m.shear_viscosity > 0.0),
             walls: !scene.walls.is_empty(),
             elasticity: m.iter().any(|m| m.bulk_modulus > 0.0),
+            repulsive_core: scene.kernel.core.is_some_and(|b| b > 0.0)
+                && m.iter().any(|m| m.bulk_modulus > 0.0),
         }
     }
 
@@ -188,6 +194,7 @@ impl ActiveEffects {
             (self.gravity, "gravity"),
             (self.body_force, "body_force"),
             (self.elasticity, "elasticity"),
+            (self.repulsive_core, "repulsive_core"),
             (self.walls, "wall_terms"),
             (self.viscosity, "viscosity"),
         ] {
@@ -239,7 +246,15 @@ pub fn scene_kernels(scene: &Scene) -> Kernels {
             )
             .with_elastic_stabiliser(scene.kernel.elastic_stabiliser.unwrap_or(0.0)),
     };
-    let k = k.with_bulk_divergence(scene.kernel.divergence.unwrap_or_default());
+    let k = k
+        .with_bulk_divergence(scene.kernel.divergence.unwrap_or_default())
+        .with_repulsive_core(
+            scene.kernel.core.unwrap_or(0.0),
+            scene
+                .kernel
+                .core_radius
+                .unwrap_or(crate::scene::CORE_RADIUS),
+        );
     match scene.kernel.viscosity_normalisation() {
         crate::scene::ViscosityNormalisation::Lattice => k,
         crate::scene::ViscosityNormalisation::Continuum => k.with_continuum_viscosity(),
@@ -283,6 +298,7 @@ pub struct Simulation<const D: usize> {
     body_force: Option<BodyForce<D>>,
     wall_motion: Option<WallMotion<D>>,
     periodic: Option<PeriodicWrap<D>>,
+    repulsive_core: Option<RepulsiveCore>,
     assembler: VelocityAssembler<D>,
     solver: Box<dyn LinearSolver>,
     masses: Vec<f64>,
@@ -331,6 +347,7 @@ impl<const D: usize> Simulation<D> {
             wall_motion: WallMotion::from_scene(&scene),
             periodic: effects.periodic_wrap.then_some(PeriodicWrap { geometry }),
             surface_tension: effects.surface_tension.then(SurfaceTension::default),
+            repulsive_core: RepulsiveCore::of(&kernels).filter(|_| effects.repulsive_core),
             scene,
             kernels,
             materials,
@@ -475,17 +492,22 @@ impl<const D: usize> Simulation<D> {
     }
 
     /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles (method.md §7); with a separate
-    /// elastic kernel, [`elastic::own_kernel_energy`] (the stabiliser's `U_s` included).
+    /// elastic kernel, [`elastic::own_kernel_energy`] (the stabiliser's `U_s` included); with
+    /// the repulsive core, its `U_c` too ([`RepulsiveCore::energy`]).
     pub fn elastic_energy(&self) -> f64 {
         let (p, m, e) = (&self.particles, &self.materials, &self.strain);
+        let core = self
+            .repulsive_core
+            .as_ref()
+            .map_or(0.0, |c| c.energy(&self.kernels, &self.neighbors, p, m));
         if self.kernels.elastic != ElasticKernel::Pressure {
-            return elastic::own_kernel_energy(&self.kernels, p, m, e, &self.strain_p);
+            return elastic::own_kernel_energy(&self.kernels, p, m, e, &self.strain_p) + core;
         }
         let v = self.kernels.volume;
         let (t, k) = (&p.type_id, &m.bulk_modulus);
         reduce::sum(e.len(), |i| {
             0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
-        })
+        }) + core
     }
 
     /// Explicit elastic forces into `f`, with `pi`, `pi_p` as scratch: `-V C (κ ε⁺)` with the
@@ -541,7 +563,21 @@ impl<const D: usize> Simulation<D> {
         self.add_explicit_forces(&mut f);
         let (mut pi, mut pi_p) = (vec![], vec![]);
         self.add_elastic_forces(&mut pi, &mut pi_p, &mut f);
+        self.add_core_forces(&mut f);
         f
+    }
+
+    /// The repulsive core's `−∇U_c` into `f` (nothing without it).
+    fn add_core_forces(&self, f: &mut [Vector<D>]) {
+        if let Some(c) = &self.repulsive_core {
+            let (k, nl, p, m) = (
+                &self.kernels,
+                &self.neighbors,
+                &self.particles,
+                &self.materials,
+            );
+            c.add_forces(k, nl, p, m, f);
+        }
     }
 
     fn add_explicit_forces(&mut self, f: &mut [Vector<D>]) {
@@ -648,6 +684,12 @@ impl<const D: usize> Simulation<D> {
             (self.elastic_pressure, self.stabiliser_pressure, self.forces) = (pi, pi_p, f);
             lap(&mut stages, "elastic");
         }
+        if self.repulsive_core.is_some() {
+            let mut f = std::mem::take(&mut self.forces);
+            self.add_core_forces(&mut f);
+            self.forces = f;
+            lap(&mut stages, "repulsive_core");
+        }
         // 12. explicit intermediate velocity
         self.u_star.clear();
         self.u_star.par_extend(
@@ -700,6 +742,10 @@ impl<const D: usize> Simulation<D> {
         if self.effects.viscosity {
             self.assembler.viscosity(k, nl, p, mats, &mut self.system);
             lap(&mut stages, "assembly/viscosity");
+        }
+        if let Some(c) = &self.repulsive_core {
+            c.add_damping(nl, p, mats, dt, &mut self.system);
+            lap(&mut stages, "assembly/core");
         }
         if self.solver.needs_pressure_coupling() {
             let with_schur = self.solver.needs_schur_matrix();
@@ -785,7 +831,7 @@ impl<const D: usize> Simulation<D> {
             });
         }
         // method.md §7 balance terms, while p.u still holds u^n
-        let step_flows = step_energy_flows(
+        let mut step_flows = step_energy_flows(
             &self.kernels,
             &self.neighbors,
             &self.particles,
@@ -797,6 +843,19 @@ impl<const D: usize> Simulation<D> {
             self.wall_motion.is_some(),
             &mut self.product,
         );
+        if let Some(c) = &self.repulsive_core {
+            // the matrix's K holds the core's damping: move it from `viscous` to `damping`
+            let (k, nl, p, m) = (
+                &self.kernels,
+                &self.neighbors,
+                &self.particles,
+                &self.materials,
+            );
+            let core = c.flows(k, nl, p, m, &self.solution, dt);
+            step_flows.viscous -= core.quadratic_form;
+            step_flows.damping += core.dissipation;
+            step_flows.wall_work += core.wall_work;
+        }
         lap(&mut stages, "energy_flows");
         for (i, u) in self.particles.u[..nf].iter_mut().enumerate() {
             *u = Vector::<D>::from_fn(|r, _| self.solution[i * D + r]);

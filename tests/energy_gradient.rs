@@ -108,6 +108,12 @@ fn gradient_check_of<const D: usize>(cluster: &str, kernel: &str, squeeze: f64, 
         sim.surface_energy() > 0.0 && sim.elastic_energy() > 0.0,
         "both potentials must take part"
     );
+    if kernel.contains("core") {
+        // the repulsive core must take part: some pair sits inside its radius
+        assert!(sim.effects.repulsive_core);
+        let close = (0..n).filter(|&i| sim.neighbors.of(i)[0].r < sim.kernels.r_core);
+        assert!(close.count() >= 4, "too few pairs inside the core");
+    }
     if !extra.is_empty() && !sim.strain_p.is_empty() {
         assert!(
             sim.strain_p[n..].iter().any(|e| *e > 0.0),
@@ -192,6 +198,15 @@ fn stabilised_gaussian_elastic_forces_with_a_wall_are_minus_energy_gradient_2d()
     );
     // and the same with the published kernel
     gradient_check_with::<2>("", 0.8, floor);
+}
+
+/// The repulsive core (issue 14): `U_c` joins the elastic energy, and its pair force is its
+/// exact negative gradient, with the published and the Gaussian elastic kernel, in 2D and 3D.
+#[test]
+fn repulsive_core_forces_are_minus_energy_gradient() {
+    gradient_check::<2>("core = 0.5", 0.6);
+    gradient_check::<2>("elastic = \"gaussian\"\ncore = 0.5\ncore_radius = 0.8", 0.6);
+    gradient_check::<3>("core = 0.5", 0.6);
 }
 
 /// A body force on phase `b` (and gravity on both): its potential `-Σ V f·x` joins the energy

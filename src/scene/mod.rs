@@ -233,7 +233,20 @@ pub struct KernelRatios {
     /// unset, so earlier scene hashes hold.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub divergence: Option<BulkDivergence>,
+    /// Stiffness `β = κ_c / κ` of the opt-in repulsive core (`Kernels::with_repulsive_core`;
+    /// off unless set). Left out of the resolved scene while unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub core: Option<f64>,
+    /// Radius `r_c / l` of the repulsive core ([`CORE_RADIUS`] unless set; needs `core`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub core_radius: Option<f64>,
 }
+
+/// Default `kernel.core_radius` (`r_c / l`): held pairs sit near 0.7 l, and the core's damping
+/// (to 1.2 r_c = 0.9 l) stays clear of a lattice's nearest neighbours, even compressed by a
+/// percent. Measured in Hysing 1 at 25 per diameter (issue 14): 0.65 lets the gas pair below
+/// 0.7 l, 0.8 and 0.9 slow the bubble at t = 0.5 by 1 % and 20 % more than 0.75.
+pub const CORE_RADIUS: f64 = 0.75;
 
 /// Default `kernel.elastic_width` (`h_e / l`).
 pub const ELASTIC_WIDTH: f64 = 2.0;
@@ -386,6 +399,8 @@ impl Default for KernelRatios {
             elastic_radius: None,
             elastic_stabiliser: None,
             divergence: None,
+            core: None,
+            core_radius: None,
         }
     }
 }
@@ -964,6 +979,9 @@ impl Scene {
         if self.kernel.divergence == Some(BulkDivergence::Isotropic) {
             out.push("kernel.divergence = \"isotropic\"".into());
         }
+        if let Some(b) = self.kernel.core.filter(|b| *b > 0.0) {
+            out.push(format!("kernel.core = {b}"));
+        }
         for w in &self.walls {
             let v = w.viscous_boundary();
             if v != form.viscous_boundary() {
@@ -1148,6 +1166,28 @@ impl Scene {
                 return Err(bad(
                     key,
                     format!("must be above 1 and at most {MAX_KERNEL_RATIO} (a radius in spacings: at 1 or less no lattice neighbour lies inside the kernel; the usual values are 3.5, 1.75, 3.5), got {ratio}"),
+                ));
+            }
+        }
+        if let Some(b) = self.kernel.core {
+            if !(0.0..=1.0).contains(&b) {
+                return Err(bad(
+                    "kernel.core",
+                    format!("must be at least 0 (off) and at most 1 (the repulsive core's stiffness as a fraction of the smaller bulk_modulus of a pair; 0.02 is a usual value), got {b}"),
+                ));
+            }
+        }
+        if let Some(r) = self.kernel.core_radius {
+            if self.kernel.core.is_none() {
+                return Err(bad(
+                    "kernel.core_radius",
+                    "applies only with the repulsive core; remove it or set kernel.core".into(),
+                ));
+            }
+            if !(r > 0.0 && r <= 0.8) {
+                return Err(bad(
+                    "kernel.core_radius",
+                    format!("must be above 0 and at most 0.8 (the core's radius in spacings; its damping reaches 1.2 times as far, which must stay inside the lattice's nearest-neighbour distance; the default is {CORE_RADIUS}), got {r}"),
                 ));
             }
         }
@@ -1977,6 +2017,37 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             e.contains("`kernel.elastic_stabiliser`: must be at least 0 (off)"),
             "{e}"
         );
+        // the repulsive core: 0 ..= 1, its radius inside (0, 1) and only with it
+        for (over, want) in [
+            (
+                vec!["kernel.core=-0.1"],
+                "`kernel.core`: must be at least 0 (off)",
+            ),
+            (
+                vec!["kernel.core=nan"],
+                "`kernel.core`: must be at least 0 (off)",
+            ),
+            (
+                vec!["kernel.core_radius=0.7"],
+                "`kernel.core_radius`: applies only with the repulsive core",
+            ),
+            (
+                vec!["kernel.core=0.01", "kernel.core_radius=1.0"],
+                "`kernel.core_radius`: must be above 0 and at most 0.8",
+            ),
+        ] {
+            let e = err(TWO_PHASES, &over);
+            assert!(e.contains(want), "{over:?}: {e}");
+        }
+        let core = Scene::from_toml_str(TWO_PHASES, "t", &["kernel.core=0.01".into()]).unwrap();
+        assert_eq!(
+            core.form_departures(),
+            vec!["kernel.core = 0.01".to_string()]
+        );
+        assert!(!Scene::from_toml_str(TWO_PHASES, "t", &[])
+            .unwrap()
+            .to_toml()
+            .contains("core"));
     }
 
     #[test]

@@ -15,7 +15,11 @@ use crate::Vector;
 use rayon::prelude::*;
 
 /// Splits block values into one mutable slice per block row.
-fn split_rows<'a>(values: &'a mut [f64], row_ptr: &[usize], b2: usize) -> Vec<&'a mut [f64]> {
+pub(crate) fn split_rows<'a>(
+    values: &'a mut [f64],
+    row_ptr: &[usize],
+    b2: usize,
+) -> Vec<&'a mut [f64]> {
     let mut rows = Vec::with_capacity(row_ptr.len().saturating_sub(1));
     let mut rest = values;
     for w in row_ptr.windows(2) {
@@ -26,8 +30,9 @@ fn split_rows<'a>(values: &'a mut [f64], row_ptr: &[usize], b2: usize) -> Vec<&'
     rows
 }
 
+/// `blk += s a bᵀ` for one `D × D` block.
 #[inline]
-fn add_outer<const D: usize>(blk: &mut [f64], s: f64, a: &Vector<D>, b: &Vector<D>) {
+pub(crate) fn add_outer<const D: usize>(blk: &mut [f64], s: f64, a: &Vector<D>, b: &Vector<D>) {
     for r in 0..D {
         for c in 0..D {
             blk[r * D + c] += s * a[r] * b[c];
