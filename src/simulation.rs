@@ -570,14 +570,19 @@ impl<const D: usize> Simulation<D> {
     /// The repulsive core's `−∇U_c` into `f` (nothing without it).
     fn add_core_forces(&self, f: &mut [Vector<D>]) {
         if let Some(c) = &self.repulsive_core {
-            let (k, nl, p, m) = (
-                &self.kernels,
-                &self.neighbors,
-                &self.particles,
-                &self.materials,
-            );
+            let (k, nl, p, m) = self.pair_state();
             c.add_forces(k, nl, p, m, f);
         }
+    }
+
+    /// What a pair loop reads: kernels, neighbour lists, particles, materials.
+    fn pair_state(&self) -> (&Kernels, &NeighborLists<D>, &Particles<D>, &MaterialTable) {
+        (
+            &self.kernels,
+            &self.neighbors,
+            &self.particles,
+            &self.materials,
+        )
     }
 
     fn add_explicit_forces(&mut self, f: &mut [Vector<D>]) {
@@ -845,12 +850,7 @@ impl<const D: usize> Simulation<D> {
         );
         if let Some(c) = &self.repulsive_core {
             // the matrix's K holds the core's damping: move it from `viscous` to `damping`
-            let (k, nl, p, m) = (
-                &self.kernels,
-                &self.neighbors,
-                &self.particles,
-                &self.materials,
-            );
+            let (k, nl, p, m) = self.pair_state();
             let core = c.flows(k, nl, p, m, &self.solution, dt);
             step_flows.viscous -= core.quadratic_form;
             step_flows.damping += core.dissipation;

@@ -36,7 +36,7 @@
 use crate::kernel::Kernels;
 use crate::neighbors::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
-use crate::system::{add_outer, split_rows, RowSlots, VelocitySystem};
+use crate::system::{add_pair_term, split_rows, Partner, RowSlots, VelocitySystem};
 use crate::Vector;
 use rayon::prelude::*;
 
@@ -181,16 +181,12 @@ impl RepulsiveCore {
                     for (j, kc, e) in close {
                         // c e eᵀ = c / r² x xᵀ
                         let c = self.damping(kc, dt) / (e.r * e.r);
-                        add_outer(&mut vals[di * b2..(di + 1) * b2], c, &e.dx, &e.dx);
-                        if j < nf {
-                            let q = pos(j);
-                            add_outer(&mut vals[q * b2..(q + 1) * b2], -c, &e.dx, &e.dx);
+                        let partner = if j < nf {
+                            Partner::Fluid(pos(j))
                         } else {
-                            let w = (c * e.dx.dot(&p.u[j])) * e.dx;
-                            for r in 0..D {
-                                rhs[r] += w[r];
-                            }
-                        }
+                            Partner::Wall(&p.u[j])
+                        };
+                        add_pair_term(vals, rhs, di, partner, c, &e.dx);
                     }
                 },
             );

@@ -40,6 +40,38 @@ pub(crate) fn add_outer<const D: usize>(blk: &mut [f64], s: f64, a: &Vector<D>, 
     }
 }
 
+/// The other end of a pair term in [`add_pair_term`].
+pub(crate) enum Partner<'a, const D: usize> {
+    /// A fluid particle, at this slot of the row.
+    Fluid(usize),
+    /// A wall particle with this prescribed velocity.
+    Wall(&'a Vector<D>),
+}
+
+/// Adds the pair term `c x xᵀ (u_i − u_j)` of row `i` (own block at slot `di`): `−c x xᵀ` at a
+/// fluid partner's block, or `c (x·W_j) x` on the right-hand side for a wall partner.
+#[inline]
+pub(crate) fn add_pair_term<const D: usize>(
+    vals: &mut [f64],
+    rhs: &mut [f64],
+    di: usize,
+    partner: Partner<'_, D>,
+    c: f64,
+    x: &Vector<D>,
+) {
+    let b2 = D * D;
+    add_outer(&mut vals[di * b2..(di + 1) * b2], c, x, x);
+    match partner {
+        Partner::Fluid(q) => add_outer(&mut vals[q * b2..(q + 1) * b2], -c, x, x),
+        Partner::Wall(w) => {
+            let f = (c * x.dot(w)) * x;
+            for r in 0..D {
+                rhs[r] += f[r];
+            }
+        }
+    }
+}
+
 /// Assembles the velocity system in stages with reusable scratch.
 #[derive(Debug, Default)]
 pub struct VelocityAssembler<const D: usize> {
@@ -399,16 +431,12 @@ impl<const D: usize> VelocityAssembler<D> {
                         if j >= nf {
                             c *= p.no_slip_factor(j, &e.dx);
                         }
-                        add_outer(&mut vals[di * b2..(di + 1) * b2], c, &e.dx, &e.dx);
-                        if j < nf {
-                            let q = pos(j);
-                            add_outer(&mut vals[q * b2..(q + 1) * b2], -c, &e.dx, &e.dx);
+                        let partner = if j < nf {
+                            Partner::Fluid(pos(j))
                         } else {
-                            let w = (c * e.dx.dot(&p.u[j])) * e.dx;
-                            for r in 0..D {
-                                rhs[r] += w[r];
-                            }
-                        }
+                            Partner::Wall(&p.u[j])
+                        };
+                        add_pair_term(vals, rhs, di, partner, c, &e.dx);
                     }
                 },
             );
