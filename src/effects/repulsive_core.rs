@@ -1,6 +1,7 @@
 //! The repulsive core (opt-in, `kernel.core`): a short-range pair potential that keeps two
 //! particles from sitting closer than `r_c` (a fraction of the spacing), treated linearly
-//! implicitly so that it needs no time-step limit of its own.
+//! implicitly so that its stiffness sets no time-step limit (only the closing speed of a pair
+//! does, below).
 //!
 //! `U_c = Σ_{pairs r < r_c} ½ κ_c,ij V (1 − r/r_c)²` with `κ_c,ij = β min(κ_i, κ_j)` over
 //! fluid–fluid and fluid–wall pairs (wall–wall pairs move rigidly or not at all).
@@ -14,6 +15,12 @@
 //! potential. `U_c` is zero on any lattice whose nearest neighbours are farther than `r_c`, so it
 //! adds no stress and no shear stiffness to a resting or hydrostatically compressed tank, whatever
 //! the depth; it acts only on the close pairs that disorder makes.
+//!
+//! **Measured: a tool, not the fix** (docs/validation/lattice-rigidity.md §7). With the Gaussian
+//! and the isotropic divergence, `core = 0.01` keeps Hysing 1 at 25 per diameter alive to t = 3
+//! (no particle lost, area drift 5.8e-4) and leaves the resting tank E3 unchanged, but the pairs
+//! it holds at `r_c` resist the flow: v_c is 0.185 / 0.204 / 0.126 at t = 0.5 / 1 / 2 against
+//! Hysing's 0.196 / 0.241 / 0.198, and the forced disk loses 3 %.
 //!
 //! **Decision: linearly implicit, with a margin.** The force `−∇U_c` at `x^n` is explicit, and
 //! its Gauss–Newton Hessian along the pair inside the core, `K = κ_c V / r_c² e eᵀ`, sets a
