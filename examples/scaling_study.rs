@@ -68,7 +68,7 @@ fn main() -> anyhow::Result<()> {
             let mut its: f64 = row[iterations].parse()?;
             let inner_its = match inner {
                 Some(c) => row[c].parse()?,
-                None => mphflow::child::read_diagnostics(Path::new(&row[run_dir]))
+                None => mphflow::commands::child::read_diagnostics(Path::new(&row[run_dir]))
                     .map_or(0.0, |d| d.inner_iterations_mean),
             };
             let mut name = format!("{label} {}", &row[strategy]);

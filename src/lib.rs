@@ -24,21 +24,14 @@
 //! * [`output`]: VTU/PVD frames, the timing tree.
 //! * [`simulation`]: the step pipeline composed from the scene.
 //! * [`reduce`]: parallel sums with the same bits for any thread count.
-//! * [`run_folder`]: a run folder belongs to one run (refusals, the folder lock).
-//! * [`runner`]: the run loop behind `mphflow run`; [`check`]: `mphflow check`; [`bench`](mod@bench):
-//!   `mphflow bench` (solver strategies compared in one process); [`validate`]: `mphflow validate`
-//!   (validation cases against references, with a report); [`batch`] and [`sweep`]: `mphflow
-//!   batch` and `mphflow sweep` (many runs as child processes, see [`child`]).
+//! * [`commands`]: the subcommands of the `mphflow` binary, one module each (`run`, `check`,
+//!   `plot`, `bench`, `validate`, `stability`, `batch`, `sweep`).
 //!
 //! ## Cargo features
 //! * `petsc` (default): the PETSc backend; needs Debian's `petsc-dev`, `libclang-dev`,
 //!   `pkg-config`. `--no-default-features` builds the native solver alone.
 
-pub mod batch;
-pub mod bench;
-pub mod check;
-pub mod checkpoint;
-pub mod child;
+pub mod commands;
 pub mod densities;
 pub mod diagnostics;
 pub mod effects;
@@ -47,15 +40,10 @@ pub mod neighbors;
 pub mod output;
 pub mod particles;
 pub mod reduce;
-pub mod run_folder;
-pub mod runner;
 pub mod scene;
 pub mod simulation;
 pub mod solver;
-pub mod stability;
-pub mod sweep;
 pub mod system;
-pub mod validate;
 
 /// Fixed-size vector of the scene's dimension.
 pub type Vector<const D: usize> = nalgebra::SVector<f64, D>;

@@ -18,7 +18,7 @@
 
 mod common;
 use common::{pvd_times, write_scene, TINY_TANK};
-use mphflow::checkpoint::{self, Checkpoint};
+use mphflow::output::checkpoint::{self, Checkpoint};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};

@@ -65,8 +65,8 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
     // the resolved scene round-trips, so checkpoints of either form hash the same on resume
     let again = Scene::from_toml_str(&published.to_toml(), "resolved", &[]).unwrap();
     assert_eq!(
-        mphflow::checkpoint::scene_hash(&again),
-        mphflow::checkpoint::scene_hash(&published)
+        mphflow::output::checkpoint::scene_hash(&again),
+        mphflow::output::checkpoint::scene_hash(&published)
     );
     let mixed = Scene::load(
         &bubble(),
@@ -148,13 +148,13 @@ fn a_run_folder_from_before_the_form_key_resumes_as_the_mphflow_form() {
     ] {
         std::fs::copy(data.join(f), run.join(f)).unwrap();
     }
-    let old = mphflow::checkpoint::latest(&run).unwrap().0;
+    let old = mphflow::output::checkpoint::latest(&run).unwrap().0;
     let scene = Scene::from_toml_str(&old.header.scene, "old", &[]).unwrap();
     assert_eq!(scene.method.form, Form::Mphflow);
     // it ran before the elastic kernel was a key, with the pressure kernel, the default
     assert_eq!(scene.kernel.elastic(), ElasticKernel::Pressure);
     assert_eq!(
-        mphflow::checkpoint::scene_hash(&scene),
+        mphflow::output::checkpoint::scene_hash(&scene),
         old.header.scene_hash
     );
     let o = mphflow(&[

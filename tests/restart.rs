@@ -9,7 +9,7 @@
 //!   and a frame marking the offending particles;
 //! * after SIGKILL at random moments every file is readable and the run resumes to the end.
 
-use mphflow::checkpoint::{self, Checkpoint};
+use mphflow::output::checkpoint::{self, Checkpoint};
 
 mod common;
 use common::{bin, csv_steps, pvd_times, s, stderr, wait_for_rows, write_scene};
@@ -606,4 +606,57 @@ fn files_survive_sigkill_at_random_moments_and_the_run_resumes() {
     for n in names.iter().filter(|n| n.ends_with(".vtu")) {
         assert!(listed.contains(n), "{n} is not in frames.pvd");
     }
+}
+
+/// A run folder written before the restructuring of issue 16 (tests/data/run_before_restructure:
+/// 10 of 20 steps of `bubble_rise` at spacing 0.05) resumes to step 20 with the same bytes the
+/// old binary wrote in one uninterrupted run: the final checkpoint whole, and every
+/// `diagnostics.csv` column but the `seconds_*` wall times.
+#[test]
+fn a_checkpoint_from_before_the_restructuring_resumes_to_the_old_bytes() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/run_before_restructure");
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    for f in [
+        "scene.resolved.toml",
+        "checkpoint_000000010.mphck",
+        "diagnostics.csv",
+    ] {
+        std::fs::copy(data.join(f), run.join(f)).unwrap();
+    }
+    ok(&[
+        "run",
+        "--resume",
+        run.to_str().unwrap(),
+        "-q",
+        "--end-time",
+        "0.002",
+    ]);
+    let got = std::fs::read(run.join("checkpoint_000000020.mphck")).unwrap();
+    let want = std::fs::read(data.join("expected_checkpoint_000000020.mphck")).unwrap();
+    assert!(
+        got == want,
+        "the step-20 checkpoint differs from the old binary's"
+    );
+    let rows = |p: &Path| -> Vec<Vec<(String, String)>> {
+        let mut r = csv::Reader::from_path(p).unwrap();
+        let head = r.headers().unwrap().clone();
+        r.records()
+            .map(|rec| {
+                let rec = rec.unwrap();
+                head.iter()
+                    .zip(rec.iter())
+                    .filter(|(h, _)| !h.starts_with("seconds_"))
+                    .map(|(h, v)| (h.to_string(), v.to_string()))
+                    .collect()
+            })
+            .collect()
+    };
+    let (got, want) = (
+        rows(&run.join("diagnostics.csv")),
+        rows(&data.join("expected_diagnostics.csv")),
+    );
+    assert_eq!(got.len(), 20);
+    assert_eq!(got, want);
 }

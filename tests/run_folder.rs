@@ -16,7 +16,7 @@ mod common;
 use common::{
     bin, csv_steps, folder_contents, pvd_times, s, stderr, wait_for_rows, write_scene, TINY_TANK,
 };
-use mphflow::checkpoint;
+use mphflow::output::checkpoint;
 use std::path::Path;
 use std::process::{Child, Output, Stdio};
 

@@ -389,7 +389,7 @@ fn load_and_check(text: &str, overrides: &[String]) -> Result<(), TestCaseError>
             ACCEPTED.fetch_add(1, Ordering::Relaxed);
             if scene.estimated_particles() <= 200_000.0 {
                 CHECKED.fetch_add(1, Ordering::Relaxed);
-                let report = mphflow::check::check(&scene);
+                let report = mphflow::commands::check::check(&scene);
                 prop_assert!(!report.text.is_empty());
             }
             let resolved = scene.to_toml();

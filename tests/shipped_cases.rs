@@ -77,7 +77,7 @@ fn shipped_cases_load_check_clean_and_step() {
             Scene::load(path, &[]).is_ok_and(|s| s.solver.backend == "petsc"),
             "{name}: shipped scenes default to the PETSc backend"
         );
-        let report = mphflow::check::check(&scene);
+        let report = mphflow::commands::check::check(&scene);
         assert!(
             report.warnings.is_empty(),
             "{name}: `mphflow check` warns:\n{}",
@@ -116,7 +116,7 @@ fn shipped_cases_load_at_every_sweep_spacing() {
     let hydrostatic = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/hydrostatic.toml");
     let s = Scene::load(&hydrostatic, &["spacing=0.04".into()]).unwrap();
     assert!((s.domain.min[0] - (-0.16)).abs() < 1e-12, "{:?}", s.domain);
-    let report = mphflow::check::check(&s);
+    let report = mphflow::commands::check::check(&s);
     assert!(
         report.text.contains("note: [domain] grown"),
         "{}",

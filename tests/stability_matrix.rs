@@ -7,7 +7,7 @@
 //! energy for every density ratio up to 1000 (src/stability.rs defines each figure). 40 steps
 //! cover only the start of the settling transient; the longer run is `mphflow stability`.
 
-use mphflow::stability::{
+use mphflow::commands::stability::{
     default_scene_path, markdown, run_matrix, StabilityOptions, DENSITY_RATIOS,
     ENERGY_CRITERION_MAX_DENSITY_RATIO, ENERGY_RISE_LIMIT, VISCOSITY_RATIOS,
 };

@@ -6,12 +6,16 @@
 //! * [`timing`]: a hierarchical timing tree (`"step/assembly/viscosity"` paths) and its report.
 //! * [`plot`]: line charts and heat maps, PNG or SVG.
 //! * [`run_plot`]: the summary figure of a run folder (`mphflow plot`).
+//! * [`checkpoint`]: checkpoint files (`checkpoint_*.mphck`) of a run folder.
+//! * [`run_folder`]: a run folder belongs to one run (refusals, the folder lock).
 //!
 //! Every file is written to a temporary file in the target's folder and renamed over the
 //! target, so a killed run never leaves a half-written file behind.
 
+pub mod checkpoint;
 pub mod plot;
 pub mod pvd;
+pub mod run_folder;
 pub mod run_plot;
 pub mod timing;
 pub mod vtu;

@@ -33,7 +33,7 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the outer count unchanged),
 /// the Schur complement approximated by `selfp`, `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C` (an inner CG to 1e-6
 /// on it cuts the outer count to 2–3: the approximation is good, the V-cycle is the weak part),
-/// with one BoomerAMG V-cycle (the velocity form's settings, under [`PRESSURE_AMG`]).
+/// with one BoomerAMG V-cycle (the velocity form's settings, under `PRESSURE_AMG`).
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
      -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition selfp \
      -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \

@@ -2,7 +2,7 @@
 //! each into `OUT/<scene stem>/`, then `OUT/summary.md` and `OUT/summary.csv`. A failing scene
 //! does not stop the others.
 
-use crate::child::{
+use crate::commands::child::{
     read_diagnostics, run_child, run_parallel, threads_per_run, ChildOutcome, RunDiagnostics,
 };
 use anyhow::{Context, Result};
@@ -88,7 +88,7 @@ pub fn expand_scenes(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
 }
 
 fn stem(p: &Path) -> String {
-    crate::child::safe_name(
+    crate::commands::child::safe_name(
         &p.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "scene".into()),
@@ -98,7 +98,7 @@ fn stem(p: &Path) -> String {
 /// Runs every scene and returns the rows in scene order (also writes nothing; see
 /// [`write_summary`]). `done` sees each row as it finishes.
 pub fn run_batch(opts: &BatchOptions, mut done: impl FnMut(&BatchRow)) -> Result<Vec<BatchRow>> {
-    crate::run_folder::check_batch_folder(&opts.out, "batch", opts.force)?;
+    crate::output::run_folder::check_batch_folder(&opts.out, "batch", opts.force)?;
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let exe = std::env::current_exe().context("cannot locate the mphflow executable")?;
@@ -240,4 +240,70 @@ pub fn progress_line(r: &BatchRow) -> String {
 /// Number of cores, the default `--jobs`.
 pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Arguments of `mphflow batch`.
+#[derive(clap::Args, Debug)]
+pub struct BatchArgs {
+    /// Scene files or folders of scenes.
+    #[arg(required = true)]
+    scenes: Vec<PathBuf>,
+    /// Runs at a time (default: the number of cores); each run uses one thread.
+    #[arg(long, short, value_name = "N")]
+    jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, value_name = "DIR", default_value = "runs/batch")]
+    out: PathBuf,
+    /// Override a key in every scene, e.g. `--set end_time=0.01`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Linear solver backend for every scene.
+    #[arg(long, value_name = "native|petsc")]
+    solver: Option<String>,
+    /// Rerun into an existing --out folder; each run gets --force and replaces its folder.
+    #[arg(long)]
+    force: bool,
+}
+
+/// Runs, summarises, fails if any scene failed.
+pub fn execute(a: BatchArgs, petsc_options: Vec<String>) -> Result<()> {
+    use std::io::IsTerminal;
+    let scenes = expand_scenes(&a.scenes)?;
+    let opts = BatchOptions {
+        jobs: a.jobs.unwrap_or_else(default_jobs).max(1),
+        scenes,
+        out: a.out,
+        set: a.set,
+        solver: a.solver,
+        force: a.force,
+        petsc_options,
+        progress: std::io::stderr().is_terminal(),
+    };
+    eprintln!(
+        "mphflow batch: {} scenes, {} at a time, into {}",
+        opts.scenes.len(),
+        opts.jobs.min(opts.scenes.len()),
+        opts.out.display()
+    );
+    let bar = super::runs_bar(opts.scenes.len(), opts.progress);
+    let rows = run_batch(&opts, |r| super::bar_line(&bar, progress_line(r)))?;
+    bar.finish_and_clear();
+    let files = write_summary(&opts.out, &rows)?;
+    for f in &files {
+        eprintln!("mphflow batch: wrote {}", f.display());
+    }
+    let failed: Vec<&str> = rows
+        .iter()
+        .filter(|r| !r.outcome.ok)
+        .map(|r| r.name.as_str())
+        .collect();
+    anyhow::ensure!(
+        failed.is_empty(),
+        "{} of {} scenes failed ({}); see {} and the .log files beside it",
+        failed.len(),
+        rows.len(),
+        failed.join(", "),
+        files[0].display()
+    );
+    Ok(())
 }

@@ -166,7 +166,7 @@ impl CaseRun {
             path.display()
         );
         let solver = solver_for_scene(&scene.solver, &[])?;
-        let steps = crate::runner::step_count(&scene);
+        let steps = crate::commands::run::step_count(&scene);
         let bar = opts.progress.then(|| {
             let b = indicatif::ProgressBar::new(steps as u64);
             b.set_style(
@@ -456,4 +456,83 @@ mod tests {
         assert_eq!(fmt_num(2.0e-6), "2.000e-6");
         assert_eq!(fmt_num(0.0), "0");
     }
+}
+
+/// Arguments of `mphflow validate`.
+#[derive(clap::Args, Debug)]
+pub struct ValidateArgs {
+    /// Cases to run (default: the quick set with --quick, every case with --all).
+    cases: Vec<String>,
+    /// Every case.
+    #[arg(long, conflicts_with = "quick")]
+    all: bool,
+    /// The CI-sized set at coarse resolutions (the default when neither is given).
+    #[arg(long)]
+    quick: bool,
+    /// Full resolutions for the named cases (implied by --all).
+    #[arg(long)]
+    full: bool,
+    /// Report folder.
+    #[arg(long, default_value = "validation-report")]
+    out: PathBuf,
+    /// Solver backend for every case (overrides the scenes' `native`).
+    #[arg(long, value_name = "native|petsc")]
+    solver: Option<String>,
+    /// Override a key in every case scene, e.g. `--set solver.rtol=1e-10`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// List the cases and exit.
+    #[arg(long)]
+    list: bool,
+}
+
+/// Runs the cases, rewriting the report after each; fails if a gated quantity fails.
+pub fn execute(a: ValidateArgs) -> Result<()> {
+    use std::io::IsTerminal;
+    if a.list {
+        for c in cases::registry() {
+            let q = if c.in_quick_set { "quick" } else { "full only" };
+            println!("{:<18} {:<10} {}", c.name, q, c.title);
+        }
+        return Ok(());
+    }
+    let level = if a.all || (a.full && !a.quick) {
+        Level::Full
+    } else {
+        Level::Quick
+    };
+    let opts = ValidateOptions {
+        level,
+        solver: a.solver.clone(),
+        overrides: a.set,
+        progress: std::io::stderr().is_terminal(),
+    };
+    // The commit is taken before the runs, so later commits cannot relabel the report.
+    let commit = source_commit();
+    let results = run_cases(&a.cases, &opts, |done| {
+        write_report(&a.out, done, &opts, &commit)
+    })?;
+    for r in &results {
+        eprintln!(
+            "  {:<18} {:<5} {:>7.1} s  {}",
+            r.name,
+            if r.passes() { "pass" } else { "FAIL" },
+            r.wall_seconds,
+            r.resolution
+        );
+    }
+    super::finish_petsc(a.solver.as_deref() == Some("petsc"), true);
+    let failed = results.iter().filter(|r| !r.passes()).count();
+    anyhow::ensure!(
+        failed == 0,
+        "{failed} of {} validation cases failed; see {}",
+        results.len(),
+        a.out.join("report.md").display()
+    );
+    eprintln!(
+        "all {} cases pass; report in {}",
+        results.len(),
+        a.out.join("report.md").display()
+    );
+    Ok(())
 }

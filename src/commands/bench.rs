@@ -386,3 +386,115 @@ mod tests {
         assert!(format!("{e:#}").contains("unknown"), "{e:#}");
     }
 }
+
+/// Writes the table as CSV (`mphflow bench --csv`).
+pub fn write_csv(rows: &[BenchRow], path: &std::path::Path) -> Result<()> {
+    let mut w =
+        csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    w.write_record([
+        "strategy",
+        "ksp_pc",
+        "iterations_per_step",
+        "inner_iterations_per_step",
+        "solve_seconds_per_step",
+        "seconds_per_step",
+        "ratio",
+        "error",
+    ])?;
+    for r in rows {
+        w.write_record([
+            r.name.clone(),
+            r.method.clone(),
+            r.iterations.to_string(),
+            r.inner_iterations.to_string(),
+            r.solve_seconds.to_string(),
+            r.step_seconds.to_string(),
+            r.ratio.to_string(),
+            r.error.clone().unwrap_or_default(),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Arguments of `mphflow bench`.
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// Scene file (TOML).
+    scene: std::path::PathBuf,
+    /// Steps per strategy.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    /// Override a scene key, e.g. `--set spacing=0.04`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// A strategy `NAME=[formulation=mixed] PETSC OPTIONS`, `native`, or `NAME=native
+    /// KEY=VALUE.. [-schur_..]` (e.g. `ps=native preconditioner=pressure-schur`,
+    /// `fs=formulation=mixed -fieldsplit_p_pc_type gamg`; repeatable; default: the README
+    /// table's seven and the mixed formulation's fieldsplit).
+    #[arg(long = "strategy", value_name = "NAME=OPTIONS")]
+    strategies: Vec<String>,
+    /// Also write the table as CSV here.
+    #[arg(long, value_name = "FILE")]
+    csv: Option<std::path::PathBuf>,
+    /// The system the PETSc strategies solve (a strategy's own `formulation=..` word wins);
+    /// native strategies always solve the velocity system.
+    #[arg(long, value_name = "velocity|mixed")]
+    formulation: Option<String>,
+}
+
+/// Steps every strategy, prints the tables, writes the CSV.
+pub fn execute(a: BenchArgs) -> Result<()> {
+    let mut s = super::load(&a.scene, &a.set)?;
+    if let Some(f) = &a.formulation {
+        s.solver.formulation = Some(
+            toml::Value::String(f.clone())
+                .try_into()
+                .with_context(|| format!("--formulation {f}: write velocity or mixed"))?,
+        );
+    }
+    let strategies = if a.strategies.is_empty() {
+        Strategy::defaults()
+    } else {
+        a.strategies
+            .iter()
+            .map(|s| Strategy::parse(s))
+            .collect::<Result<Vec<_>>>()?
+    };
+    eprintln!(
+        "mphflow bench: {} steps of {} per strategy, rtol {}",
+        a.steps,
+        a.scene.display(),
+        s.solver.rtol
+    );
+    let show = |r: &BenchRow| match &r.error {
+        Some(e) => eprintln!("  {:<16} failed: {e}", r.name),
+        None => eprintln!(
+            "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step \
+             ({:.2} steps/s)  x{:.2}",
+            r.name,
+            r.iterations,
+            r.solve_seconds,
+            r.step_seconds,
+            1.0 / r.step_seconds,
+            r.ratio
+        ),
+    };
+    let rows = match s.dim {
+        2 => bench::<2>(&s, a.steps, &strategies, show),
+        _ => bench::<3>(&s, a.steps, &strategies, show),
+    };
+    print!("{}", markdown(&rows));
+    print!("\n{}", stage_markdown(&rows));
+    if let Some(path) = &a.csv {
+        write_csv(&rows, path)?;
+    }
+    super::finish_petsc(
+        cfg!(feature = "petsc")
+            && strategies
+                .iter()
+                .any(|s| !s.is_native() || s.options.contains("pressure-schur")),
+        true,
+    );
+    Ok(())
+}

@@ -14,8 +14,8 @@
 //! `|p - ρ g (H - y)| / (ρ g H)` in the last frame, H the top particle row + l/2 (as E3 of
 //! `mphflow validate`).
 
-use crate::bench::Strategy;
-use crate::child::{
+use crate::commands::bench::Strategy;
+use crate::commands::child::{
     final_phase_observables, read_diagnostics, run_child, run_parallel, safe_name, threads_per_run,
     ChildOutcome, PhaseObservables, RunDiagnostics,
 };
@@ -421,7 +421,7 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
             invalid: None,
         };
         match Scene::load(&opts.scene, &sets) {
-            Err(e) => point.invalid = Some(crate::child::condense(&e.to_string())),
+            Err(e) => point.invalid = Some(crate::commands::child::condense(&e.to_string())),
             Ok(scene) => {
                 if strat.is_none() && scene.solver.backend == "petsc" {
                     point.strategy = "scene (petsc)".into();
@@ -516,7 +516,7 @@ pub fn hydrostatic_error(
     dim: usize,
     spacing: f64,
 ) -> Result<f64> {
-    let frame = crate::child::last_frame(run_dir)?;
+    let frame = crate::commands::child::last_frame(run_dir)?;
     let data =
         crate::output::read_vtu(&frame).with_context(|| format!("reading {}", frame.display()))?;
     let get = |name: &str| {
@@ -554,12 +554,15 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
     let base = Scene::load(&opts.scene, &opts.set)?;
     let (type_id, phase) = lightest_phase(&base)?;
     let dim = base.dim;
-    crate::run_folder::check_batch_folder(&opts.out, "sweep", opts.force)?;
+    crate::output::run_folder::check_batch_folder(&opts.out, "sweep", opts.force)?;
     std::fs::create_dir_all(opts.out.join("runs"))
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let exe = std::env::current_exe().context("cannot locate the mphflow executable")?;
     let jobs = if opts.timing { 1 } else { opts.jobs.max(1) };
-    let threads = threads_per_run(crate::batch::default_jobs(), jobs.min(points.len()));
+    let threads = threads_per_run(
+        crate::commands::batch::default_jobs(),
+        jobs.min(points.len()),
+    );
     let work = |_: usize, p: &Point| -> SweepRun {
         let mut run = SweepRun {
             point: p.clone(),
@@ -1236,4 +1239,111 @@ mod tests {
         assert!((k - 2.0).abs() < 1e-12 && (b - 1.0).abs() < 1e-12);
         assert!(fit_line(&[(1.0, 1.0), (1.0, 2.0)]).is_none());
     }
+}
+
+/// `--reference` of `sweep`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ReferenceChoice {
+    /// The run with the smallest spacing, dt and solver.rtol.
+    Finest,
+    /// The hydrostatic pressure rho g (H - y) (one-phase scenes at rest under gravity only).
+    Analytical,
+}
+
+/// Arguments of `mphflow sweep`.
+#[derive(clap::Args, Debug)]
+pub struct SweepArgs {
+    /// Scene file (TOML).
+    scene: PathBuf,
+    /// Grid file: `[vary]` with a list of values per key, optional `end_time`.
+    #[arg(long, value_name = "FILE", required_unless_present = "vary")]
+    grid: Option<PathBuf>,
+    /// Vary a key (any --set key, or `strategy`) over comma-separated values (repeatable).
+    #[arg(long, value_name = "KEY=V1,V2,...")]
+    vary: Vec<String>,
+    /// Runs at a time (default: the number of cores).
+    #[arg(long, short, value_name = "N")]
+    jobs: Option<usize>,
+    /// Timing mode: one run at a time, so wall times can be compared.
+    #[arg(long)]
+    timing: bool,
+    /// Output folder.
+    #[arg(long, value_name = "DIR", default_value = "runs/sweep")]
+    out: PathBuf,
+    /// Override a key in every run, e.g. `--set end_time=0.01`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// The system every run solves (sets `solver.formulation`; `mixed` needs PETSc strategies).
+    #[arg(long, value_name = "velocity|mixed")]
+    formulation: Option<String>,
+    /// Rerun into an existing --out folder; each run gets --force and replaces its folder.
+    #[arg(long)]
+    force: bool,
+    /// What errors are measured against.
+    #[arg(long, value_enum, default_value = "finest")]
+    reference: ReferenceChoice,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Runs the grid, writes the report, fails if any run failed.
+pub fn execute(a: SweepArgs, petsc_options: Vec<String>) -> Result<()> {
+    use std::io::IsTerminal;
+    let mut set = a.set;
+    if let Some(f) = &a.formulation {
+        set.push(format!("solver.formulation=\"{f}\""));
+    }
+    let mut grid = match &a.grid {
+        Some(path) => load_grid(path)?,
+        None => Grid::default(),
+    };
+    for v in &a.vary {
+        grid.push(parse_vary(v)?)?;
+    }
+    let opts = SweepOptions {
+        scene: a.scene,
+        grid,
+        set,
+        jobs: a.jobs.unwrap_or_else(crate::commands::batch::default_jobs),
+        timing: a.timing,
+        out: a.out,
+        force: a.force,
+        reference: match a.reference {
+            ReferenceChoice::Finest => Reference::Finest,
+            ReferenceChoice::Analytical => Reference::Analytical,
+        },
+        petsc_options,
+        progress: !a.quiet && std::io::stderr().is_terminal(),
+    };
+    let n = opts.grid.len();
+    let jobs = if opts.timing { 1 } else { opts.jobs.max(1) };
+    eprintln!(
+        "mphflow sweep: {} runs of {} ({}), {} at a time, into {}",
+        n,
+        opts.scene.display(),
+        opts.grid
+            .axes
+            .iter()
+            .map(|a| format!("{} = {}", a.key, a.values.join(", ")))
+            .collect::<Vec<_>>()
+            .join("; "),
+        jobs.min(n),
+        opts.out.display()
+    );
+    let bar = super::runs_bar(n, opts.progress);
+    let report = run_sweep(&opts, |r| super::bar_line(&bar, progress_line(r)))?;
+    bar.finish_and_clear();
+    let files = write_report(&opts.out, &report)?;
+    for f in &files {
+        eprintln!("mphflow sweep: wrote {}", f.display());
+    }
+    let failed = report.failed();
+    anyhow::ensure!(
+        failed == 0,
+        "{failed} of {} sweep runs failed; see {}",
+        report.runs.len(),
+        opts.out.join("report.md").display()
+    );
+    Ok(())
 }

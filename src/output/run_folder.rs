@@ -16,7 +16,7 @@
 //! Every check here reads only; the first write into an existing folder happens after all of
 //! them passed.
 
-use crate::checkpoint::{self, Checkpoint, CheckpointError};
+use crate::output::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::scene::Scene;
 use anyhow::{Context, Result};
 use std::fs::File;

@@ -3,7 +3,7 @@
 //! The folder gets one VTU frame per output time, a PVD collection indexing them, the per-step
 //! `diagnostics.csv`, the resolved scene (`scene.resolved.toml`, every default filled in), the
 //! timing tree (`timings.txt`, also printed), an energy plot (`energy.svg`) and checkpoints
-//! (`checkpoint_*.mphck`, see [`crate::checkpoint`]). Every file is written so that a run that
+//! (`checkpoint_*.mphck`, see [`crate::output::checkpoint`]). Every file is written so that a run that
 //! stops early (error or kill) leaves the earlier output readable.
 //!
 //! A run stops early in three ways, each after writing a checkpoint and a frame:
@@ -16,14 +16,14 @@
 //! [`RunOptions::resume`] continues a run folder from a checkpoint: rows of `diagnostics.csv`
 //! and `frames.pvd` entries after it are dropped, then the run appends.
 //!
-//! The run holds its folder ([`crate::run_folder`]) from before its first check to its end, and
+//! The run holds its folder ([`crate::output::run_folder`]) from before its first check to its end, and
 //! every check (folder, checkpoint, scene, particles, rows) comes before the first write. Nothing
 //! is kept per step in memory.
 
-use crate::checkpoint::{self, Checkpoint};
 use crate::diagnostics::{DiagnosticsWriter, StepRecord};
+use crate::output::checkpoint::{self, Checkpoint};
+use crate::output::run_folder::{self, RunFolder};
 use crate::output::{PointField, PvdWriter, Timings, VtuWriter};
-use crate::run_folder::{self, RunFolder};
 use crate::scene::Scene;
 use crate::simulation::{SimState, Simulation, SimulationOptions, StepError};
 use crate::solver::LinearSolver;

@@ -4,7 +4,34 @@ use crate::kernel::Kernels;
 use crate::scene::fill::volume_sites;
 use crate::scene::{Scene, Shape};
 use crate::simulation::{scene_kernels, ActiveEffects};
+use anyhow::Result;
 use std::fmt::Write;
+use std::path::PathBuf;
+
+/// Arguments of `mphflow check`.
+#[derive(clap::Args, Debug)]
+pub struct CheckArgs {
+    /// Scene file (TOML).
+    scene: PathBuf,
+    /// Override a scene key, e.g. `--set dt=5e-5` or `--set solver.rtol=1e-8`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Treat every warning (thin walls, CFL, kappa*dt > 2*lambda, ...) as an error.
+    #[arg(long)]
+    strict: bool,
+}
+
+/// Prints the report; with `--strict`, its warnings are an error.
+pub fn execute(a: CheckArgs, petsc_options: &[String]) -> Result<()> {
+    super::no_petsc_options("check", petsc_options)?;
+    let s = super::load(&a.scene, &a.set)?;
+    let report = check(&s);
+    print!("{}", report.text);
+    if a.strict {
+        super::refuse_warnings(&a.scene, &report.warnings)?;
+    }
+    Ok(())
+}
 
 /// Result of checking a scene: a printable report and the warnings in it.
 #[derive(Debug, Clone)]
@@ -88,7 +115,7 @@ pub fn check(scene: &Scene) -> CheckReport {
         scene.spacing,
         scene.dt,
         scene.end_time,
-        crate::runner::step_count(scene)
+        crate::commands::run::step_count(scene)
     );
     if filled {
         let _ = writeln!(

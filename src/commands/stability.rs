@@ -826,3 +826,115 @@ pub fn heat_map(r: &StabilityReport, backend: Option<&str>, regained: bool) -> H
         },
     }
 }
+
+/// `--backend` of `stability`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum BackendChoice {
+    Native,
+    Petsc,
+    Both,
+}
+
+/// Arguments of `mphflow stability`.
+#[derive(clap::Args, Debug)]
+pub struct StabilityArgs {
+    /// The CI-sized matrix: spacing 0.04 and 40 steps per cell.
+    #[arg(long)]
+    quick: bool,
+    /// Report folder.
+    #[arg(long, value_name = "DIR", default_value = "runs/stability")]
+    out: PathBuf,
+    /// Steps per cell (default 800, or 40 with --quick).
+    #[arg(long, value_name = "N")]
+    steps: Option<usize>,
+    /// Base scene (default: cases/validation/stability_bubble.toml of this crate).
+    #[arg(long, value_name = "FILE")]
+    scene: Option<PathBuf>,
+    /// Override a base-scene key for every cell, e.g. `--set spacing=0.04`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Solver backend(s) to run every cell with (default: every backend this build has).
+    #[arg(long, value_enum)]
+    backend: Option<BackendChoice>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Runs the matrix, writes the report, fails if a cell fails.
+pub fn execute(a: StabilityArgs, petsc_options: Vec<String>) -> Result<()> {
+    use std::io::IsTerminal;
+    let scene = a.scene.unwrap_or_else(default_scene_path);
+    let mut opts = if a.quick {
+        StabilityOptions::quick(scene)
+    } else {
+        StabilityOptions::full(scene)
+    };
+    opts.overrides.extend(a.set);
+    if let Some(n) = a.steps {
+        opts.steps = n;
+    }
+    opts.backends = match a.backend {
+        None => available_backends(),
+        Some(BackendChoice::Native) => vec!["native".into()],
+        Some(BackendChoice::Petsc) => vec!["petsc".into()],
+        Some(BackendChoice::Both) => vec!["native".into(), "petsc".into()],
+    };
+    opts.petsc_options = petsc_options;
+    opts.progress = !a.quiet && std::io::stderr().is_terminal();
+    let uses_petsc = opts.backends.iter().any(|b| b == "petsc");
+    let result = run_and_report(&opts, &a.out, a.quiet);
+    super::finish_petsc(cfg!(feature = "petsc") && uses_petsc, true);
+    result
+}
+
+/// Runs the matrix, writes the report, fails if a cell fails.
+fn run_and_report(opts: &StabilityOptions, out: &Path, quiet: bool) -> Result<()> {
+    if !quiet {
+        eprintln!(
+            "mphflow stability: {} with {} steps per cell, backends {}",
+            opts.scene.display(),
+            opts.steps,
+            opts.backends.join(", ")
+        );
+    }
+    let report = run_matrix(opts, |c| {
+        if !quiet {
+            eprintln!(
+                "  {:<26} {:>4} max|u|/v_ref {:>7.3}  dH+/KE {:>9.3e}  regained {:>9.3e}  lost {} non-finite {}  its {:.1}/{}  {:.1} s",
+                c.label(),
+                if c.passes() { "pass" } else { "FAIL" },
+                c.speed_ratio(),
+                c.energy_rise_ratio(),
+                c.energy_regained_ratio(),
+                c.lost,
+                c.non_finite,
+                c.iterations_mean,
+                c.iterations_max,
+                c.wall.as_secs_f64()
+            );
+        }
+    })?;
+    let files = write_report(&report, out)?;
+    print!("{}", markdown(&report));
+    if !quiet {
+        for f in &files {
+            eprintln!("mphflow stability: wrote {}", f.display());
+        }
+    }
+    let failed = report.failed();
+    if !failed.is_empty() {
+        anyhow::bail!(
+            "{} of {} cells fail their criterion: {} (see {})",
+            failed.len(),
+            report.cells.len(),
+            failed
+                .iter()
+                .map(|c| c.label())
+                .collect::<Vec<_>>()
+                .join(", "),
+            out.join("stability.md").display()
+        );
+    }
+    Ok(())
+}

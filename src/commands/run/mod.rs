@@ -1,0 +1,198 @@
+//! `mphflow run`: one scene into one run folder.
+//!
+//! * [`run_loop`]: the loop that steps the scene and writes the folder ([`run`]).
+//! * [`signals`]: SIGINT/SIGTERM/SIGHUP stop the run after a checkpoint.
+//! * [`dump`]: the `--dump-system` writer.
+
+pub mod dump;
+pub mod run_loop;
+pub mod signals;
+
+pub use run_loop::*;
+
+use crate::output::run_folder::RunFolder;
+use crate::scene::Scene;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Arguments of `mphflow run`.
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// Scene file (TOML); optional with --resume, which takes the checkpoint's scene.
+    #[arg(required_unless_present = "resume")]
+    scene: Option<PathBuf>,
+    /// Run folder.
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the run folder DIR from its newest checkpoint, appending to its frames.pvd
+    /// and diagnostics.csv (only --end-time and [output] keys may differ from the first run).
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// Write a checkpoint every T seconds of simulated time (sets `output.checkpoint_every`).
+    #[arg(long, value_name = "T")]
+    checkpoint_every: Option<f64>,
+    /// Stop at this simulated time instead of the scene's end_time (s).
+    #[arg(long, value_name = "T")]
+    end_time: Option<f64>,
+    /// Override a scene key, e.g. `--set dt=5e-5`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Linear solver backend (overrides `[solver] backend`).
+    #[arg(long, value_name = "native|petsc")]
+    solver: Option<String>,
+    /// The system a step solves (overrides `[solver] formulation`): the velocity system, or
+    /// the velocity-pressure saddle point under PETSc's PCFIELDSPLIT (needs --solver petsc).
+    #[arg(long, value_name = "velocity|mixed")]
+    formulation: Option<String>,
+    /// Rebuild the PETSc preconditioner only every N steps (overrides `[solver.petsc] pc_lag`).
+    #[arg(long, value_name = "N")]
+    pc_lag: Option<usize>,
+    /// Write the velocity system of these steps in PETSc binary format (comma-separated).
+    #[arg(long, value_name = "STEP[,STEP...]", value_delimiter = ',')]
+    dump_system: Vec<usize>,
+    /// No progress bar and no summary.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Write into an existing --out folder: an earlier run's checkpoints, frames and
+    /// diagnostics there are deleted first; other files are left alone.
+    #[arg(long)]
+    force: bool,
+    /// Refuse to start if `mphflow check` would warn (thin walls, CFL, kappa*dt > 2*lambda, ...).
+    #[arg(long)]
+    strict: bool,
+}
+
+impl RunArgs {
+    /// The `--set` overrides, with the flags that are shorthands for scene keys appended.
+    fn overrides(&self) -> Vec<String> {
+        let mut set = self.set.clone();
+        if let Some(t) = self.end_time {
+            set.push(format!("end_time={t}"));
+        }
+        if let Some(t) = self.checkpoint_every {
+            set.push(format!("output.checkpoint_every={t}"));
+        }
+        if let Some(b) = &self.solver {
+            set.push(format!("solver.backend=\"{b}\""));
+        }
+        if let Some(f) = &self.formulation {
+            set.push(format!("solver.formulation=\"{f}\""));
+        }
+        if let Some(n) = self.pc_lag {
+            set.push(format!("solver.petsc.pc_lag={n}"));
+        }
+        set
+    }
+
+    /// `--resume DIR`, else `--out`, else `runs/<scene stem>`.
+    fn folder(&self) -> PathBuf {
+        self.resume.clone().or(self.out.clone()).unwrap_or_else(|| {
+            PathBuf::from("runs").join(
+                self.scene
+                    .as_deref()
+                    .and_then(|p| p.file_stem())
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "run".into()),
+            )
+        })
+    }
+}
+
+/// `check`'s warnings of a scene, printed at the start of `run`; `--strict` refuses them.
+fn start_warnings(s: &Scene, name: &Path, strict: bool) -> Result<Vec<String>> {
+    let warnings = crate::commands::check::check(s).warnings;
+    if strict {
+        super::refuse_warnings(name, &warnings)?;
+    }
+    Ok(warnings)
+}
+
+/// Checks the scene, claims (or locks and resumes) the folder, sets up the solver and runs.
+pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
+    let set = a.overrides();
+    let out = a.folder();
+    // The scene is checked before the folder is touched; the folder is locked before
+    // its checkpoint is chosen, so no other process can change it meanwhile.
+    let given = match &a.scene {
+        Some(path) => Some(super::load(path, &set)?),
+        None => None,
+    };
+    let (folder, s, checkpoint, warnings) = match &a.resume {
+        Some(dir) => {
+            if !dir.is_dir() {
+                // the checkpoint module names what is wrong with DIR
+                crate::output::checkpoint::latest(dir)?;
+            }
+            let folder = RunFolder::lock(dir)?;
+            let (ck, warnings) = folder.latest_checkpoint()?;
+            for w in warnings {
+                eprintln!("mphflow: warning: skipping a damaged checkpoint: {w}");
+            }
+            let s = match given {
+                Some(s) => s,
+                None => Scene::from_toml_str(
+                    &ck.header.scene,
+                    &format!("the scene of {}", ck.path.display()),
+                    &set,
+                )?,
+            };
+            ck.check_scene(&s)?;
+            let warnings = start_warnings(&s, dir, a.strict)?;
+            (folder, s, Some(ck), warnings)
+        }
+        None => {
+            let s = given.expect("clap requires SCENE without --resume");
+            let warnings = start_warnings(&s, a.scene.as_deref().unwrap_or(&out), a.strict)?;
+            (RunFolder::claim_fresh(&out, a.force)?, s, None, warnings)
+        }
+    };
+    for w in &warnings {
+        eprintln!("mphflow: warning: {w}");
+    }
+    // a resumed run reuses the first run's PETSc options unless new ones are given
+    let petsc_options = match &checkpoint {
+        Some(ck) if petsc_options.is_empty() => ck.header.petsc_options.clone(),
+        _ => petsc_options,
+    };
+    let uses_petsc = s.solver.uses_petsc();
+    // PETSc's own SIGINT/SIGTERM handler would abort before the checkpoint
+    let mut petsc_init = petsc_options.clone();
+    if uses_petsc && !petsc_init.iter().any(|o| o == "-no_signal_handler") {
+        petsc_init.insert(0, "-no_signal_handler".into());
+    }
+    let solver = crate::solver::solver_for_scene(
+        &s.solver,
+        if uses_petsc {
+            &petsc_init
+        } else {
+            &petsc_options
+        },
+    )
+    .context("setting up the linear solver")?;
+    let stop = signals::StopSignals::register(out.clone())?;
+    let opts = RunOptions {
+        out,
+        progress: !a.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        verbose: !a.quiet,
+        dump_steps: a.dump_system.clone(),
+        force: a.force,
+        resume: checkpoint,
+        stop: Some(stop.flag()),
+        petsc_options: petsc_options.clone(),
+        folder: Some(Arc::new(folder)),
+    };
+    let scene_path = a
+        .scene
+        .as_deref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| opts.out.join("scene.resolved.toml").display().to_string());
+    let result = if a.dump_system.is_empty() {
+        run(s, solver, &opts, None)
+    } else {
+        let mut dump = dump::system_dumper(scene_path, uses_petsc, &petsc_options)?;
+        run(s, solver, &opts, Some(&mut *dump))
+    };
+    super::finish_petsc(uses_petsc || !a.dump_system.is_empty(), a.quiet);
+    result.map(|_| ())
+}
