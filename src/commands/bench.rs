@@ -36,7 +36,7 @@ impl Strategy {
         })
     }
 
-    /// The strategies of the README's "Choosing a solver" table: the native ones, the PETSc
+    /// The strategies of the "Choosing a solver" table of docs/solvers.md: the native ones, the PETSc
     /// default (the mixed formulation's fieldsplit) and the velocity form's PETSc strategies.
     pub fn defaults() -> Vec<Strategy> {
         [
@@ -430,8 +430,8 @@ pub struct BenchArgs {
     set: Vec<String>,
     /// A strategy `NAME=[formulation=mixed] PETSC OPTIONS`, `native`, or `NAME=native
     /// KEY=VALUE.. [-schur_..]` (e.g. `ps=native preconditioner=pressure-schur`,
-    /// `fs=formulation=mixed -fieldsplit_p_pc_type gamg`; repeatable; default: the README
-    /// table's seven and the mixed formulation's fieldsplit).
+    /// `fs=formulation=mixed -fieldsplit_p_pc_type gamg`; repeatable; default: the seven of
+    /// docs/solvers.md and the mixed formulation's fieldsplit).
     #[arg(long = "strategy", value_name = "NAME=OPTIONS")]
     strategies: Vec<String>,
     /// Also write the table as CSV here.

@@ -244,7 +244,7 @@ const PETSC_ERR_MEM: i32 = 55;
 /// The inner solver of the pressure-Schur preconditioner ([`crate::solver::schur`]): a KSP with
 /// options prefix `schur_` on the scalar pressure matrix `S`. Defaults: CG to rtol 1e-7 with
 /// GAMG, whose level smoother is one Richardson + SOR sweep; every default yields to
-/// `-schur_…` options. Measured on `bubble_rise` (README, Performance) against rtol 1e-6 with two
+/// `-schur_…` options. Measured on `bubble_rise` (docs/performance.md) against rtol 1e-6 with two
 /// sweeps: 0.74 instead of 1.03 s per step at spacing 0.01 (2 outer iterations instead of 3),
 /// 5.7 instead of 7.4 s at 0.005, and 5 % slower at 0.02. The operator and vectors are
 /// replaced each step; the KSP lives for the run.
