@@ -32,7 +32,7 @@ fn settings() -> SolverSettings {
 /// The pressure-Schur CG (its inner solve PETSc's when built with it).
 fn pressure_schur() -> Box<dyn LinearSolver> {
     let mut solver = mphflow::scene::Solver {
-        backend: "native".into(),
+        backend: mphflow::solver::Backend::Native,
         rtol: settings().rtol,
         max_iterations: settings().max_iterations,
         preconditioner: Preconditioner::PressureSchur,

@@ -2,6 +2,10 @@
 
 use std::f64::consts::PI;
 
+/// `r_d / r_c`: the reach of the repulsive core's damping beyond its radius
+/// (`crate::effects::repulsive_core`'s module doc).
+pub const CORE_DAMPING_REACH: f64 = 1.2;
+
 /// Kernels and constants for one scene (method.md §1.1–§1.5, §5).
 #[derive(Debug, Clone)]
 pub struct Kernels {
@@ -406,7 +410,7 @@ impl Kernels {
         } else {
             self.r_p
         };
-        let damping = core * crate::effects::repulsive_core::DAMPING_REACH;
+        let damping = core * CORE_DAMPING_REACH;
         [
             self.r_p,
             self.r_v,

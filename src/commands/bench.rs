@@ -175,7 +175,7 @@ pub struct BenchRow {
 fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec<String>)> {
     let mut solver = scene.solver.clone();
     if s.is_native() {
-        solver.backend = "native".into();
+        solver.backend = crate::solver::Backend::Native;
         solver.formulation = Some(crate::scene::Formulation::Velocity);
         let (settings, petsc) = s.parts();
         let settings: Vec<&str> = settings.iter().map(String::as_str).collect();
@@ -204,7 +204,7 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
     }
     #[cfg(feature = "petsc")]
     {
-        solver.backend = "petsc".into();
+        solver.backend = crate::solver::Backend::Petsc;
         let (settings, petsc) = s.parts();
         let settings: Vec<&str> = settings.iter().map(String::as_str).collect();
         if !settings.is_empty() {

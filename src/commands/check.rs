@@ -115,7 +115,7 @@ pub fn check(scene: &Scene) -> CheckReport {
         scene.spacing,
         scene.dt,
         scene.end_time,
-        crate::commands::run::step_count(scene)
+        scene.step_count()
     );
     if filled {
         let _ = writeln!(
@@ -230,7 +230,9 @@ pub fn check(scene: &Scene) -> CheckReport {
             crate::scene::Formulation::Mixed =>
                 "mixed, the u–p saddle point under PCFIELDSPLIT (fields u and p)",
         },
-        if scene.solver.formulation.is_none() && scene.solver.backend == "petsc" {
+        if scene.solver.formulation.is_none()
+            && scene.solver.backend == crate::solver::Backend::Petsc
+        {
             "; velocity instead if a -pc_type other than fieldsplit is given"
         } else {
             ""

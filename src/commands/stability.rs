@@ -103,11 +103,10 @@ pub struct StabilityOptions {
 
 /// Backends this build has.
 pub fn available_backends() -> Vec<String> {
-    let mut b = vec!["native".to_string()];
-    if cfg!(feature = "petsc") {
-        b.push("petsc".into());
-    }
-    b
+    crate::solver::Backend::available()
+        .iter()
+        .map(|b| b.name().to_string())
+        .collect()
 }
 
 impl StabilityOptions {
@@ -863,6 +862,7 @@ pub struct StabilityArgs {
 
 /// Runs the matrix, writes the report, fails if a cell fails.
 pub fn execute(a: StabilityArgs, petsc_options: Vec<String>) -> Result<()> {
+    use crate::solver::Backend;
     use std::io::IsTerminal;
     let scene = a.scene.unwrap_or_else(default_scene_path);
     let mut opts = if a.quick {
@@ -876,9 +876,9 @@ pub fn execute(a: StabilityArgs, petsc_options: Vec<String>) -> Result<()> {
     }
     opts.backends = match a.backend {
         None => available_backends(),
-        Some(BackendChoice::Native) => vec!["native".into()],
-        Some(BackendChoice::Petsc) => vec!["petsc".into()],
-        Some(BackendChoice::Both) => vec!["native".into(), "petsc".into()],
+        Some(BackendChoice::Native) => vec![Backend::Native.name().into()],
+        Some(BackendChoice::Petsc) => vec![Backend::Petsc.name().into()],
+        Some(BackendChoice::Both) => Backend::ALL.iter().map(|b| b.name().into()).collect(),
     };
     opts.petsc_options = petsc_options;
     opts.progress = !a.quiet && std::io::stderr().is_terminal();

@@ -387,8 +387,12 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
                     "strategy `{}` needs PETSc; this build (without the `petsc` feature) has only `native`",
                     s.name
                 );
-                let backend = if s.is_native() { "native" } else { "petsc" };
-                sets.push(format!("solver.backend={backend}"));
+                let backend = if s.is_native() {
+                    crate::solver::Backend::Native
+                } else {
+                    crate::solver::Backend::Petsc
+                };
+                sets.push(crate::solver::config::backend_override(backend.name()));
                 let (settings, options) = s.parts();
                 sets.extend(settings.iter().map(|kv| format!("solver.{kv}")));
                 petsc.extend(options);
@@ -423,7 +427,7 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
         match Scene::load(&opts.scene, &sets) {
             Err(e) => point.invalid = Some(crate::commands::child::condense(&e.to_string())),
             Ok(scene) => {
-                if strat.is_none() && scene.solver.backend == "petsc" {
+                if strat.is_none() && scene.solver.backend == crate::solver::Backend::Petsc {
                     point.strategy = "scene (petsc)".into();
                 } else if strat.is_none() {
                     point.strategy = format!("scene ({})", scene.solver.backend);

@@ -47,8 +47,7 @@ use crate::system::{add_pair_term, split_rows, Partner, RowSlots, VelocitySystem
 use crate::Vector;
 use rayon::prelude::*;
 
-/// `r_d / r_c`: the reach of the core's damping beyond its radius (module doc).
-pub const DAMPING_REACH: f64 = 1.2;
+pub use crate::kernel::CORE_DAMPING_REACH as DAMPING_REACH;
 
 /// The repulsive core of [`Kernels::core`] and [`Kernels::r_core`] (module doc).
 #[derive(Debug, Clone, Copy)]

@@ -8,6 +8,7 @@
 pub mod fill;
 
 use crate::kernel::{BulkDivergence, ElasticKernel};
+pub use crate::solver::config::{Backend, Formulation, PetscSettings, SchurInnerKind, Solver};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -89,12 +90,6 @@ fn d_pressure() -> f64 {
 }
 fn d_viscosity() -> f64 {
     3.5
-}
-fn d_rtol() -> f64 {
-    1e-6
-}
-fn d_max_iter() -> usize {
-    10_000
 }
 fn d_layers() -> usize {
     4
@@ -753,140 +748,12 @@ impl Default for Output {
     }
 }
 
-/// `[solver]`.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct Solver {
-    /// Backend: `native` (or `petsc` when built with the feature).
-    #[serde(default = "Solver::default_backend")]
-    pub backend: String,
-    /// Relative tolerance on `||r||/||b||` (the reference's criterion).
-    #[serde(default = "d_rtol")]
-    pub rtol: f64,
-    /// Iteration cap.
-    #[serde(default = "d_max_iter")]
-    pub max_iterations: usize,
-    /// Preconditioner of the native CG.
-    #[serde(default = "Solver::default_pc")]
-    pub preconditioner: crate::solver::Preconditioner,
-    /// Inner solve of the pressure-Schur preconditioner (`auto`: PETSc when built with it).
-    #[serde(default)]
-    pub schur_inner: SchurInnerKind,
-    /// Relative tolerance of the native inner solve of the pressure-Schur preconditioner.
-    #[serde(default = "d_schur_rtol")]
-    pub schur_rtol: f64,
-    /// Which linear system a step solves (`velocity` or `mixed`); unset, the backend's default
-    /// ([`Solver::formulation`]: mixed for PETSc, velocity for native). Left out of the resolved
-    /// scene when unset, so the scene hash of earlier runs holds.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub formulation: Option<Formulation>,
-    /// PETSc-specific settings (`[solver.petsc]`).
-    #[serde(default)]
-    pub petsc: PetscSettings,
-}
-
-/// `[solver] formulation`: the system one time step hands to the linear solver. Unset, PETSc
-/// solves the mixed system (its default strategy, a Schur fieldsplit, is the fastest PETSc
-/// strategy measured: `docs/studies/preconditioners.md`) and the native CG the velocity system.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum Formulation {
-    /// The velocity system `A u = b`, `A = M + K + C Λ Cᵀ` (method.md §3.2).
-    #[default]
-    Velocity,
-    /// The velocity–pressure saddle point of [`crate::system::MixedSystem`]; PETSc only, so that
-    /// PCFIELDSPLIT sees the fields `u` and `p`.
-    Mixed,
-}
-
-impl Formulation {
-    /// The scene spelling (`velocity`, `mixed`).
-    pub fn name(&self) -> &'static str {
-        match self {
-            Formulation::Velocity => "velocity",
-            Formulation::Mixed => "mixed",
-        }
-    }
-}
-
-impl Solver {
-    /// The system a step solves: `[solver] formulation` when set, else the backend's default
-    /// (mixed for `petsc`, velocity for `native`, which solves only the velocity system). A
-    /// PETSc run given a `-pc_type` other than `fieldsplit` solves the velocity system too
-    /// (`solver::petsc::unset_formulation_is_mixed`); this method does not see PETSc options.
-    pub fn formulation(&self) -> Formulation {
-        self.formulation.unwrap_or(if self.backend == "petsc" {
-            Formulation::Mixed
-        } else {
-            Formulation::Velocity
-        })
-    }
-
-    /// Whether this solver runs PETSc: the PETSc backend, or the native CG whose
-    /// pressure-Schur inner solve is PETSc's.
-    pub fn uses_petsc(&self) -> bool {
-        self.backend == "petsc"
-            || (cfg!(feature = "petsc")
-                && self.preconditioner == crate::solver::Preconditioner::PressureSchur
-                && self.schur_inner != SchurInnerKind::Native)
-    }
-
-    fn default_backend() -> String {
-        "native".into()
-    }
-    fn default_pc() -> crate::solver::Preconditioner {
-        crate::solver::Preconditioner::BlockJacobi
-    }
-}
-
-impl Default for Solver {
-    fn default() -> Self {
-        Solver {
-            backend: Solver::default_backend(),
-            rtol: d_rtol(),
-            max_iterations: d_max_iter(),
-            preconditioner: Solver::default_pc(),
-            schur_inner: SchurInnerKind::default(),
-            schur_rtol: d_schur_rtol(),
-            formulation: None,
-            petsc: PetscSettings::default(),
-        }
-    }
-}
-
-fn d_schur_rtol() -> f64 {
-    1e-7
-}
-
-/// Who solves the pressure system `S` inside the pressure-Schur preconditioner
-/// (`crate::solver::schur`).
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "kebab-case")]
-pub enum SchurInnerKind {
-    /// PETSc when the build has it, else native.
-    #[default]
-    Auto,
-    /// Jacobi-CG on `S` to `schur_rtol`.
-    Native,
-    /// A PETSc KSP with options prefix `schur_` (default: one BoomerAMG V-cycle).
-    Petsc,
-}
-
-/// `[solver.petsc]`.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct PetscSettings {
-    /// PETSc options as written on a command line (lowest precedence).
-    #[serde(default)]
-    pub options: String,
-    /// Rebuild the preconditioner only every N steps (1: every step). In the mixed form a change
-    /// of either field's size (a wall particle coming within or leaving `R_P` of the fluid)
-    /// rebuilds it too, and so does a kept one that fails to converge.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub pc_lag: Option<usize>,
-}
-
 impl Scene {
+    /// Number of steps to reach `end_time` (the reference's `t < T_end + 1e-5 dt` loop).
+    pub fn step_count(&self) -> usize {
+        ((self.end_time / self.dt) + 1e-5).floor() as usize
+    }
+
     /// Reads, overrides (`key.path=value` strings) and validates a scene file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
         let file = path.display().to_string();
@@ -1430,16 +1297,9 @@ impl Scene {
         if self.solver.max_iterations == 0 {
             return Err(bad("solver.max_iterations", "must be at least 1".into()));
         }
-        if !["native", "petsc"].contains(&self.solver.backend.as_str()) {
-            return Err(bad(
-                "solver.backend",
-                format!(
-                    "unknown backend `{}`; known: native, petsc",
-                    self.solver.backend
-                ),
-            ));
-        }
-        if self.solver.formulation == Some(Formulation::Mixed) && self.solver.backend != "petsc" {
+        if self.solver.formulation == Some(Formulation::Mixed)
+            && self.solver.backend != Backend::Petsc
+        {
             return Err(bad(
                 "solver.formulation",
                 format!(
@@ -2079,7 +1939,7 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
         );
         // bare words stay strings, Rust-spelt floats are floats
         let s = Scene::from_toml_str(TWO_PHASES, "t", &["solver.backend=native".into()]).unwrap();
-        assert_eq!(s.solver.backend, "native");
+        assert_eq!(s.solver.backend, Backend::Native);
         let e = err(TWO_PHASES, &["dt=NaN"]);
         assert!(
             e.contains("`dt`: must be a positive number, got NaN"),

@@ -5,13 +5,15 @@
 //! [`SolveReport`] back. The native CG lives in [`native_cg`]; the PETSc KSP backend (cargo
 //! feature `petsc`) implements the same trait.
 
+pub mod config;
 pub mod native_cg;
 #[cfg(feature = "petsc")]
 pub mod petsc;
 pub mod petsc_args;
 pub mod schur;
 
-pub use native_cg::{NativeCg, Preconditioner};
+pub use config::{Backend, Preconditioner};
+pub use native_cg::NativeCg;
 #[cfg(feature = "petsc")]
 pub use petsc::PetscKsp;
 pub use petsc_args::split_petsc_args;
@@ -140,10 +142,10 @@ pub fn check_values(system: &VelocitySystem) -> Result<(), SolverError> {
 /// The inner solver of the pressure-Schur preconditioner that `[solver] schur_inner` asks for
 /// (`auto`: PETSc when built with it, else native).
 fn schur_inner(
-    solver: &crate::scene::Solver,
+    solver: &config::Solver,
     petsc_options: &[String],
 ) -> Result<schur::SchurInner, SolverError> {
-    use crate::scene::SchurInnerKind;
+    use config::SchurInnerKind;
     let native = schur::SchurInner::Native {
         rtol: solver.schur_rtol,
         max_iterations: solver.max_iterations,
@@ -174,15 +176,15 @@ fn schur_inner(
 /// command line (highest precedence); the native backend rejects them. The PETSc backend
 /// initialises PETSc (once per process) with them.
 pub fn solver_for_scene(
-    solver: &crate::scene::Solver,
+    solver: &config::Solver,
     petsc_options: &[String],
 ) -> Result<Box<dyn LinearSolver>, SolverError> {
     let settings = SolverSettings {
         rtol: solver.rtol,
         max_iterations: solver.max_iterations,
     };
-    match solver.backend.as_str() {
-        "native" if solver.preconditioner == Preconditioner::PressureSchur => {
+    match solver.backend {
+        Backend::Native if solver.preconditioner == Preconditioner::PressureSchur => {
             let inner = schur_inner(solver, petsc_options)?;
             Ok(Box::new(NativeCg::with_schur_inner(
                 settings,
@@ -190,7 +192,7 @@ pub fn solver_for_scene(
                 inner,
             )))
         }
-        "native" => {
+        Backend::Native => {
             if !petsc_options.is_empty() {
                 return Err(SolverError::Backend(format!(
                     "PETSc options ({}) were given but the solver backend is `native`; add --solver petsc or set [solver] backend = \"petsc\"",
@@ -200,10 +202,10 @@ pub fn solver_for_scene(
             Ok(Box::new(NativeCg::new(settings, solver.preconditioner)))
         }
         #[cfg(feature = "petsc")]
-        "petsc" => {
+        Backend::Petsc => {
             petsc::initialize(petsc_options)?;
             let mixed = match solver.formulation {
-                Some(f) => f == crate::scene::Formulation::Mixed,
+                Some(f) => f == config::Formulation::Mixed,
                 None => petsc::unset_formulation_is_mixed(&solver.petsc)?,
             };
             if mixed {
@@ -212,8 +214,9 @@ pub fn solver_for_scene(
                 Ok(Box::new(petsc::PetscKsp::new(&settings, &solver.petsc)?))
             }
         }
-        other => Err(SolverError::Backend(format!(
-            "solver backend `{other}` is not available in this build"
-        ))),
+        #[cfg(not(feature = "petsc"))]
+        Backend::Petsc => Err(SolverError::Backend(
+            "solver backend `petsc` is not available in this build (built without the `petsc` feature)".into(),
+        )),
     }
 }

@@ -8,24 +8,12 @@
 //! flexible (Polak–Ribière) `β = zₖ₊₁·(rₖ₊₁ − rₖ) / zₖ·rₖ`, which equals the classical `β` for a
 //! fixed symmetric preconditioner.
 
+use super::config::Preconditioner;
 use super::schur::{PressureSchur, SchurInner};
 use super::{check_finite, check_values, LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::reduce::dot;
 use crate::system::VelocitySystem;
 use rayon::prelude::*;
-
-/// Preconditioner of the native CG.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Preconditioner {
-    /// Point Jacobi: `1 / A_rr`.
-    Jacobi,
-    /// Block Jacobi: the inverse of each particle's `d × d` diagonal block.
-    BlockJacobi,
-    /// `(M + C Λ Cᵀ)⁻¹` by the Sherman–Morrison–Woodbury identity, with an inner solve of the
-    /// scalar pressure system `S = Λ⁻¹ + Cᵀ M⁻¹ C` ([`super::schur`]).
-    PressureSchur,
-}
 
 /// Preconditioned CG with reusable work vectors.
 #[derive(Debug)]
@@ -131,7 +119,7 @@ const MIN_LEN: usize = 4096;
 
 impl LinearSolver for NativeCg {
     fn name(&self) -> String {
-        "native".into()
+        super::Backend::Native.name().into()
     }
 
     fn needs_pressure_coupling(&self) -> bool {

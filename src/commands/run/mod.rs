@@ -74,7 +74,7 @@ impl RunArgs {
             set.push(format!("output.checkpoint_every={t}"));
         }
         if let Some(b) = &self.solver {
-            set.push(format!("solver.backend=\"{b}\""));
+            set.push(crate::solver::config::backend_override(b));
         }
         if let Some(f) = &self.formulation {
             set.push(format!("solver.formulation=\"{f}\""));

@@ -132,11 +132,6 @@ pub fn run(
     }
 }
 
-/// Number of steps to reach `end_time` (the reference's `t < T_end + 1e-5 dt` loop).
-pub fn step_count(scene: &Scene) -> usize {
-    ((scene.end_time / scene.dt) + 1e-5).floor() as usize
-}
-
 struct FrameWriter {
     vtu: VtuWriter,
     pvd: PvdWriter,
@@ -340,7 +335,7 @@ fn run_dim<const D: usize>(
     }
     let mut timings = Timings::new();
     let t_setup = Instant::now();
-    let n_steps = step_count(&scene);
+    let n_steps = scene.step_count();
     let mut sim = Simulation::<D>::new(scene, solver, SimulationOptions::default());
     let plan = match &opts.resume {
         Some(ck) => {

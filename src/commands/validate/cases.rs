@@ -2,7 +2,7 @@
 //! Check ids (E1, A3, ...) are those of validation.md's acceptance table.
 
 use super::measure::{self, couette, interpolate, layer_means, neighbourhood_mean, poiseuille};
-use super::{CaseOutcome, CaseRun, Level, Quantity, Tolerance, ValidateOptions};
+use super::{CaseOutcome, CaseRun, CaseRunOutput, Level, Quantity, Tolerance, ValidateOptions};
 use crate::output::plot::{Chart, Series, SeriesStyle};
 use crate::simulation::Simulation;
 use crate::Vector;
@@ -15,14 +15,6 @@ pub struct CaseSpec {
     /// Part of `--quick` (CI).
     pub in_quick_set: bool,
     pub run: fn(&ValidateOptions) -> Result<CaseRunOutput>,
-}
-
-/// What a case's run function returns.
-pub struct CaseRunOutput {
-    pub resolution: String,
-    pub particles: usize,
-    pub steps: usize,
-    pub outcome: CaseOutcome,
 }
 
 /// Every case, in validation.md's suggested run order, the costliest (D4 at R/l = 20) last.

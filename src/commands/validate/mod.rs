@@ -81,6 +81,14 @@ impl Quantity {
     }
 }
 
+/// What a case's run function returns.
+pub struct CaseRunOutput {
+    pub resolution: String,
+    pub particles: usize,
+    pub steps: usize,
+    pub outcome: CaseOutcome,
+}
+
 /// What one case produced.
 #[derive(Debug, Default)]
 pub struct CaseOutcome {
@@ -157,7 +165,7 @@ impl CaseRun {
         let mut o: Vec<String> = level_overrides.iter().map(|s| s.to_string()).collect();
         o.extend(opts.overrides.iter().cloned());
         if let Some(b) = &opts.solver {
-            o.push(format!("solver.backend=\"{b}\""));
+            o.push(crate::solver::config::backend_override(b));
         }
         let scene = Scene::load(&path, &o)?;
         anyhow::ensure!(
@@ -166,7 +174,7 @@ impl CaseRun {
             path.display()
         );
         let solver = solver_for_scene(&scene.solver, &[])?;
-        let steps = crate::commands::run::step_count(&scene);
+        let steps = scene.step_count();
         let bar = opts.progress.then(|| {
             let b = indicatif::ProgressBar::new(steps as u64);
             b.set_style(
@@ -521,7 +529,10 @@ pub fn execute(a: ValidateArgs) -> Result<()> {
             r.resolution
         );
     }
-    super::finish_petsc(a.solver.as_deref() == Some("petsc"), true);
+    super::finish_petsc(
+        a.solver.as_deref() == Some(crate::solver::Backend::Petsc.name()),
+        true,
+    );
     let failed = results.iter().filter(|r| !r.passes()).count();
     anyhow::ensure!(
         failed == 0,

@@ -11,8 +11,7 @@
 //! fluid's kinetic energy within 1 %. Reported (full set only): the same figures for mphflow's
 //! default form. The quick set (CI) compares up to t = 0.03 s.
 
-use super::cases::CaseRunOutput;
-use super::{CaseOutcome, CaseRun, Level, Quantity, Tolerance, ValidateOptions};
+use super::{CaseOutcome, CaseRun, CaseRunOutput, Level, Quantity, Tolerance, ValidateOptions};
 use crate::output::plot::{Chart, Series, SeriesStyle};
 use anyhow::{Context, Result};
 
@@ -73,7 +72,7 @@ fn trajectory(form: &str, times: &[f64], opts: &ValidateOptions) -> Result<Traje
     let overrides = [
         format!("method.form=\"{form}\""),
         format!("end_time={end}"),
-        "solver.backend=\"native\"".into(),
+        crate::solver::config::backend_override("native"),
         "solver.preconditioner=\"pressure-schur\"".into(),
         "solver.rtol=1e-6".into(),
     ];

@@ -22,7 +22,7 @@
 use super::objects::{CsrArrays, IndexSet, Ksp, Mat};
 use super::runtime::{self, check, PetscError};
 use super::{ffi, BOOMERAMG_DEFAULTS};
-use crate::scene::PetscSettings;
+use crate::solver::config::PetscSettings;
 use crate::solver::{LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::system::{MixedSystem, VelocitySystem};
 
@@ -406,7 +406,7 @@ impl KeptSetup {
 
 impl LinearSolver for MixedKsp {
     fn name(&self) -> String {
-        "petsc".into()
+        crate::solver::Backend::Petsc.name().into()
     }
 
     fn needs_pressure_coupling(&self) -> bool {

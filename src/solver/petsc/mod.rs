@@ -35,7 +35,7 @@ pub use runtime::{
 };
 
 use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
-use crate::scene::PetscSettings;
+use crate::solver::config::PetscSettings;
 use crate::system::VelocitySystem;
 use runtime::check;
 use std::path::{Path, PathBuf};
@@ -210,7 +210,7 @@ impl PetscKsp {
 
 impl LinearSolver for PetscKsp {
     fn name(&self) -> String {
-        "petsc".into()
+        crate::solver::Backend::Petsc.name().into()
     }
 
     fn solve(
