@@ -4,6 +4,75 @@
 use crate::solver::SolveReport;
 use crate::system::EnergyFlows;
 
+/// The column names of `diagnostics.csv`, defined once: the writer ([`DiagnosticsWriter`]), the
+/// plot of a run folder and the readers of child runs all take them from here.
+pub mod column {
+    pub const STEP: &str = "step";
+    pub const TIME: &str = "time";
+    pub const KINETIC: &str = "kinetic";
+    pub const ELASTIC: &str = "elastic";
+    pub const SURFACE: &str = "surface";
+    pub const GRAVITY_POTENTIAL: &str = "gravity_potential";
+    pub const TOTAL_H: &str = "total_h";
+    pub const DISSIPATED_VISCOUS: &str = "dissipated_viscous";
+    pub const DISSIPATED_BULK: &str = "dissipated_bulk";
+    pub const DAMPING_NUMERICAL: &str = "damping_numerical";
+    pub const WALL_WORK: &str = "wall_work";
+    pub const RESIDUAL_WORK: &str = "residual_work";
+    pub const ENERGY_BUDGET: &str = "energy_budget";
+    pub const MAX_SPEED: &str = "max_speed";
+    pub const SOLVER_ITERATIONS: &str = "solver_iterations";
+    pub const SOLVER_INNER_ITERATIONS: &str = "solver_inner_iterations";
+    pub const SOLVER_RELATIVE_RESIDUAL: &str = "solver_relative_residual";
+    pub const SOLVER_REASON: &str = "solver_reason";
+    pub const KSP_TYPE: &str = "ksp_type";
+    pub const PC_TYPE: &str = "pc_type";
+    /// Prefix of the wall-time columns, one per active stage (`seconds_assembly_viscosity`).
+    pub const SECONDS_PREFIX: &str = "seconds_";
+
+    /// The columns before the momenta: step, time, energies and the energy budget.
+    pub const LEADING: [&str; 13] = [
+        STEP,
+        TIME,
+        KINETIC,
+        ELASTIC,
+        SURFACE,
+        GRAVITY_POTENTIAL,
+        TOTAL_H,
+        DISSIPATED_VISCOUS,
+        DISSIPATED_BULK,
+        DAMPING_NUMERICAL,
+        WALL_WORK,
+        RESIDUAL_WORK,
+        ENERGY_BUDGET,
+    ];
+    /// The columns after the momenta, before the stage times.
+    pub const SOLVER: [&str; 7] = [
+        MAX_SPEED,
+        SOLVER_ITERATIONS,
+        SOLVER_INNER_ITERATIONS,
+        SOLVER_RELATIVE_RESIDUAL,
+        SOLVER_REASON,
+        KSP_TYPE,
+        PC_TYPE,
+    ];
+
+    /// `momentum_<axis>` for axis 0, 1, 2.
+    pub fn momentum(axis: usize) -> String {
+        format!("momentum_{}", ["x", "y", "z"][axis])
+    }
+
+    /// `angular_momentum_<axis>` (2D has only `z`: axis 2).
+    pub fn angular_momentum(axis: usize) -> String {
+        format!("angular_momentum_{}", ["x", "y", "z"][axis])
+    }
+
+    /// The wall-time column of a stage path (`assembly/viscosity` → `seconds_assembly_viscosity`).
+    pub fn seconds(stage: &str) -> String {
+        format!("{SECONDS_PREFIX}{}", stage.replace('/', "_"))
+    }
+}
+
 /// One row of `diagnostics.csv` (one time step).
 ///
 /// Energies follow method.md §7: `kinetic` is `E_kin(u^{n+1})`; the potentials are evaluated at
@@ -155,50 +224,16 @@ impl DiagnosticsWriter {
 
     /// Appends one row (the header comes from the first row's shape).
     pub fn write(&mut self, r: &StepRecord) -> std::io::Result<()> {
-        let axes = ["x", "y", "z"];
         if !self.header_written {
-            let mut h: Vec<String> = [
-                "step",
-                "time",
-                "kinetic",
-                "elastic",
-                "surface",
-                "gravity_potential",
-                "total_h",
-                "dissipated_viscous",
-                "dissipated_bulk",
-                "damping_numerical",
-                "wall_work",
-                "residual_work",
-                "energy_budget",
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-            h.extend((0..r.momentum.len()).map(|k| format!("momentum_{}", axes[k])));
+            let mut h: Vec<String> = column::LEADING.iter().map(|s| s.to_string()).collect();
+            h.extend((0..r.momentum.len()).map(column::momentum));
             if r.angular_momentum.len() == 1 {
-                h.push("angular_momentum_z".into());
+                h.push(column::angular_momentum(2));
             } else {
-                h.extend((0..3).map(|k| format!("angular_momentum_{}", axes[k])));
+                h.extend((0..3).map(column::angular_momentum));
             }
-            h.extend(
-                [
-                    "max_speed",
-                    "solver_iterations",
-                    "solver_inner_iterations",
-                    "solver_relative_residual",
-                    "solver_reason",
-                    "ksp_type",
-                    "pc_type",
-                ]
-                .iter()
-                .map(|s| s.to_string()),
-            );
-            h.extend(
-                r.stage_seconds
-                    .iter()
-                    .map(|(n, _)| format!("seconds_{}", n.replace('/', "_"))),
-            );
+            h.extend(column::SOLVER.iter().map(|s| s.to_string()));
+            h.extend(r.stage_seconds.iter().map(|(n, _)| column::seconds(n)));
             self.csv.write_record(&h)?;
             self.header_written = true;
         }
@@ -239,5 +274,75 @@ impl DiagnosticsWriter {
         row.extend(r.stage_seconds.iter().map(|(_, s)| format!("{s:.6e}")));
         self.csv.write_record(&row)?;
         self.csv.flush()
+    }
+}
+
+/// The hydrostatic reference `p = ρ g (H − y)` of a fluid at rest under gravity (E3 of
+/// `mphflow validate`, `mphflow sweep --reference analytical`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hydrostatic {
+    /// Density of the one phase (kg/m³).
+    pub rho: f64,
+    /// Gravity's magnitude, pointing down the last axis (m/s²).
+    pub g: f64,
+}
+
+impl Hydrostatic {
+    /// `(ρ, g)` of a hydrostatic scene: one phase, gravity only along the last axis and
+    /// pointing down it, static walls, every region at rest; otherwise why not.
+    pub fn of_scene(scene: &crate::scene::Scene) -> anyhow::Result<Hydrostatic> {
+        use anyhow::Context as _;
+        anyhow::ensure!(
+            scene.phases.len() == 1,
+            "the analytical reference is the hydrostatic pressure of one phase; this scene has {} phases",
+            scene.phases.len()
+        );
+        let g = scene.active_gravity().context("the scene has no gravity")?;
+        let d = scene.dim;
+        anyhow::ensure!(
+            g[..d - 1].iter().all(|v| *v == 0.0) && g[d - 1] < 0.0,
+            "gravity must point down the last axis for the hydrostatic reference"
+        );
+        let moving = |v: &Option<Vec<f64>>| v.as_ref().is_some_and(|v| v.iter().any(|x| *x != 0.0));
+        anyhow::ensure!(
+            !scene
+                .walls
+                .iter()
+                .any(|w| moving(&w.velocity) || moving(&w.angular_velocity)),
+            "a wall moves, so the fluid is not hydrostatic"
+        );
+        anyhow::ensure!(
+            !scene.regions.iter().any(|r| moving(&r.velocity)
+                || moving(&r.angular_velocity)
+                || r.velocity_gradient.is_some()),
+            "a region starts in motion, so the fluid is not hydrostatic"
+        );
+        Ok(Hydrostatic {
+            rho: scene.phases[0].density,
+            g: -g[d - 1],
+        })
+    }
+
+    /// The surface height `H`: the top particle's height + l/2.
+    pub fn surface_height(heights: &[f64], spacing: f64) -> f64 {
+        heights.iter().copied().fold(f64::NEG_INFINITY, f64::max) + 0.5 * spacing
+    }
+
+    /// The surface height `H` and, per particle, the signed
+    /// error `(p − ρ g (H − y)) / (ρ g H)` for heights `y` along the last axis.
+    pub fn relative_errors(
+        &self,
+        heights: &[f64],
+        pressure: &[f64],
+        spacing: f64,
+    ) -> (f64, Vec<f64>) {
+        let top = Hydrostatic::surface_height(heights, spacing);
+        let scale = self.rho * self.g * top;
+        let errors = heights
+            .iter()
+            .zip(pressure)
+            .map(|(y, p)| (p - self.rho * self.g * (top - y)) / scale)
+            .collect();
+        (top, errors)
     }
 }

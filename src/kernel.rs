@@ -6,6 +6,14 @@ use std::f64::consts::PI;
 /// (`crate::effects::repulsive_core`'s module doc).
 pub const CORE_DAMPING_REACH: f64 = 1.2;
 
+/// `R_max = max(R_A, 2 R_P, R_V, R_E)`, the neighbour-list radius (method.md §1.2 with the
+/// elastic kernel's reach added; `r_e = 0` without an own elastic kernel). In metres, or in
+/// spacings when given ratios: the scene's [`crate::scene::Kernel::max_reach`] and the kernels'
+/// [`Kernels::r_max`] both come from here.
+pub fn max_reach(r_a: f64, r_p: f64, r_v: f64, r_e: f64) -> f64 {
+    r_a.max(2.0 * r_p).max(r_v).max(r_e)
+}
+
 /// Kernels and constants for one scene (method.md §1.1–§1.5, §5).
 #[derive(Debug, Clone)]
 pub struct Kernels {
@@ -239,7 +247,7 @@ impl Kernels {
             r_a,
             r_p,
             r_v,
-            r_max: r_a.max(2.0 * r_p).max(r_v),
+            r_max: max_reach(r_a, r_p, r_v, 0.0),
             inv_s_a,
             inv_s_q,
             n0a: 0.0,
@@ -311,7 +319,7 @@ impl Kernels {
         self.elastic = ElasticKernel::Gaussian;
         self.r_e = ratio * self.spacing;
         self.h_e = width * self.spacing;
-        self.r_max = self.r_max.max(self.r_e);
+        self.r_max = max_reach(self.r_a, self.r_p, self.r_v, self.r_e);
         self.e_norm = 1.0;
         let shape_integral = radial_integral(self.dim, self.r_e, |r| self.w_e(r));
         self.e_norm = self.volume / shape_integral;

@@ -74,7 +74,8 @@ fn shipped_cases_load_check_clean_and_step() {
         let scene = Scene::load(path, &["solver.backend=\"native\"".into()])
             .unwrap_or_else(|e| panic!("{name}: Scene::load failed: {e}"));
         assert!(
-            Scene::load(path, &[]).is_ok_and(|s| s.solver.backend == mphflow::solver::Backend::Petsc),
+            Scene::load(path, &[])
+                .is_ok_and(|s| s.solver.backend == mphflow::solver::Backend::Petsc),
             "{name}: shipped scenes default to the PETSc backend"
         );
         let report = mphflow::commands::check::check(&scene);

@@ -7,6 +7,7 @@
 //! Its stdout and stderr go to a log file; its run folder is read back afterwards
 //! ([`read_diagnostics`], [`final_phase_observables`]).
 
+use crate::diagnostics::column;
 use anyhow::{Context, Result};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -228,19 +229,19 @@ pub fn read_diagnostics(run_dir: &Path) -> Result<RunDiagnostics> {
         col(name).with_context(|| format!("{} has no `{name}` column", path.display()))
     };
     let (c_step, c_time, c_its, c_h) = (
-        need("step")?,
-        need("time")?,
-        need("solver_iterations")?,
-        need("total_h")?,
+        need(column::STEP)?,
+        need(column::TIME)?,
+        need(column::SOLVER_ITERATIONS)?,
+        need(column::TOTAL_H)?,
     );
     let stages: Vec<(usize, String)> = header
         .iter()
         .enumerate()
-        .filter_map(|(i, h)| Some((i, h.strip_prefix("seconds_")?.to_string())))
+        .filter_map(|(i, h)| Some((i, h.strip_prefix(column::SECONDS_PREFIX)?.to_string())))
         .collect();
     d.stage_seconds = stages.iter().map(|(_, n)| (n.clone(), 0.0)).collect();
-    let (c_ksp, c_pc) = (col("ksp_type"), col("pc_type"));
-    let c_inner = col("solver_inner_iterations");
+    let (c_ksp, c_pc) = (col(column::KSP_TYPE), col(column::PC_TYPE));
+    let c_inner = col(column::SOLVER_INNER_ITERATIONS);
     let mut rows = 0usize;
     let mut its_sum = 0usize;
     let mut inner_sum = 0.0;

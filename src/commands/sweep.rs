@@ -19,6 +19,7 @@ use crate::commands::child::{
     final_phase_observables, read_diagnostics, run_child, run_parallel, safe_name, threads_per_run,
     ChildOutcome, PhaseObservables, RunDiagnostics,
 };
+use crate::diagnostics::Hydrostatic;
 use crate::output::plot::{write_charts, Chart, Series, SeriesStyle};
 use crate::scene::Scene;
 use anyhow::{Context, Result};
@@ -210,7 +211,7 @@ pub fn strategy(value: &str) -> Result<Strategy> {
 pub enum Reference {
     /// The run with the smallest spacing, dt and rtol.
     Finest,
-    /// The hydrostatic pressure `ρ g (H − y)` (hydrostatic scenes only, [`hydrostatic_setup`]).
+    /// The hydrostatic pressure `ρ g (H − y)` (hydrostatic scenes only, [`Hydrostatic::of_scene`]).
     Analytical,
 }
 
@@ -360,7 +361,7 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
     let mut needed = vec!["velocity", "type"];
     if opts.reference == Reference::Analytical {
         let scene = Scene::load(&opts.scene, &base)?;
-        hydrostatic_setup(&scene).with_context(|| {
+        Hydrostatic::of_scene(&scene).with_context(|| {
             format!(
                 "--reference analytical is not supported for {}; use --reference finest",
                 opts.scene.display()
@@ -481,37 +482,6 @@ pub fn resolve_points(opts: &SweepOptions) -> Result<Vec<Point>> {
     Ok(points)
 }
 
-/// `(ρ, g)` of a hydrostatic scene: one phase, gravity only along the last axis and pointing
-/// down it, static walls, every region at rest; otherwise why not.
-pub fn hydrostatic_setup(scene: &Scene) -> Result<(f64, f64)> {
-    anyhow::ensure!(
-        scene.phases.len() == 1,
-        "the analytical reference is the hydrostatic pressure of one phase; this scene has {} phases",
-        scene.phases.len()
-    );
-    let g = scene.active_gravity().context("the scene has no gravity")?;
-    let d = scene.dim;
-    anyhow::ensure!(
-        g[..d - 1].iter().all(|v| *v == 0.0) && g[d - 1] < 0.0,
-        "gravity must point down the last axis for the hydrostatic reference"
-    );
-    let moving = |v: &Option<Vec<f64>>| v.as_ref().is_some_and(|v| v.iter().any(|x| *x != 0.0));
-    anyhow::ensure!(
-        !scene
-            .walls
-            .iter()
-            .any(|w| moving(&w.velocity) || moving(&w.angular_velocity)),
-        "a wall moves, so the fluid is not hydrostatic"
-    );
-    anyhow::ensure!(
-        !scene.regions.iter().any(|r| moving(&r.velocity)
-            || moving(&r.angular_velocity)
-            || r.velocity_gradient.is_some()),
-        "a region starts in motion, so the fluid is not hydrostatic"
-    );
-    Ok((scene.phases[0].density, -g[d - 1]))
-}
-
 /// The rms of `|p − ρ g (H − y)| / (ρ g H)` over the fluid (type 0) in a run's last frame.
 pub fn hydrostatic_error(
     run_dir: &Path,
@@ -538,17 +508,10 @@ pub fn hydrostatic_error(
         frame.display()
     );
     let y = |i: usize| data.points[i][dim - 1];
-    let top = fluid
-        .iter()
-        .map(|&i| y(i))
-        .fold(f64::NEG_INFINITY, f64::max)
-        + 0.5 * spacing;
-    let scale = rho * g * top;
-    let sum: f64 = fluid
-        .iter()
-        .map(|&i| ((pressure[i] - rho * g * (top - y(i))) / scale).powi(2))
-        .sum();
-    Ok((sum / fluid.len() as f64).sqrt())
+    let heights: Vec<f64> = fluid.iter().map(|&i| y(i)).collect();
+    let pressure: Vec<f64> = fluid.iter().map(|&i| pressure[i]).collect();
+    let (_, errors) = Hydrostatic { rho, g }.relative_errors(&heights, &pressure, spacing);
+    Ok((errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt())
 }
 
 /// Runs every point (`done` sees each as it finishes), picks the reference, computes errors and
@@ -607,7 +570,7 @@ pub fn run_sweep(opts: &SweepOptions, mut done: impl FnMut(&SweepRun)) -> Result
     let reference = match opts.reference {
         Reference::Finest => finest(&runs),
         Reference::Analytical => {
-            let (rho, g) = hydrostatic_setup(&base)?;
+            let Hydrostatic { rho, g } = Hydrostatic::of_scene(&base)?;
             for run in runs.iter_mut().filter(|r| r.ok()) {
                 match hydrostatic_error(&run.point.run_dir, rho, g, dim, run.point.spacing) {
                     Ok(e) => {

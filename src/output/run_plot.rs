@@ -6,6 +6,7 @@
 //! then left out).
 
 use super::plot::{write_charts, Chart, Series, SeriesStyle};
+use crate::diagnostics::column;
 use std::path::{Path, PathBuf};
 
 /// Why a run folder could not be plotted.
@@ -26,16 +27,21 @@ pub enum RunPlotError {
 }
 
 /// Columns every `diagnostics.csv` has.
-const REQUIRED: [&str; 8] = [
-    "time",
-    "kinetic",
-    "elastic",
-    "surface",
-    "gravity_potential",
-    "total_h",
-    "solver_iterations",
-    "momentum_x",
-];
+fn required() -> Vec<String> {
+    let mut c: Vec<String> = [
+        column::TIME,
+        column::KINETIC,
+        column::ELASTIC,
+        column::SURFACE,
+        column::GRAVITY_POTENTIAL,
+        column::TOTAL_H,
+        column::SOLVER_ITERATIONS,
+    ]
+    .map(String::from)
+    .to_vec();
+    c.push(column::momentum(0));
+    c
+}
 
 /// Columns of `diagnostics.csv` by name.
 struct Table {
@@ -58,7 +64,7 @@ impl Table {
             .headers()
             .map_err(|e| malformed(format!("cannot read the header: {e}")))?
             .clone();
-        for name in REQUIRED {
+        for name in required() {
             if !header.iter().any(|h| h == name) {
                 return Err(malformed(format!(
                     "no column `{name}` (columns: {})",
@@ -134,16 +140,16 @@ impl Table {
 
 /// The three panels: energy, momentum, solver iterations.
 fn charts(t: &Table) -> Vec<Chart> {
-    let time = t.require("time");
+    let time = t.require(column::TIME);
     let series = |name: &str, y: &[f64], style| Series::from_xy(name, time, y, style);
     // potentials and H relative to the first row, so their changes share a scale with E_kin
-    let h0 = t.require("total_h")[0];
+    let h0 = t.require(column::TOTAL_H)[0];
     let shifted = |y: &[f64], by: f64| y.iter().map(|v| v - by).collect::<Vec<_>>();
-    let gravity = t.require("gravity_potential");
+    let gravity = t.require(column::GRAVITY_POTENTIAL);
     let mut energy = vec![
-        series("kinetic", t.require("kinetic"), SeriesStyle::Line),
-        series("elastic", t.require("elastic"), SeriesStyle::Line),
-        series("surface", t.require("surface"), SeriesStyle::Line),
+        series("kinetic", t.require(column::KINETIC), SeriesStyle::Line),
+        series("elastic", t.require(column::ELASTIC), SeriesStyle::Line),
+        series("surface", t.require(column::SURFACE), SeriesStyle::Line),
         series(
             "gravity potential - first",
             &shifted(gravity, gravity[0]),
@@ -151,15 +157,15 @@ fn charts(t: &Table) -> Vec<Chart> {
         ),
         series(
             "total H - first",
-            &shifted(t.require("total_h"), h0),
+            &shifted(t.require(column::TOTAL_H), h0),
             SeriesStyle::Line,
         ),
     ];
     if let (Some(v), Some(b), Some(d), Some(w)) = (
-        t.get("dissipated_viscous"),
-        t.get("dissipated_bulk"),
-        t.get("damping_numerical"),
-        t.get("wall_work"),
+        t.get(column::DISSIPATED_VISCOUS),
+        t.get(column::DISSIPATED_BULK),
+        t.get(column::DAMPING_NUMERICAL),
+        t.get(column::WALL_WORK),
     ) {
         let dissipated: Vec<f64> = (0..v.len()).map(|i| v[i] + b[i] + d[i]).collect();
         energy.push(series(
@@ -169,14 +175,14 @@ fn charts(t: &Table) -> Vec<Chart> {
         ));
         energy.push(series("wall work", w, SeriesStyle::Dashed));
     }
-    if let Some(budget) = t.get("energy_budget") {
+    if let Some(budget) = t.get(column::ENERGY_BUDGET) {
         energy.push(series(
             "budget (H + dissipated - wall work) - first H",
             &shifted(budget, h0),
             SeriesStyle::Dashed,
         ));
     }
-    let momentum = MOMENTUM
+    let momentum = momentum_columns()
         .iter()
         .filter_map(|name| t.get(name).map(|y| series(name, y, SeriesStyle::Line)))
         .collect();
@@ -199,7 +205,7 @@ fn charts(t: &Table) -> Vec<Chart> {
             y_label: "iterations".into(),
             series: vec![series(
                 "solver iterations",
-                t.require("solver_iterations"),
+                t.require(column::SOLVER_ITERATIONS),
                 SeriesStyle::Markers,
             )],
         },
@@ -211,21 +217,20 @@ const MAX_ROWS: usize = 20_000;
 
 /// Budget columns (absent in runs written before they existed).
 const BUDGET: [&str; 5] = [
-    "dissipated_viscous",
-    "dissipated_bulk",
-    "damping_numerical",
-    "wall_work",
-    "energy_budget",
+    column::DISSIPATED_VISCOUS,
+    column::DISSIPATED_BULK,
+    column::DAMPING_NUMERICAL,
+    column::WALL_WORK,
+    column::ENERGY_BUDGET,
 ];
 
-const MOMENTUM: [&str; 6] = [
-    "momentum_x",
-    "momentum_y",
-    "momentum_z",
-    "angular_momentum_x",
-    "angular_momentum_y",
-    "angular_momentum_z",
-];
+/// The momentum columns a run may have (2D runs have x, y and the angular z).
+fn momentum_columns() -> Vec<String> {
+    (0..3)
+        .map(column::momentum)
+        .chain((0..3).map(column::angular_momentum))
+        .collect()
+}
 
 /// Plots `run_dir/diagnostics.csv` to `out` (default `run_dir/summary.png`; `.png` or `.svg`)
 /// and returns the path written.
@@ -238,7 +243,8 @@ pub fn plot_run(run_dir: &Path, out: Option<&Path>) -> Result<PathBuf, RunPlotEr
         return Err(RunPlotError::NoDiagnostics(csv));
     }
     let mut wanted: Vec<String> = vec![];
-    for name in REQUIRED.iter().chain(&BUDGET).chain(&MOMENTUM) {
+    let budget = BUDGET.map(String::from);
+    for name in required().iter().chain(&budget).chain(&momentum_columns()) {
         if !wanted.iter().any(|w| w == name) {
             wanted.push(name.to_string());
         }
@@ -254,18 +260,20 @@ pub fn plot_run(run_dir: &Path, out: Option<&Path>) -> Result<PathBuf, RunPlotEr
 /// from `diagnostics.csv`, and returns its path; `None` for fewer than two rows.
 pub fn plot_energy(run_dir: &Path) -> Result<Option<PathBuf>, RunPlotError> {
     let csv = run_dir.join("diagnostics.csv");
-    let wanted: Vec<String> = REQUIRED[..6].iter().map(|s| s.to_string()).collect();
+    let wanted: Vec<String> = required()[..6].to_vec();
     let t = match Table::read(&csv, &wanted, MAX_ROWS) {
-        Ok(t) if t.require("time").len() >= 2 => t,
+        Ok(t) if t.require(column::TIME).len() >= 2 => t,
         Ok(_) => return Ok(None),
         Err(RunPlotError::Malformed { message, .. }) if message == "no data rows" => {
             return Ok(None)
         }
         Err(e) => return Err(e),
     };
-    let potential: Vec<f64> = (0..t.require("time").len())
+    let potential: Vec<f64> = (0..t.require(column::TIME).len())
         .map(|i| {
-            t.require("elastic")[i] + t.require("surface")[i] + t.require("gravity_potential")[i]
+            t.require(column::ELASTIC)[i]
+                + t.require(column::SURFACE)[i]
+                + t.require(column::GRAVITY_POTENTIAL)[i]
         })
         .collect();
     let relative = |y: &[f64]| y.iter().map(|v| v - y[0]).collect::<Vec<f64>>();
@@ -274,11 +282,11 @@ pub fn plot_energy(run_dir: &Path) -> Result<Option<PathBuf>, RunPlotError> {
         &out,
         "Energy budget (potential and H relative to step 1)",
         "time [s]",
-        t.require("time"),
+        t.require(column::TIME),
         &[
-            ("kinetic", t.require("kinetic")),
+            ("kinetic", t.require(column::KINETIC)),
             ("potential - U(1)", &relative(&potential)),
-            ("H - H(1)", &relative(t.require("total_h"))),
+            ("H - H(1)", &relative(t.require(column::TOTAL_H))),
         ],
     )
     .map_err(|e| RunPlotError::Write(format!("writing {}: {e}", out.display())))?;

@@ -270,10 +270,12 @@ impl KernelRatios {
     /// `R_max / l = max(R_A, 2 R_P, R_V, R_E) / l`, the neighbour-list radius (method.md §1.2
     /// with the elastic kernel's reach added).
     pub fn max_reach(&self) -> f64 {
-        self.attraction
-            .max(2.0 * self.pressure)
-            .max(self.viscosity)
-            .max(self.elastic_reach())
+        crate::kernel::max_reach(
+            self.attraction,
+            self.pressure,
+            self.viscosity,
+            self.elastic_reach(),
+        )
     }
 }
 
@@ -749,6 +751,11 @@ impl Default for Output {
 }
 
 impl Scene {
+    /// The neighbour-list radius `R_max` in metres ([`Kernel::max_reach`] spacings).
+    pub fn r_max(&self) -> f64 {
+        self.spacing * self.kernel.max_reach()
+    }
+
     /// Number of steps to reach `end_time` (the reference's `t < T_end + 1e-5 dt` loop).
     pub fn step_count(&self) -> usize {
         ((self.end_time / self.dt) + 1e-5).floor() as usize
@@ -1121,7 +1128,7 @@ impl Scene {
             }
             if self.periodic(k) {
                 let width = self.domain.max[k] - self.domain.min[k];
-                let r_max = self.spacing * self.kernel.max_reach();
+                let r_max = self.r_max();
                 if width < 2.0 * r_max * (1.0 - 1e-9) {
                     // rounded to 9 significant digits for the message (0.7, not 0.7000000000000001)
                     let two_r = {
@@ -1339,7 +1346,7 @@ impl Scene {
 
     /// Cells of the neighbour search grid (`floor(W_k / R_max)` per axis, at least 1).
     pub fn neighbour_cells(&self) -> f64 {
-        let r_max = self.spacing * self.kernel.max_reach();
+        let r_max = self.r_max();
         (0..self.dim)
             .map(|k| {
                 ((self.domain.max[k] - self.domain.min[k]) / r_max)

@@ -231,7 +231,14 @@ fn hydrostatic(opts: &ValidateOptions) -> Result<CaseRunOutput> {
         opts,
         "hydrostatic",
     )?;
-    let (rho, g, depth): (f64, f64, f64) = (1000.0, 9.81, 1.0);
+    let reference = crate::diagnostics::Hydrostatic::of_scene(&run.sim.scene)?;
+    let (rho, g) = (reference.rho, reference.g);
+    let heights = |sim: &Simulation<2>| -> Vec<f64> {
+        (0..sim.particles.n_fluid)
+            .map(|i| sim.particles.x[i][1])
+            .collect()
+    };
+    let depth = crate::diagnostics::Hydrostatic::surface_height(&heights(&run.sim), run.spacing());
     let t_end = run.sim.scene.end_time;
     let mut late_speed: f64 = 0.0;
     let mut speed = Vec::new();
@@ -246,14 +253,8 @@ fn hydrostatic(opts: &ValidateOptions) -> Result<CaseRunOutput> {
     let sim = &run.sim;
     let l = run.spacing();
     let n = sim.particles.n_fluid;
-    let top = (0..n)
-        .map(|i| sim.particles.x[i][1])
-        .fold(f64::NEG_INFINITY, f64::max)
-        + 0.5 * l;
     let p = sim.pressure();
-    let signed: Vec<f64> = (0..n)
-        .map(|i| (p[i] - rho * g * (top - sim.particles.x[i][1])) / (rho * g * top))
-        .collect();
+    let (top, signed) = reference.relative_errors(&heights(sim), &p[..n], l);
     let rms_max = |e: &[f64]| {
         let rms = (e.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
         (rms, e.iter().fold(0.0_f64, |m, e| m.max(e.abs())))
