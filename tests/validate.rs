@@ -1,14 +1,11 @@
 //! `mphflow validate`: the report folder, the gate and its physics on the cases CI can afford.
 
+use mphflow::commands::validate::cases::registry;
+use std::collections::BTreeSet;
 use std::path::Path;
-use std::process::Command;
 
-fn mphflow(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_mphflow"))
-        .args(args)
-        .output()
-        .expect("mphflow runs")
-}
+mod common;
+use common::{output, stderr};
 
 fn png_ok(path: &Path) -> bool {
     std::fs::read(path).is_ok_and(|b| b.len() > 10_000 && b.starts_with(b"\x89PNG\r\n\x1a\n"))
@@ -20,15 +17,14 @@ fn png_ok(path: &Path) -> bool {
 fn quick_dam_break_passes_and_writes_the_report() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("report");
-    let o = mphflow(&[
+    let o = output(&[
         "validate",
         "shear_wave",
         "dam_break",
         "--out",
         out.to_str().unwrap(),
     ]);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
+    assert!(o.status.success(), "{}", stderr(&o));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains(
         "| case | quantity | expected | measured | tolerance | result | resolution | wall time |"
@@ -55,7 +51,7 @@ fn quick_dam_break_passes_and_writes_the_report() {
 
     // The reference's continuum constant 2(d+2) is slower by exactly the lattice shear moment.
     let cont = dir.path().join("continuum");
-    let o = mphflow(&[
+    let o = output(&[
         "validate",
         "shear_wave",
         "--set",
@@ -79,20 +75,26 @@ fn quick_dam_break_passes_and_writes_the_report() {
 
 #[test]
 fn unknown_case_is_named_with_the_known_ones() {
-    let o = mphflow(&["validate", "nope", "--out", "/nonexistent/x"]);
+    let o = output(&["validate", "nope", "--out", "/nonexistent/x"]);
     assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
+    let e = stderr(&o);
     assert!(
         e.contains("unknown validation case `nope`") && e.contains("hysing1"),
         "{e}"
     );
 }
 
+/// Every case of the registry is listed once, as `name  quick|full only  title`, and nothing
+/// else is: a case added to the registry is checked without editing this test.
 #[test]
 fn list_names_every_case() {
-    let o = mphflow(&["validate", "--list"]);
-    assert!(o.status.success());
+    let o = output(&["validate", "--list"]);
+    assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);
+    let cases = registry();
+    let names: BTreeSet<&str> = cases.iter().map(|c| c.name).collect();
+    assert_eq!(names.len(), cases.len(), "a case name is registered twice");
+    // the cases this test named before it read the registry are still registered
     for c in [
         "hydrostatic",
         "poiseuille",
@@ -105,7 +107,34 @@ fn list_names_every_case() {
         "dam_break",
         "shear_wave",
     ] {
-        assert!(s.contains(c), "{c} missing from\n{s}");
+        assert!(names.contains(c), "{c} is no longer in the registry");
+    }
+    // the first whitespace-delimited token of each line is a case name (exact, not a substring:
+    // `shear_drop` must not pass for `shear_drop_ratio`)
+    let listed: Vec<&str> = s
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
+    assert_eq!(
+        listed.iter().copied().collect::<BTreeSet<&str>>(),
+        names,
+        "the listed names are not the registry's:\n{s}"
+    );
+    assert_eq!(listed.len(), cases.len(), "a case is listed twice:\n{s}");
+    for c in &cases {
+        let line = s
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(c.name))
+            .unwrap_or_else(|| panic!("{} missing from\n{s}", c.name));
+        let rest = line[c.name.len()..].trim_start();
+        let set = if c.in_quick_set { "quick" } else { "full only" };
+        assert!(
+            rest.starts_with(set) && rest[set.len()..].trim() == c.title,
+            "{}: expected `{set}` and the title `{}` in `{line}`",
+            c.name,
+            c.title
+        );
     }
 }
 
@@ -115,14 +144,14 @@ fn list_names_every_case() {
 fn couette_start_up_matches_the_series_at_full_resolution() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("couette");
-    let o = mphflow(&[
+    let o = output(&[
         "validate",
         "couette",
         "--full",
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{}", stderr(&o));
     let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
     let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
     assert_eq!(rows.len(), 7, "{rows:?}");
@@ -149,11 +178,11 @@ fn mirrored_walls_hold_the_no_slip_condition() {
             out.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
-        let o = mphflow(&args);
+        let o = output(&args);
         assert!(
             out.join("results.csv").exists(),
             "{}",
-            String::from_utf8_lossy(&o.stderr)
+            stderr(&o)
         );
         let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
         csv.records().map(Result::unwrap).collect()
@@ -206,8 +235,8 @@ fn mirrored_walls_hold_the_no_slip_condition() {
 fn hydrostatic_tank_is_at_rest_with_hydrostatic_pressure() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("hydrostatic");
-    let o = mphflow(&["validate", "hydrostatic", "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = output(&["validate", "hydrostatic", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
     let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
     let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
     let value = |name: &str| -> f64 {
