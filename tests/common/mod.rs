@@ -3,13 +3,63 @@
 
 use mphflow::scene::Scene;
 use mphflow::simulation::{Simulation, SimulationOptions};
-use mphflow::solver::{NativeCg, Preconditioner, SolverSettings};
+use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::system::VelocitySystem;
 use std::path::Path;
-use std::process::Command;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard};
 
 /// Parses a scene from TOML text (panics with the scene error).
 pub fn scene(text: &str) -> Scene {
     Scene::from_toml_str(text, "<test scene>", &[]).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A shipped case, `cases/NAME`, with `overrides` and the native backend (so that a test's solver
+/// is the only one).
+pub fn case(name: &str, overrides: &[&str]) -> Scene {
+    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    o.push("solver.backend=\"native\"".into());
+    Scene::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("cases")
+            .join(name),
+        &o,
+    )
+    .unwrap()
+}
+
+/// The velocity system of the third step of `scene`, solved with `solver`.
+pub fn system_of<const D: usize>(scene: Scene, solver: Box<dyn LinearSolver>) -> VelocitySystem {
+    let mut sim = Simulation::<D>::new(scene, solver, SimulationOptions::default());
+    for _ in 0..3 {
+        sim.step().unwrap();
+    }
+    sim.system.clone()
+}
+
+/// Relative 2-norm difference `|a - b| / |b|`.
+pub fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+}
+
+static PETSC_LOCK: Mutex<()> = Mutex::new(());
+
+/// Serialises PETSc use across test threads and, with the `petsc` feature, initialises it once
+/// (never finalised). PETSc is not thread-safe and its options database is global: every test
+/// that may reach PETSc holds this guard.
+pub fn petsc() -> MutexGuard<'static, ()> {
+    let guard = PETSC_LOCK
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    #[cfg(feature = "petsc")]
+    mphflow::solver::petsc::initialize_for_tests().expect("PETSc initialises");
+    guard
 }
 
 /// A simulation with the native block-Jacobi CG at the given tolerance.
@@ -68,6 +118,25 @@ pub fn run_mphflow(args: &[&str]) -> (bool, String, String) {
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// `mphflow check bad.toml [extra]` (the scene `text` written to a fresh `bad.toml`) fails, and
+/// its stderr names the file and every needle; returns the stderr.
+pub fn expect_error(text: &str, extra: &[&str], needles: &[&str]) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_scene(dir.path(), "bad.toml", text);
+    let mut args = vec!["check", file.as_str()];
+    args.extend_from_slice(extra);
+    let (ok, _, err) = run_mphflow(&args);
+    assert!(!ok, "expected failure for:\n{text}");
+    assert!(
+        err.contains("bad.toml"),
+        "error does not name the file: {err}"
+    );
+    for n in needles {
+        assert!(err.contains(n), "error does not mention `{n}`: {err}");
+    }
+    err
 }
 
 /// Writes `text` to `dir/name`; returns the path as a string.
@@ -215,6 +284,23 @@ pub fn output(args: &[&str]) -> std::process::Output {
         stderr(&out)
     );
     out
+}
+
+/// Starts `mphflow args` with stdout discarded and stderr piped (read it with
+/// `wait_with_output`).
+pub fn spawn(args: &[&str]) -> Child {
+    bin()
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start mphflow")
+}
+
+/// Sends `signal` to `child`; fails the test if kill(2) fails.
+pub fn kill(child: &Child, signal: i32) {
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
 }
 
 /// A process's stderr as text.
