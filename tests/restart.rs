@@ -12,8 +12,12 @@
 use mphflow::output::checkpoint::{self, Checkpoint};
 
 mod common;
-use common::{bin, csv_steps, pvd_times, s, stderr, wait_for_rows, write_scene};
+use common::{
+    bin, csv_steps, kill, output, pvd_times, s, spawn, stderr, wait_for_rows, write_scene,
+};
 use mphflow::output::{read_pvd, read_vtu, FieldData};
+use mphflow::simulation::MAX_LISTED;
+use std::collections::BTreeSet;
 use std::path::Path;
 use std::process::{Output, Stdio};
 use std::time::Duration;
@@ -67,12 +71,8 @@ fields = ["velocity", "pressure", "type"]
 backend = "native"
 "#;
 
-fn mphflow(args: &[&str]) -> Output {
-    common::output(args)
-}
-
 fn ok(args: &[&str]) {
-    let out = mphflow(args);
+    let out = output(args);
     assert!(out.status.success(), "{args:?}: {}", stderr(&out));
 }
 
@@ -231,7 +231,7 @@ fn incompatible_checkpoints_are_refused_with_the_reason() {
     ok(&["run", &scene, "--out", s(&run), "-q", "--end-time", "0.01"]);
     let csv_before = std::fs::read(run.join("diagnostics.csv")).unwrap();
     let refused = |args: &[&str], needles: &[&str]| {
-        let o = mphflow(args);
+        let o = output(args);
         let e = stderr(&o);
         assert!(!o.status.success(), "{args:?} was accepted");
         for n in needles {
@@ -292,7 +292,7 @@ fn incompatible_checkpoints_are_refused_with_the_reason() {
     let at = bytes.len() / 2;
     bytes[at] ^= 0xff;
     std::fs::write(&newest, &bytes).unwrap();
-    let o = mphflow(&["run", "--resume", s(&run), "-q"]);
+    let o = output(&["run", "--resume", s(&run), "-q"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("skipping a damaged checkpoint") && stderr(&o).contains("checksum")
@@ -308,15 +308,9 @@ fn incompatible_checkpoints_are_refused_with_the_reason() {
 
 /// Spawns a run, waits until diagnostics.csv has `rows` rows, sends `signal`, returns the exit.
 fn interrupt(args: &[&str], dir: &Path, rows: usize, signal: i32) -> Output {
-    let child = bin()
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn(args);
     wait_for_rows(dir, rows);
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
+    kill(&child, signal);
     child.wait_with_output().unwrap()
 }
 
@@ -391,7 +385,7 @@ fn fault(text: &str, extra: &[&str], needles: &[&str]) -> (String, usize) {
     let run = dir.path().join("run");
     let mut args = vec!["run", &scene, "--out", s(&run), "-q"];
     args.extend_from_slice(extra);
-    let o = mphflow(&args);
+    let o = output(&args);
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(3), "{e}");
     for n in needles {
@@ -407,10 +401,62 @@ fn fault(text: &str, extra: &[&str], needles: &[&str]) -> (String, usize) {
     assert_eq!(*pvd_times(&run).last().unwrap(), ck.time);
     let marked = offending(&run, good);
     assert!(!marked.is_empty());
+    let (listed, more) = listed_particles(&e);
+    // the message lists the first MAX_LISTED of the particles the frame marks, and counts the rest
+    let n_listed = marked.len().min(MAX_LISTED);
+    assert_eq!(listed.len(), n_listed, "{listed:?} against marked {marked:?}: {e}");
+    assert_eq!(more, marked.len() - n_listed, "`and N more` in: {e}");
+    let listed_set: BTreeSet<usize> = listed.iter().copied().collect();
+    assert_eq!(listed_set.len(), listed.len(), "a particle listed twice: {e}");
+    let marked_set: BTreeSet<usize> = marked.iter().copied().collect();
+    if marked.len() <= MAX_LISTED {
+        assert_eq!(listed_set, marked_set, "listed and marked particles differ: {e}");
+    } else {
+        assert!(
+            listed_set.is_subset(&marked_set),
+            "listed {listed_set:?} are not all marked ({marked:?}): {e}"
+        );
+    }
     for i in marked.iter().take(3) {
-        assert!(e.contains(&i.to_string()), "particle {i} not named: {e}");
+        assert!(listed_set.contains(i), "particle {i} not named: {e}");
     }
     (e, good)
+}
+
+/// The particle ids of a step error's list (`particles: 3, 14`, `particles outside: ...`,
+/// `largest residuals at fluid particles ...`, up to `)`), and the N of a trailing
+/// `and N more`. Fails the test unless the message has exactly one such list of whole numbers.
+fn listed_particles(e: &str) -> (Vec<usize>, usize) {
+    let markers = [
+        "particles outside: ",
+        "(particles: ",
+        "largest residuals at fluid particles ",
+    ];
+    let found: Vec<(usize, &str)> = markers
+        .iter()
+        .flat_map(|m| e.match_indices(m).map(|(at, m)| (at + m.len(), m)))
+        .collect();
+    assert_eq!(found.len(), 1, "not one particle list in: {e}");
+    let rest = &e[found[0].0..];
+    let list = &rest[..rest.find(')').unwrap_or_else(|| panic!("unclosed list: {e}"))];
+    let (ids, more) = match list.split_once(" and ") {
+        Some((ids, more)) => {
+            let n = more
+                .strip_suffix(" more")
+                .and_then(|n| n.parse().ok())
+                .unwrap_or_else(|| panic!("`{more}` is not `N more`: {e}"));
+            (ids, n)
+        }
+        None => (list, 0),
+    };
+    let ids = ids
+        .split(", ")
+        .map(|i| {
+            i.parse()
+                .unwrap_or_else(|_| panic!("`{i}` is not a particle id in `{list}`: {e}"))
+        })
+        .collect();
+    (ids, more)
 }
 
 #[test]
@@ -460,6 +506,7 @@ backend = "native"
         &["non-finite", "right-hand side", "particles: 33, 34, 43, 44"],
     );
     assert!(e.contains("diverged"), "{e}");
+    assert_eq!(listed_particles(&e), (vec![33, 34, 43, 44], 0), "{e}");
 }
 
 #[test]
