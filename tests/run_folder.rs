@@ -14,29 +14,12 @@
 
 mod common;
 use common::{
-    bin, csv_steps, folder_contents, pvd_times, s, stderr, wait_for_rows, write_scene, TINY_TANK,
+    bin, csv_steps, folder_contents, kill, output, pvd_times, s, spawn, stderr, wait_for_rows,
+    write_scene, TINY_TANK,
 };
 use mphflow::output::checkpoint;
 use std::path::Path;
-use std::process::{Child, Output, Stdio};
-
-fn mphflow(args: &[&str]) -> Output {
-    common::output(args)
-}
-
-fn spawn(args: &[&str]) -> Child {
-    bin()
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
-}
-
-fn kill(child: &Child, signal: i32) {
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
-}
+use std::process::Stdio;
 
 fn steps_of_checkpoints(dir: &Path) -> Vec<usize> {
     checkpoint::list(dir).into_iter().map(|c| c.0).collect()
@@ -47,10 +30,10 @@ fn a_second_run_into_a_run_folder_is_refused_unless_forced() {
     let dir = tempfile::tempdir().unwrap();
     let scene = write_scene(dir.path(), "tank.toml", TINY_TANK);
     let run = dir.path().join("run");
-    let o = mphflow(&["run", &scene, "--out", s(&run), "-q"]);
+    let o = output(&["run", &scene, "--out", s(&run), "-q"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let before = folder_contents(&run);
-    let o = mphflow(&["run", &scene, "--out", s(&run), "-q", "--end-time", "0.01"]);
+    let o = output(&["run", &scene, "--out", s(&run), "-q", "--end-time", "0.01"]);
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
     assert!(
@@ -65,7 +48,7 @@ fn a_second_run_into_a_run_folder_is_refused_unless_forced() {
         "a refusal changed the folder"
     );
     // --force replaces the run: 10 rows, and every frame left is one of the PVD's
-    let o = mphflow(&[
+    let o = output(&[
         "run",
         &scene,
         "--out",
@@ -93,7 +76,7 @@ fn a_resume_keeps_the_checkpoint_it_resumes_from() {
     let dir = tempfile::tempdir().unwrap();
     let scene = write_scene(dir.path(), "tank.toml", TINY_TANK);
     let run = dir.path().join("run");
-    let o = mphflow(&[
+    let o = output(&[
         "run",
         &scene,
         "--out",
@@ -122,7 +105,7 @@ fn a_resume_keeps_the_checkpoint_it_resumes_from() {
     // be4232f removed every checkpoint but the oldest right after "resuming at step 20"
     let left = steps_of_checkpoints(&run);
     assert!(left.contains(&20), "checkpoints left: {left:?}");
-    let o = mphflow(&["run", "--resume", s(&run), "-q", "--end-time", "0.03"]);
+    let o = output(&["run", "--resume", s(&run), "-q", "--end-time", "0.03"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(csv_steps(&run), (1..=30).collect::<Vec<_>>());
 }
@@ -139,7 +122,7 @@ fn a_second_process_on_a_run_folder_is_refused_with_the_pid_that_holds_it() {
         vec!["run", "--resume", s(&run), "-q"],
         vec!["run", &scene, "--out", s(&run), "-q", "--force"],
     ] {
-        let o = mphflow(&args);
+        let o = output(&args);
         assert_eq!(o.status.code(), Some(1), "{args:?}");
         let e = stderr(&o);
         assert!(e.contains("is in use by") && e.contains(&holder), "{e}");
@@ -155,7 +138,7 @@ fn a_second_process_on_a_run_folder_is_refused_with_the_pid_that_holds_it() {
     );
     // the lock ended with the process, so the folder resumes
     let end = format!("{}", (k + 3) as f64 * 1e-3);
-    let o = mphflow(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
+    let o = output(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(csv_steps(&run), (1..=k + 3).collect::<Vec<_>>());
 }
@@ -172,14 +155,14 @@ fn a_checkpoint_from_elsewhere_is_refused_and_the_folder_is_untouched() {
     let run_a = dir.path().join("a");
     let run_b = dir.path().join("b");
     for (scene, run, end) in [(&a, &run_a, "0.01"), (&b, &run_b, "0.007")] {
-        let o = mphflow(&["run", scene, "--out", s(run), "-q", "--end-time", end]);
+        let o = output(&["run", scene, "--out", s(run), "-q", "--end-time", end]);
         assert!(o.status.success(), "{}", stderr(&o));
     }
     let theirs = checkpoint::checkpoint_path(&run_b, 7);
     // another scene's checkpoint, named as the newest of this folder
     std::fs::copy(&theirs, checkpoint::checkpoint_path(&run_a, 12)).unwrap();
     let before = folder_contents(&run_a);
-    let o = mphflow(&["run", "--resume", s(&run_a), "-q", "--end-time", "0.02"]);
+    let o = output(&["run", "--resume", s(&run_a), "-q", "--end-time", "0.02"]);
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
     assert!(
@@ -195,7 +178,7 @@ fn a_checkpoint_from_elsewhere_is_refused_and_the_folder_is_untouched() {
     std::fs::copy(&theirs, checkpoint::checkpoint_path(&run_a, 7)).unwrap();
     std::fs::remove_file(checkpoint::checkpoint_path(&run_a, 10)).unwrap();
     let before = folder_contents(&run_a);
-    let o = mphflow(&["run", "--resume", s(&run_a), "-q", "--end-time", "0.02"]);
+    let o = output(&["run", "--resume", s(&run_a), "-q", "--end-time", "0.02"]);
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
     assert!(
@@ -231,7 +214,7 @@ fn a_billion_steps_start_and_an_absurd_step_count_is_refused_before_any_write() 
     assert_eq!(o.status.code(), Some(143), "{}", stderr(&o));
     // dt = 1e-300: be4232f panicked with "capacity overflow"
     let run = dir.path().join("absurd");
-    let o = mphflow(&["run", &scene, "--out", s(&run), "-q", "--set", "dt=1e-300"]);
+    let o = output(&["run", &scene, "--out", s(&run), "-q", "--set", "dt=1e-300"]);
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
     assert!(e.contains("dt") && e.contains("steps"), "{e}");
@@ -302,7 +285,7 @@ fn a_second_sigint_stops_at_once_and_says_what_the_folder_keeps() {
     assert!(k >= 2, "{k}");
     assert!(e.contains(&format!("(step {k})")), "{e}");
     let end = format!("{}", (k + 2) as f64 * 1e-3);
-    let o = mphflow(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
+    let o = output(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(csv_steps(&run), (1..=k + 2).collect::<Vec<_>>());
 }
@@ -336,7 +319,7 @@ fn a_file_size_limit_is_reported_with_a_checkpoint_and_the_run_resumes() {
     assert!(ck.step() > 10, "{}", ck.step());
     // the cut row is dropped on resume, and the run goes on
     let end = format!("{}", (ck.step() + 5) as f64 * 1e-3);
-    let o = mphflow(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
+    let o = output(&["run", "--resume", s(&run), "-q", "--end-time", &end]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(csv_steps(&run), (1..=ck.step() + 5).collect::<Vec<_>>());
 }
@@ -363,10 +346,10 @@ fn resuming_a_finished_run_says_so_and_changes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let scene = write_scene(dir.path(), "tank.toml", TINY_TANK);
     let run = dir.path().join("run");
-    let o = mphflow(&["run", &scene, "--out", s(&run), "-q"]);
+    let o = output(&["run", &scene, "--out", s(&run), "-q"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let before = folder_contents(&run);
-    let o = mphflow(&["run", "--resume", s(&run)]);
+    let o = output(&["run", "--resume", s(&run)]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("had already finished") && stderr(&o).contains("step 20"),
@@ -382,7 +365,7 @@ fn resuming_a_finished_run_says_so_and_changes_nothing() {
         .unwrap()
         .write_all(b"21,2.1e-2,")
         .unwrap();
-    let o = mphflow(&["run", "--resume", s(&run), "-q"]);
+    let o = output(&["run", "--resume", s(&run), "-q"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(csv_steps(&run), (1..=20).collect::<Vec<_>>());
     assert!(folder_contents(&run) == before, "only the cut row may go");
@@ -400,20 +383,20 @@ fn run_prints_checks_warnings_at_the_start() {
             "[[phase]]\nname = \"gas\"\ndensity = 1.0\nshear_viscosity = 1e-3\nbulk_modulus = 1e3\nbulk_viscosity = 1.0\n\n[[region]]\nphase = \"gas\"\ngeometry = { shape = \"box\", min = [-0.3, 0.0], max = [-0.1, 0.5] }\n\n[[region]]",
         ),
     );
-    let check = mphflow(&["check", &scene]);
+    let check = output(&["check", &scene]);
     assert!(
         String::from_utf8_lossy(&check.stdout).contains("has no particles"),
         "{}",
         String::from_utf8_lossy(&check.stdout)
     );
     let run = dir.path().join("run");
-    let o = mphflow(&["run", &scene, "--out", s(&run), "-q", "--end-time", "0.002"]);
+    let o = output(&["run", &scene, "--out", s(&run), "-q", "--end-time", "0.002"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("warning: phase `gas` has no particles"),
         "{}",
         stderr(&o)
     );
-    let o = mphflow(&["run", &scene, "--out", s(&run), "-q", "--strict", "--force"]);
+    let o = output(&["run", &scene, "--out", s(&run), "-q", "--strict", "--force"]);
     assert_eq!(o.status.code(), Some(1));
 }
