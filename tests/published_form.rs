@@ -7,16 +7,9 @@
 use mphflow::kernel::ElasticKernel;
 use mphflow::scene::{Form, Scene, ViscosityNormalisation, ViscousBoundary};
 use std::path::Path;
-use std::process::Command;
 
-fn mphflow(args: &[&str]) -> std::process::Output {
-    let o = Command::new(env!("CARGO_BIN_EXE_mphflow"))
-        .args(args)
-        .output()
-        .expect("mphflow runs");
-    assert_ne!(o.status.code(), Some(101), "panicked: {args:?}");
-    o
-}
+mod common;
+use common::output;
 
 fn bubble() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/bubble_rise.toml")
@@ -80,7 +73,7 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
         mixed.form_departures(),
         ["kernel.viscosity_normalisation = \"lattice\""]
     );
-    let o = mphflow(&[
+    let o = output(&[
         "check",
         bubble().to_str().unwrap(),
         "--set",
@@ -105,7 +98,7 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
 fn the_published_form_of_quick_poiseuille_keeps_its_stored_numbers() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("report");
-    let o = mphflow(&[
+    let o = output(&[
         "validate",
         "poiseuille",
         "--set",
@@ -157,7 +150,7 @@ fn a_run_folder_from_before_the_form_key_resumes_as_the_mphflow_form() {
         mphflow::output::checkpoint::scene_hash(&scene),
         old.header.scene_hash
     );
-    let o = mphflow(&[
+    let o = output(&[
         "run",
         "--resume",
         run.to_str().unwrap(),
