@@ -9,17 +9,8 @@ use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
 use mphflow::system::VelocitySystem;
 use std::path::Path;
 
-fn scene(name: &str, overrides: &[&str]) -> Scene {
-    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    o.push("solver.backend=\"native\"".into());
-    Scene::load(
-        &Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("cases")
-            .join(name),
-        &o,
-    )
-    .unwrap()
-}
+mod common;
+use common::{case, rel_diff, system_of};
 
 fn schur_solver(rtol: f64, inner_rtol: f64) -> Box<dyn LinearSolver> {
     Box::new(NativeCg::with_schur_inner(
@@ -37,27 +28,10 @@ fn schur_solver(rtol: f64, inner_rtol: f64) -> Box<dyn LinearSolver> {
 
 /// The system of the third step, with the pressure coupling assembled. The pressure-Schur
 /// CG takes `C Λ Cᵀ` implicit: the step assembles only `M + K`.
-fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
-    let mut sim = Simulation::<D>::new(
-        scene,
-        schur_solver(1e-8, 1e-10),
-        SimulationOptions::default(),
-    );
-    for _ in 0..3 {
-        sim.step().unwrap();
-    }
-    assert!(sim.system.implicit_coupling);
-    sim.system.clone()
-}
-
-fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
-    let d: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt();
-    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+fn schur_system_of<const D: usize>(scene: Scene) -> VelocitySystem {
+    let sys = system_of::<D>(scene, schur_solver(1e-8, 1e-10));
+    assert!(sys.implicit_coupling);
+    sys
 }
 
 /// `|B A x − x| / |x|` for a fixed pseudo-random `x`, inner solve to 1e-13.
@@ -88,13 +62,13 @@ const INVISCID: [&str; 3] = [
 fn without_viscosity_the_preconditioner_inverts_the_system_2d_two_phase() {
     let mut o = vec!["spacing=0.04"];
     o.extend(INVISCID);
-    let e = inverse_error(&system_of::<2>(scene("bubble_rise.toml", &o)));
+    let e = inverse_error(&schur_system_of::<2>(case("bubble_rise.toml", &o)));
     assert!(e < 1e-6, "B A x differs from x by {e:e}");
 }
 
 #[test]
 fn without_viscosity_the_preconditioner_inverts_the_system_3d() {
-    let e = inverse_error(&system_of::<3>(scene(
+    let e = inverse_error(&schur_system_of::<3>(case(
         "cube_collapse_3d.toml",
         &["phase.0.shear_viscosity=0.0", "wall.0.shear_viscosity=0.0"],
     )));
@@ -104,7 +78,7 @@ fn without_viscosity_the_preconditioner_inverts_the_system_3d() {
 #[test]
 fn with_viscosity_the_preconditioner_is_not_exact_but_close() {
     // K is not in B: the error is ‖M⁻¹K‖-sized, small for water, never zero.
-    let e = inverse_error(&system_of::<2>(scene(
+    let e = inverse_error(&schur_system_of::<2>(case(
         "bubble_rise.toml",
         &["spacing=0.04"],
     )));
@@ -140,7 +114,7 @@ fn compare_with_block_jacobi(
 
 #[test]
 fn native_inner_solve_gives_the_block_jacobi_answer_in_few_iterations() {
-    let sys = system_of::<2>(scene("bubble_rise.toml", &["spacing=0.04"]));
+    let sys = schur_system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"]));
     let (diff, its, its_ref) = compare_with_block_jacobi(&sys, schur_solver(1e-10, 1e-8));
     assert!(diff < 1e-8, "solutions differ by {diff:e}");
     assert!(
@@ -155,7 +129,7 @@ fn petsc_inner_solve_gives_the_block_jacobi_answer() {
     use mphflow::scene::PetscSettings;
     use mphflow::solver::petsc::{self, SchurKsp};
     petsc::initialize_for_tests().unwrap();
-    let sys = system_of::<2>(scene("bubble_rise.toml", &["spacing=0.04"]));
+    let sys = schur_system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"]));
     let inner = SchurInner::Petsc(SchurKsp::new(&PetscSettings::default()).unwrap());
     assert_eq!(inner.name(), "cg+gamg");
     let solver = NativeCg::with_schur_inner(
@@ -180,7 +154,7 @@ fn a_run_with_pressure_schur_follows_the_block_jacobi_run() {
     // and the mechanical energy of both runs decreases alike (method.md §7).
     let run = |solver: Box<dyn LinearSolver>| {
         let mut sim = Simulation::<2>::new(
-            scene("bubble_rise.toml", &["spacing=0.04"]),
+            case("bubble_rise.toml", &["spacing=0.04"]),
             solver,
             SimulationOptions::default(),
         );
@@ -221,7 +195,7 @@ fn a_run_with_pressure_schur_follows_the_block_jacobi_run() {
 
 #[test]
 fn petsc_options_for_a_native_inner_solve_are_refused_with_the_fix() {
-    let mut s = scene("bubble_rise.toml", &["spacing=0.04"]).solver;
+    let mut s = case("bubble_rise.toml", &["spacing=0.04"]).solver;
     s.preconditioner = Preconditioner::PressureSchur;
     s.schur_inner = mphflow::scene::SchurInnerKind::Native;
     let err = mphflow::solver::solver_for_scene(&s, &["-schur_pc_type".into(), "ml".into()])
@@ -237,7 +211,7 @@ fn petsc_options_for_a_native_inner_solve_are_refused_with_the_fix() {
 #[test]
 fn a_scene_without_bulk_viscosity_has_no_pressure_system_and_still_solves() {
     // λ = 0 everywhere: S is empty and B = M⁻¹; the CG must still reach the block-Jacobi answer.
-    let sys = system_of::<2>(scene(
+    let sys = schur_system_of::<2>(case(
         "bubble_rise.toml",
         &[
             "spacing=0.04",
@@ -258,7 +232,7 @@ fn a_scene_without_bulk_viscosity_has_no_pressure_system_and_still_solves() {
 
 #[test]
 fn c_and_c_transpose_are_adjoint_and_s_is_symmetric() {
-    let sys = system_of::<2>(scene("bubble_rise.toml", &["spacing=0.04"]));
+    let sys = schur_system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"]));
     let c = &sys.coupling;
     let (n, ns) = (sys.unknowns(), c.schur_rows());
     assert!(
