@@ -12,16 +12,9 @@ use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::petsc::{self, MixedKsp, PetscKsp};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
 use mphflow::system::{MixedSystem, VelocitySystem};
-use std::path::Path;
-use std::sync::{Mutex, MutexGuard};
 
-static PETSC_LOCK: Mutex<()> = Mutex::new(());
-
-fn petsc() -> MutexGuard<'static, ()> {
-    let guard = PETSC_LOCK.lock().unwrap_or_else(|p| p.into_inner());
-    petsc::initialize_for_tests().expect("PETSc initialises");
-    guard
-}
+mod common;
+use common::{case, petsc, rel_diff, system_of};
 
 fn native(rtol: f64) -> Box<dyn LinearSolver> {
     Box::new(NativeCg::new(
@@ -43,18 +36,6 @@ fn petsc_solver(rtol: f64, options: &str) -> PetscKsp {
             options: options.into(),
             pc_lag: None,
         },
-    )
-    .unwrap()
-}
-
-fn case(name: &str, overrides: &[&str]) -> Scene {
-    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    o.push("solver.backend=\"native\"".into());
-    Scene::load(
-        &Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("cases")
-            .join(name),
-        &o,
     )
     .unwrap()
 }
@@ -99,25 +80,6 @@ geometry = { shape = "sphere", center = [0.4, 0.4, 0.4], radius = 0.25 }
 [interaction.heavy]
 light = 0.0
 "#;
-
-/// The system of the third step of a scene.
-fn system_of<const D: usize>(scene: Scene) -> VelocitySystem {
-    let mut sim = Simulation::<D>::new(scene, native(1e-8), SimulationOptions::default());
-    for _ in 0..3 {
-        sim.step().unwrap();
-    }
-    sim.system.clone()
-}
-
-fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
-    let d: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt();
-    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
-}
 
 /// Solves `sys` with PETSc at rtol 1e-10 under `options` (set in the global database for this
 /// solver only); returns the relative 2-norm difference from `reference`.
@@ -188,7 +150,7 @@ fn bubble_rise_two_phase_system_agrees() {
     // weaker); with the default diagonal scaling it is 7.6e-9 (measured), see solver::petsc.
     compare(
         "bubble_rise 2D two-phase",
-        &system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"])),
+        &system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"]), native(1e-8)),
     );
 }
 
@@ -198,7 +160,7 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
     let single = ["spacing=0.04", "phase=[{name=\"liquid\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6}]", "region=[{phase=\"liquid\", geometry={shape=\"box\", min=[0.0,0.0], max=[1.0,1.2]}}]", "interaction={}"];
     compare(
         "2D single-phase, fixed walls",
-        &system_of::<2>(case("bubble_rise.toml", &single)),
+        &system_of::<2>(case("bubble_rise.toml", &single), native(1e-8)),
     );
     let mut moving = single.to_vec();
     let wall = "wall=[{name=\"tank\", density=1000.0, shear_viscosity=1e-3, bulk_modulus=1e9, bulk_viscosity=1e6, velocity=[0.2, 0.0], geometry={shape=\"tank\", min=[0.0,0.0], max=[1.0,2.0]}}]";
@@ -206,7 +168,7 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
     moving.push("gravity=[0.0, 0.0]");
     compare(
         "2D single-phase, moving walls",
-        &system_of::<2>(case("bubble_rise.toml", &moving)),
+        &system_of::<2>(case("bubble_rise.toml", &moving), native(1e-8)),
     );
 }
 
@@ -214,7 +176,7 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
 fn three_d_two_phase_moving_walls_system_agrees() {
     let _g = petsc();
     let scene = Scene::from_toml_str(THREE_D_MOVING_WALLS, "3d", &[]).unwrap();
-    compare("3D two-phase, moving walls", &system_of::<3>(scene));
+    compare("3D two-phase, moving walls", &system_of::<3>(scene, native(1e-8)));
 }
 
 /// The particles of two runs of one scene lie within 1e-6 spacings of each other.
