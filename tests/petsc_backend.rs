@@ -9,18 +9,9 @@ use mphflow::scene::PetscSettings;
 use mphflow::solver::petsc::{self, PetscKsp};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverError, SolverSettings};
 use mphflow::system::{BlockCsr, VelocitySystem};
-use std::sync::{Mutex, MutexGuard};
 
-static PETSC_LOCK: Mutex<()> = Mutex::new(());
-
-/// Serialises PETSc use across test threads and initialises it once (never finalised).
-fn petsc() -> MutexGuard<'static, ()> {
-    let guard = PETSC_LOCK
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
-    petsc::initialize_for_tests().expect("PETSc initialises");
-    guard
-}
+mod common;
+use common::petsc;
 
 /// Global PETSc options set for one test and cleared on drop.
 struct Options(Vec<String>);
