@@ -11,19 +11,9 @@ use mphflow::commands::stability::{
     default_scene_path, markdown, run_matrix, StabilityOptions, DENSITY_RATIOS,
     ENERGY_CRITERION_MAX_DENSITY_RATIO, ENERGY_RISE_LIMIT, VISCOSITY_RATIOS,
 };
-use std::sync::{Mutex, MutexGuard};
 
-static PETSC_LOCK: Mutex<()> = Mutex::new(());
-
-/// Serialises PETSc use across test threads and initialises it once (never finalised).
-fn petsc() -> MutexGuard<'static, ()> {
-    let guard = PETSC_LOCK
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
-    #[cfg(feature = "petsc")]
-    mphflow::solver::petsc::initialize_for_tests().expect("PETSc initialises");
-    guard
-}
+mod common;
+use common::petsc;
 
 #[test]
 fn quick_stability_matrix_meets_the_criteria() {
