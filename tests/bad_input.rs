@@ -8,7 +8,7 @@
 //! - a `--set` override that cannot be applied: `tests/cli.rs::bad_override_is_reported`.
 
 mod common;
-use common::run_mphflow as mphflow;
+use common::{expect_error, run_mphflow as mphflow};
 
 /// A small valid 2D scene: one phase in an open tank (30 fluid, 152 wall particles).
 const GOOD: &str = r#"dim = 2
@@ -52,26 +52,6 @@ backend = "native"
 fn edit(text: &str, from: &str, to: &str) -> String {
     assert!(text.contains(from), "`{from}` not in the scene");
     text.replacen(from, to, 1)
-}
-
-/// `mphflow check bad.toml [extra]` fails, and stderr names the file and every needle.
-fn expect_error(text: &str, extra: &[&str], needles: &[&str]) -> String {
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("bad.toml");
-    std::fs::write(&file, text).unwrap();
-    let file = file.display().to_string();
-    let mut args = vec!["check", file.as_str()];
-    args.extend_from_slice(extra);
-    let (ok, _, err) = mphflow(&args);
-    assert!(!ok, "expected failure for:\n{text}");
-    assert!(
-        err.contains("bad.toml"),
-        "error does not name the file: {err}"
-    );
-    for n in needles {
-        assert!(err.contains(n), "error does not mention `{n}`: {err}");
-    }
-    err
 }
 
 /// `mphflow check ok.toml` succeeds and prints each needle as a warning.
