@@ -17,7 +17,7 @@
 //! `MPHFLOW_MODEL_SEED=<seed>`.
 
 mod common;
-use common::{pvd_times, write_scene, TINY_TANK};
+use common::{pvd_times, stderr, write_scene, TINY_TANK};
 use mphflow::output::checkpoint::{self, Checkpoint};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -90,10 +90,6 @@ fn random_op(r: &mut Rng) -> Op {
 struct Folder {
     scene: String,
     run: PathBuf,
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 impl Folder {
