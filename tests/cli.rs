@@ -46,7 +46,8 @@ backend = "native"
 #[test]
 fn unknown_key_is_named_with_its_line() {
     expect_error(
-        &GOOD.replace("dt = 1e-3", "dt = 1e-3\ntime_step = 2"), &[],
+        &GOOD.replace("dt = 1e-3", "dt = 1e-3\ntime_step = 2"),
+        &[],
         &["unknown field `time_step`", "line 4"],
     );
 }
@@ -54,7 +55,8 @@ fn unknown_key_is_named_with_its_line() {
 #[test]
 fn wrong_type_is_named_with_its_line() {
     expect_error(
-        &GOOD.replace("spacing = 0.1", "spacing = \"fine\""), &[],
+        &GOOD.replace("spacing = 0.1", "spacing = \"fine\""),
+        &[],
         &["spacing", "line 2", "invalid type"],
     );
 }
@@ -62,7 +64,8 @@ fn wrong_type_is_named_with_its_line() {
 #[test]
 fn negative_density_is_named() {
     expect_error(
-        &GOOD.replacen("density = 1000.0", "density = -1000.0", 1), &[],
+        &GOOD.replacen("density = 1000.0", "density = -1000.0", 1),
+        &[],
         &["phase[0] (water).density", "positive"],
     );
 }
@@ -70,7 +73,8 @@ fn negative_density_is_named() {
 #[test]
 fn region_outside_the_domain_is_named() {
     expect_error(
-        &GOOD.replace("max = [0.5, 0.6] }", "max = [0.5, 1.6] }"), &[],
+        &GOOD.replace("max = [0.5, 0.6] }", "max = [0.5, 1.6] }"),
+        &[],
         &["region[0].geometry", "outside the domain"],
     );
 }
@@ -78,7 +82,8 @@ fn region_outside_the_domain_is_named() {
 #[test]
 fn unknown_phase_in_region_is_named() {
     expect_error(
-        &GOOD.replace("phase = \"water\"", "phase = \"oil\""), &[],
+        &GOOD.replace("phase = \"water\"", "phase = \"oil\""),
+        &[],
         &["region[0].phase", "oil"],
     );
 }
@@ -769,7 +774,8 @@ fn a_folder_that_is_not_a_run_is_refused_unless_forced() {
 #[test]
 fn unknown_key_suggests_the_nearest_key() {
     expect_error(
-        &GOOD.replace("end_time = 0.01", "end_tme = 0.01"), &[],
+        &GOOD.replace("end_time = 0.01", "end_tme = 0.01"),
+        &[],
         &["unknown field `end_tme`", "did you mean `end_time`?"],
     );
 }

@@ -176,7 +176,10 @@ fn single_phase_2d_fixed_and_moving_walls_agree() {
 fn three_d_two_phase_moving_walls_system_agrees() {
     let _g = petsc();
     let scene = Scene::from_toml_str(THREE_D_MOVING_WALLS, "3d", &[]).unwrap();
-    compare("3D two-phase, moving walls", &system_of::<3>(scene, native(1e-8)));
+    compare(
+        "3D two-phase, moving walls",
+        &system_of::<3>(scene, native(1e-8)),
+    );
 }
 
 /// The particles of two runs of one scene lie within 1e-6 spacings of each other.

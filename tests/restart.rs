@@ -404,13 +404,24 @@ fn fault(text: &str, extra: &[&str], needles: &[&str]) -> (String, usize) {
     let (listed, more) = listed_particles(&e);
     // the message lists the first MAX_LISTED of the particles the frame marks, and counts the rest
     let n_listed = marked.len().min(MAX_LISTED);
-    assert_eq!(listed.len(), n_listed, "{listed:?} against marked {marked:?}: {e}");
+    assert_eq!(
+        listed.len(),
+        n_listed,
+        "{listed:?} against marked {marked:?}: {e}"
+    );
     assert_eq!(more, marked.len() - n_listed, "`and N more` in: {e}");
     let listed_set: BTreeSet<usize> = listed.iter().copied().collect();
-    assert_eq!(listed_set.len(), listed.len(), "a particle listed twice: {e}");
+    assert_eq!(
+        listed_set.len(),
+        listed.len(),
+        "a particle listed twice: {e}"
+    );
     let marked_set: BTreeSet<usize> = marked.iter().copied().collect();
     if marked.len() <= MAX_LISTED {
-        assert_eq!(listed_set, marked_set, "listed and marked particles differ: {e}");
+        assert_eq!(
+            listed_set, marked_set,
+            "listed and marked particles differ: {e}"
+        );
     } else {
         assert!(
             listed_set.is_subset(&marked_set),
@@ -438,7 +449,9 @@ fn listed_particles(e: &str) -> (Vec<usize>, usize) {
         .collect();
     assert_eq!(found.len(), 1, "not one particle list in: {e}");
     let rest = &e[found[0].0..];
-    let list = &rest[..rest.find(')').unwrap_or_else(|| panic!("unclosed list: {e}"))];
+    let list = &rest[..rest
+        .find(')')
+        .unwrap_or_else(|| panic!("unclosed list: {e}"))];
     let (ids, more) = match list.split_once(" and ") {
         Some((ids, more)) => {
             let n = more

@@ -179,11 +179,7 @@ fn mirrored_walls_hold_the_no_slip_condition() {
         ];
         args.extend_from_slice(extra);
         let o = output(&args);
-        assert!(
-            out.join("results.csv").exists(),
-            "{}",
-            stderr(&o)
-        );
+        assert!(out.join("results.csv").exists(), "{}", stderr(&o));
         let mut csv = csv::Reader::from_path(out.join("results.csv")).unwrap();
         csv.records().map(Result::unwrap).collect()
     };
