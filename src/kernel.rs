@@ -8,7 +8,7 @@ pub const CORE_DAMPING_REACH: f64 = 1.2;
 
 /// `R_max = max(R_A, 2 R_P, R_V, R_E)`, the neighbour-list radius (method.md §1.2 with the
 /// elastic kernel's reach added; `r_e = 0` without an own elastic kernel). In metres, or in
-/// spacings when given ratios: the scene's [`crate::scene::Kernel::max_reach`] and the kernels'
+/// spacings when given ratios: the scene's [`crate::scene::KernelRatios::max_reach`] and the kernels'
 /// [`Kernels::r_max`] both come from here.
 pub fn max_reach(r_a: f64, r_p: f64, r_v: f64, r_e: f64) -> f64 {
     r_a.max(2.0 * r_p).max(r_v).max(r_e)

@@ -433,8 +433,10 @@ fn plot_writes_svg_with_series_names() {
         assert!(svg.contains(s), "missing {s}");
     }
 
-    let err = plot_series(&path, "t", "x", &[], &[("a", &[])]).unwrap_err();
-    assert!(!err.is_empty());
+    let err = plot_series(&path, "t", "x", &[], &[("a", &[])])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no x values"), "{err}");
     let err = plot_series(
         &path,
         "t",

@@ -738,17 +738,16 @@ pub fn write_report(r: &StabilityReport, dir: &Path) -> Result<Vec<PathBuf>> {
     write_csv(r, &csv)?;
     let mut files = vec![md, csv];
     let png = dir.join("stability.png");
-    write_heatmap(&png, &heat_map(r, None, false)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    write_heatmap(&png, &heat_map(r, None, false))?;
     files.push(png);
     // The regained figure sees growth after the settling transient, which max(H − H⁰) hides.
     let png = dir.join("stability_regained.png");
-    write_heatmap(&png, &heat_map(r, None, true)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    write_heatmap(&png, &heat_map(r, None, true))?;
     files.push(png);
     if r.backends.len() > 1 {
         for b in &r.backends {
             let png = dir.join(format!("stability_{b}.png"));
-            write_heatmap(&png, &heat_map(r, Some(b), false))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            write_heatmap(&png, &heat_map(r, Some(b), false))?;
             files.push(png);
         }
     }

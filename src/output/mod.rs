@@ -112,21 +112,7 @@ fn temp_path(path: &Path) -> io::Result<PathBuf> {
 
 /// Escapes the five XML special characters for use in an attribute value.
 pub(crate) fn xml_escape(s: &str) -> std::borrow::Cow<'_, str> {
-    if !s.contains(['&', '<', '>', '"', '\'']) {
-        return s.into();
-    }
-    let mut out = String::with_capacity(s.len() + 8);
-    for c in s.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&apos;"),
-            c => out.push(c),
-        }
-    }
-    out.into()
+    quick_xml::escape::escape(s)
 }
 
 #[cfg(test)]

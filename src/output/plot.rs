@@ -76,10 +76,30 @@ pub struct HeatMap {
     pub colour_label: String,
 }
 
+/// Why a figure could not be drawn or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The data cannot make this figure (no chart, no finite point, mismatched sizes, ...).
+    #[error("{0}")]
+    Input(String),
+    /// plotters failed to draw.
+    #[error("plot: {0}")]
+    Draw(String),
+    /// The PNG encoder failed.
+    #[error("png: {0}")]
+    Png(String),
+    /// The file could not be written.
+    #[error("writing {}: {source}", path.display())]
+    Write {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+}
+
 /// Writes `charts` stacked vertically to `path` (`.png` or `.svg`).
-pub fn write_charts(path: &Path, charts: &[Chart]) -> Result<(), String> {
+pub fn write_charts(path: &Path, charts: &[Chart]) -> Result<(), PlotError> {
     if charts.is_empty() {
-        return Err("plot: no chart given".into());
+        return Err(PlotError::Input("plot: no chart given".into()));
     }
     let prepared = charts
         .iter()
@@ -92,20 +112,22 @@ pub fn write_charts(path: &Path, charts: &[Chart]) -> Result<(), String> {
 /// Writes `map` to `path` (`.png` or `.svg`), with a colour bar. The colour scale is linear,
 /// or logarithmic (said in the bar's label) when all values are positive and span more than
 /// a factor 100.
-pub fn write_heatmap(path: &Path, map: &HeatMap) -> Result<(), String> {
+pub fn write_heatmap(path: &Path, map: &HeatMap) -> Result<(), PlotError> {
     let (nx, ny) = (map.x_ticks.len(), map.y_ticks.len());
     if nx == 0 || ny == 0 {
-        return Err("heat map: no rows or columns".into());
+        return Err(PlotError::Input("heat map: no rows or columns".into()));
     }
     if map.values.len() != ny || map.values.iter().any(|r| r.len() != nx) {
-        return Err(format!(
+        return Err(PlotError::Input(format!(
             "heat map: values must be {ny} rows of {nx} (one per y tick and x tick)"
-        ));
+        )));
     }
     if !map.cell_text.is_empty()
         && (map.cell_text.len() != ny || map.cell_text.iter().any(|r| r.len() != nx))
     {
-        return Err(format!("heat map: cell_text must be {ny} rows of {nx}"));
+        return Err(PlotError::Input(format!(
+            "heat map: cell_text must be {ny} rows of {nx}"
+        )));
     }
     let scale = ColourScale::new(map.values.iter().flatten().copied());
     let size = (WIDTH, 160 + 70 * ny as u32);
@@ -122,7 +144,7 @@ pub fn plot_series(
     x_label: &str,
     x: &[f64],
     series: &[(&str, &[f64])],
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     write_charts(path, &[line_chart(title, x_label, x, series)?])
 }
 
@@ -131,16 +153,16 @@ fn line_chart(
     x_label: &str,
     x: &[f64],
     series: &[(&str, &[f64])],
-) -> Result<Chart, String> {
+) -> Result<Chart, PlotError> {
     if x.is_empty() {
-        return Err("plot: no x values".into());
+        return Err(PlotError::Input("plot: no x values".into()));
     }
     if let Some((name, y)) = series.iter().find(|(_, y)| y.len() != x.len()) {
-        return Err(format!(
+        return Err(PlotError::Input(format!(
             "plot: series '{name}' has {} values, x has {}",
             y.len(),
             x.len()
-        ));
+        )));
     }
     Ok(Chart {
         title: title.into(),
@@ -164,15 +186,15 @@ fn register_font() {
 
 /// Something drawable on any plotters backend.
 trait Figure {
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String>;
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError>;
 }
 
-fn plot_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> String {
-    format!("plot: {e}")
+fn plot_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> PlotError {
+    PlotError::Draw(e.to_string())
 }
 
 /// Renders `figure` on the backend `path`'s extension names and writes the file atomically.
-fn render_to<F: Figure>(path: &Path, (w, h): (u32, u32), figure: &F) -> Result<(), String> {
+fn render_to<F: Figure>(path: &Path, (w, h): (u32, u32), figure: &F) -> Result<(), PlotError> {
     register_font();
     let ext = path
         .extension()
@@ -198,22 +220,33 @@ fn render_to<F: Figure>(path: &Path, (w, h): (u32, u32), figure: &F) -> Result<(
             }
             encode_png(&rgb, w, h)?
         }
-        _ => return Err(format!("plot: {} must end in .png or .svg", path.display())),
+        _ => {
+            return Err(PlotError::Input(format!(
+                "plot: {} must end in .png or .svg",
+                path.display()
+            )))
+        }
     };
-    super::write_atomic(path, |f| std::io::Write::write_all(f, &bytes))
-        .map_err(|e| format!("writing {}: {e}", path.display()))
+    super::write_atomic(path, |f| std::io::Write::write_all(f, &bytes)).map_err(|source| {
+        PlotError::Write {
+            path: path.to_path_buf(),
+            source,
+        }
+    })
 }
 
-fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, String> {
+fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, PlotError> {
     let mut out = Vec::new();
     let mut enc = png::Encoder::new(&mut out, w, h);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header().map_err(|e| format!("png: {e}"))?;
+    let mut writer = enc
+        .write_header()
+        .map_err(|e| PlotError::Png(e.to_string()))?;
     writer
         .write_image_data(rgb)
-        .map_err(|e| format!("png: {e}"))?;
-    writer.finish().map_err(|e| format!("png: {e}"))?;
+        .map_err(|e| PlotError::Png(e.to_string()))?;
+    writer.finish().map_err(|e| PlotError::Png(e.to_string()))?;
     Ok(out)
 }
 
@@ -235,10 +268,10 @@ fn finite_runs(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
 }
 
 /// A range covering `lo..hi` with a margin, never empty and with a finite span.
-fn padded(lo: f64, hi: f64, margin: f64) -> Result<Range<f64>, String> {
+fn padded(lo: f64, hi: f64, margin: f64) -> Result<Range<f64>, PlotError> {
     let span = hi - lo;
     if !span.is_finite() {
-        return Err("data range too large to plot".into());
+        return Err(PlotError::Input("data range too large to plot".into()));
     }
     let pad = if span > 0.0 {
         span * margin
@@ -247,7 +280,7 @@ fn padded(lo: f64, hi: f64, margin: f64) -> Result<Range<f64>, String> {
     };
     let (a, b) = (lo - pad, hi + pad);
     if !(a.is_finite() && b.is_finite()) || a >= b {
-        return Err("data range too large to plot".into());
+        return Err(PlotError::Input("data range too large to plot".into()));
     }
     Ok(a..b)
 }
@@ -261,9 +294,12 @@ struct PreparedChart<'a> {
 }
 
 impl<'a> PreparedChart<'a> {
-    fn new(chart: &'a Chart) -> Result<Self, String> {
+    fn new(chart: &'a Chart) -> Result<Self, PlotError> {
         if chart.series.is_empty() {
-            return Err(format!("plot '{}': no series given", chart.title));
+            return Err(PlotError::Input(format!(
+                "plot '{}': no series given",
+                chart.title
+            )));
         }
         let runs: Vec<_> = chart
             .series
@@ -272,7 +308,10 @@ impl<'a> PreparedChart<'a> {
             .collect();
         let all = || runs.iter().flatten().flatten();
         if all().next().is_none() {
-            return Err(format!("plot '{}': no finite data point", chart.title));
+            return Err(PlotError::Input(format!(
+                "plot '{}': no finite data point",
+                chart.title
+            )));
         }
         let fold = |f: fn(&(f64, f64)) -> f64| {
             all()
@@ -295,7 +334,7 @@ impl<'a> PreparedChart<'a> {
 struct Charts<'a>(Vec<PreparedChart<'a>>);
 
 impl Figure for Charts<'_> {
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError> {
         root.fill(&WHITE).map_err(plot_err)?;
         let panels = root.split_evenly((self.0.len(), 1));
         for (panel, chart) in panels.iter().zip(&self.0) {
@@ -308,7 +347,7 @@ impl Figure for Charts<'_> {
 fn draw_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     p: &PreparedChart,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     let mut chart = ChartBuilder::on(area)
         .caption(&p.chart.title, (FONT, 22))
         .margin(16)
@@ -408,21 +447,10 @@ impl ColourScale {
     }
 }
 
-/// A five-stop approximation of the viridis colour map.
+/// The viridis colour map (plotters' eight-stop `ViridisRGB`), `t` in [0, 1].
 fn viridis(t: f64) -> RGBColor {
-    const STOPS: [(f64, f64, f64); 5] = [
-        (68.0, 1.0, 84.0),
-        (59.0, 82.0, 139.0),
-        (33.0, 145.0, 140.0),
-        (94.0, 201.0, 98.0),
-        (253.0, 231.0, 37.0),
-    ];
-    let s = t.clamp(0.0, 1.0) * 4.0;
-    let k = (s.floor() as usize).min(3);
-    let f = s - k as f64;
-    let (a, b) = (STOPS[k], STOPS[k + 1]);
-    let mix = |x: f64, y: f64| (x + (y - x) * f).round() as u8;
-    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+    use plotters::style::colors::colormaps::{ColorMap, ViridisRGB};
+    ViridisRGB.get_color(t.clamp(0.0, 1.0))
 }
 
 struct Heat<'a> {
@@ -431,7 +459,7 @@ struct Heat<'a> {
 }
 
 impl Figure for Heat<'_> {
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), PlotError> {
         draw_heatmap(root, self.map, &self.scale)
     }
 }
@@ -440,7 +468,7 @@ fn draw_heatmap<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     map: &HeatMap,
     scale: &ColourScale,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     root.fill(&WHITE).map_err(plot_err)?;
     let (main, bar) = root.split_horizontally(WIDTH - 170);
     let (nx, ny) = (map.x_ticks.len(), map.y_ticks.len());
@@ -509,7 +537,7 @@ fn draw_colour_bar<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     map: &HeatMap,
     scale: &ColourScale,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     if !(scale.lo.is_finite() && scale.hi.is_finite()) {
         return Ok(());
     }
@@ -577,9 +605,13 @@ mod tests {
         let huge = Series::from_xy("h", &[0.0, 1.0], &[-f64::MAX, f64::MAX], SeriesStyle::Line);
         assert!(write_charts(&png, &[chart(vec![huge])]).is_err());
         let ok = Series::from_xy("ok", &[0.0, 1.0], &[0.0, 1.0], SeriesStyle::Line);
-        let e = write_charts(&dir.path().join("a.jpg"), &[chart(vec![ok])]).unwrap_err();
+        let e = write_charts(&dir.path().join("a.jpg"), &[chart(vec![ok])])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(".png or .svg"), "{e}");
-        let e = line_chart("t", "x", &[0.0, 1.0], &[("short", &[1.0])]).unwrap_err();
+        let e = line_chart("t", "x", &[0.0, 1.0], &[("short", &[1.0])])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("short"), "{e}");
         let bad = HeatMap {
             x_ticks: vec!["a".into()],
@@ -645,6 +677,7 @@ mod tests {
         let linear = ColourScale::new([-1.0, 1.0].into_iter());
         assert!(!linear.log && linear.position(0.0) == Some(0.5));
         assert_eq!(viridis(0.0), RGBColor(68, 1, 84));
-        assert_eq!(viridis(1.0), RGBColor(253, 231, 37));
+        assert_eq!(viridis(1.0), RGBColor(254, 232, 37));
+        assert_eq!(viridis(2.0), viridis(1.0));
     }
 }

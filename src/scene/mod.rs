@@ -555,7 +555,12 @@ fn with_suggestion(message: String) -> String {
     };
     let candidates = list.split('`').skip(1).step_by(2);
     let best = candidates
-        .map(|c| (edit_distance(&unknown.to_lowercase(), &c.to_lowercase()), c))
+        .map(|c| {
+            (
+                strsim::levenshtein(&unknown.to_lowercase(), &c.to_lowercase()),
+                c,
+            )
+        })
         .min_by_key(|(d, _)| *d);
     match best {
         Some((d, c)) if d <= 2 && d < unknown.len() => {
@@ -614,22 +619,6 @@ fn short(v: f64) -> String {
     } else {
         format!("{v:e}")
     }
-}
-
-/// Levenshtein distance (for key suggestions).
-fn edit_distance(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut row: Vec<usize> = (0..=b.len()).collect();
-    for (i, ca) in a.chars().enumerate() {
-        let mut prev = row[0];
-        row[0] = i + 1;
-        for (j, &cb) in b.iter().enumerate() {
-            let cur = row[j + 1];
-            row[j + 1] = (prev + usize::from(ca != cb)).min(row[j] + 1).min(cur + 1);
-            prev = cur;
-        }
-    }
-    row[b.len()]
 }
 
 impl Shape {
@@ -751,7 +740,7 @@ impl Default for Output {
 }
 
 impl Scene {
-    /// The neighbour-list radius `R_max` in metres ([`Kernel::max_reach`] spacings).
+    /// The neighbour-list radius `R_max` in metres ([`KernelRatios::max_reach`] spacings).
     pub fn r_max(&self) -> f64 {
         self.spacing * self.kernel.max_reach()
     }
@@ -1740,8 +1729,6 @@ geometry = { shape = "box", min = [0.0, 0.0], max = [1.0, 1.0] }
             far.contains("unknown field `banana`") && !far.contains("did you mean"),
             "{far}"
         );
-        assert_eq!(edit_distance("kitten", "sitting"), 3);
-        assert_eq!(edit_distance("", "ab"), 2);
     }
 
     fn err(text: &str, overrides: &[&str]) -> String {
