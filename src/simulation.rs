@@ -1,15 +1,14 @@
 //! The MPH-I time step (method.md §2), composed once from the scene.
 //!
-//! [`Simulation::new`] decides which effects exist: surface tension only if some σ > 0, gravity
-//! only if g ≠ 0, wall motion only for moving walls, periodic wrap only on periodic axes, the
-//! viscous block only if some μ > 0, wall terms only if there are walls. Each active effect is
-//! one stage of [`Simulation::step`] and reports its wall time; an inactive one never runs.
+//! [`Simulation::new`] builds the effect list once ([`effects::build`]): surface tension only if
+//! some σ > 0, gravity only if g ≠ 0, wall motion only for moving walls, periodic wrap only on
+//! periodic axes; the viscous block only if some μ > 0, wall terms only if there are walls.
+//! [`Simulation::step`] runs the list through the [`Effect`] interface, each effect as one
+//! stage that reports its wall time; an effect the scene does not call for never runs.
 
 use crate::densities;
 use crate::diagnostics::StepRecord;
-use crate::effects::{
-    elastic, BodyForce, Gravity, PeriodicWrap, RepulsiveCore, SurfaceTension, WallMotion,
-};
+use crate::effects::{self, elastic, Effect, EnergyColumn, StepState};
 use crate::kernel::{cof_k, ElasticKernel, Kernels};
 use crate::neighbors::{BoxGeometry, NeighborLists};
 use crate::particles::{MaterialTable, Particles};
@@ -115,7 +114,7 @@ pub struct SimState<const D: usize> {
     pub u: Vec<Vector<D>>,
     /// Unwrapped fluid positions.
     pub x_unwrapped: Vec<Vector<D>>,
-    /// Centre of each moving wall group, in [`WallMotion`] order.
+    /// Centre of each moving wall group, in [`effects::WallMotion`] order.
     pub wall_centers: Vec<Vector<D>>,
     /// Steps taken.
     pub step: usize,
@@ -132,7 +131,7 @@ pub struct SimulationOptions {
     pub force_surface_tension: bool,
 }
 
-/// Names of the effects a scene activates, in pipeline order.
+/// What a scene switches on, as flags (the effect list itself is [`effects::build`]'s).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ActiveEffects {
     /// Some σ > 0.
@@ -183,26 +182,28 @@ impl ActiveEffects {
                 && m.iter().any(|m| m.bulk_modulus > 0.0),
         }
     }
+}
 
-    /// The active ones by name.
-    pub fn names(&self) -> Vec<&'static str> {
-        let mut v = vec![];
-        for (on, name) in [
-            (self.wall_motion, "wall_motion"),
-            (self.periodic_wrap, "periodic_wrap"),
-            (self.surface_tension, "surface_tension"),
-            (self.gravity, "gravity"),
-            (self.body_force, "body_force"),
-            (self.elasticity, "elasticity"),
-            (self.repulsive_core, "repulsive_core"),
-            (self.walls, "wall_terms"),
-            (self.viscosity, "viscosity"),
-        ] {
-            if on {
-                v.push(name);
-            }
-        }
-        v
+/// `check`'s active effects of a scene: those of the effect list a [`Simulation`] of it runs
+/// ([`effects::build`]), then the system terms.
+pub fn active_effect_names(scene: &Scene) -> Vec<&'static str> {
+    fn of<const D: usize>(scene: &Scene) -> Vec<&'static str> {
+        let k = scene_kernels(scene);
+        let pipeline = effects::build::<D>(scene, &k, box_geometry(scene), false);
+        active_names(&pipeline, &ActiveEffects::of(scene))
+    }
+    match scene.dim {
+        2 => of::<2>(scene),
+        _ => of::<3>(scene),
+    }
+}
+
+/// The scene's box as the neighbour search sees it.
+fn box_geometry<const D: usize>(scene: &Scene) -> BoxGeometry<D> {
+    BoxGeometry {
+        min: to_vector(&scene.domain.min),
+        max: to_vector(&scene.domain.max),
+        periodic: std::array::from_fn(|k| scene.periodic(k)),
     }
 }
 
@@ -293,20 +294,12 @@ pub struct Simulation<const D: usize> {
     pub step: usize,
     /// Energy flows summed over the steps taken (method.md §7).
     pub energy_flows: EnergyFlows,
-    surface_tension: Option<SurfaceTension>,
-    gravity: Option<Gravity<D>>,
-    body_force: Option<BodyForce<D>>,
-    wall_motion: Option<WallMotion<D>>,
-    periodic: Option<PeriodicWrap<D>>,
-    repulsive_core: Option<RepulsiveCore>,
+    /// The effects the scene calls for, in pipeline order ([`effects::build`]).
+    pipeline: Vec<Box<dyn Effect<D>>>,
     assembler: VelocityAssembler<D>,
     solver: Box<dyn LinearSolver>,
     masses: Vec<f64>,
     forces: Vec<Vector<D>>,
-    /// `κ ε⁺` per particle when the elastic force is explicit (own elastic kernel).
-    elastic_pressure: Vec<f64>,
-    /// The stabiliser's pressures acting through `w_p` (stabiliser only).
-    stabiliser_pressure: Vec<f64>,
     u_star: Vec<Vector<D>>,
     solution: Vec<f64>,
     /// The mixed system of the last step (mixed formulation only; empty otherwise).
@@ -315,6 +308,43 @@ pub struct Simulation<const D: usize> {
     mixed_solution: Vec<f64>,
     /// `A U` scratch of the energy flows.
     product: Vec<f64>,
+}
+
+/// The [`StepState`] of a simulation, borrowed field by field (so that its effect list can be
+/// borrowed mutably beside it).
+macro_rules! step_state {
+    ($s:ident) => {
+        StepState {
+            kernels: &$s.kernels,
+            neighbors: &$s.neighbors,
+            particles: &$s.particles,
+            materials: &$s.materials,
+            masses: &$s.masses,
+            strain: &$s.strain,
+            strain_p: &$s.strain_p,
+            n_a: &$s.n_a,
+            grad: &$s.grad,
+        }
+    };
+}
+
+/// `check`'s active effects: the pipeline's active effects, then the system terms.
+fn active_names<const D: usize>(
+    pipeline: &[Box<dyn Effect<D>>],
+    flags: &ActiveEffects,
+) -> Vec<&'static str> {
+    let mut v: Vec<&'static str> = pipeline
+        .iter()
+        .filter(|e| e.is_active())
+        .map(|e| e.name())
+        .collect();
+    if flags.walls {
+        v.push("wall_terms");
+    }
+    if flags.viscosity {
+        v.push("viscosity");
+    }
+    v
 }
 
 impl<const D: usize> Simulation<D> {
@@ -329,11 +359,7 @@ impl<const D: usize> Simulation<D> {
         let materials = material_table(&scene, &kernels);
         let mut effects = ActiveEffects::of(&scene);
         effects.surface_tension |= options.force_surface_tension;
-        let geometry = BoxGeometry {
-            min: to_vector(&scene.domain.min),
-            max: to_vector(&scene.domain.max),
-            periodic: std::array::from_fn(|k| scene.periodic(k)),
-        };
+        let geometry = box_geometry(&scene);
         let particles = fill::<D>(&scene);
         let masses = particles.type_id[..particles.n_fluid]
             .iter()
@@ -342,12 +368,7 @@ impl<const D: usize> Simulation<D> {
         let mut neighbors = NeighborLists::default();
         neighbors.cache_prefixes(&kernels.pair_radii());
         let mut sim = Simulation {
-            gravity: scene.active_gravity().map(|g| Gravity { g: to_vector(g) }),
-            body_force: BodyForce::of(&scene.materials(), kernels.volume),
-            wall_motion: WallMotion::from_scene(&scene),
-            periodic: effects.periodic_wrap.then_some(PeriodicWrap { geometry }),
-            surface_tension: effects.surface_tension.then(SurfaceTension::default),
-            repulsive_core: RepulsiveCore::of(&kernels).filter(|_| effects.repulsive_core),
+            pipeline: effects::build(&scene, &kernels, geometry, options.force_surface_tension),
             scene,
             kernels,
             materials,
@@ -367,8 +388,6 @@ impl<const D: usize> Simulation<D> {
             solver,
             masses,
             forces: vec![],
-            elastic_pressure: vec![],
-            stabiliser_pressure: vec![],
             u_star: vec![],
             solution: vec![],
             mixed: MixedSystem::default(),
@@ -385,8 +404,8 @@ impl<const D: usize> Simulation<D> {
         into.u.clone_from(&self.particles.u);
         into.x_unwrapped.clone_from(&self.particles.x_unwrapped);
         into.wall_centers.clear();
-        if let Some(w) = &self.wall_motion {
-            into.wall_centers.extend(w.walls.iter().map(|w| w.center));
+        for e in &self.pipeline {
+            e.save_state(&mut into.wall_centers);
         }
         into.step = self.step;
         into.time = self.time;
@@ -416,7 +435,7 @@ impl<const D: usize> Simulation<D> {
                 p.x_unwrapped.len()
             ));
         }
-        let walls = self.wall_motion.as_ref().map_or(0, |w| w.walls.len());
+        let walls: usize = self.pipeline.iter().map(|e| e.state_len()).sum();
         if s.wall_centers.len() != walls {
             return Err(format!(
                 "the saved state has {} moving walls, the scene {walls}",
@@ -426,11 +445,11 @@ impl<const D: usize> Simulation<D> {
         self.particles.x.clone_from(&s.x);
         self.particles.u.clone_from(&s.u);
         self.particles.x_unwrapped.clone_from(&s.x_unwrapped);
-        if let Some(w) = &mut self.wall_motion {
-            for (w, c) in w.walls.iter_mut().zip(&s.wall_centers) {
-                w.center = *c;
-            }
-            w.rotate_normals(&mut self.particles, s.time - self.time);
+        let mut from = &s.wall_centers[..];
+        for e in &mut self.pipeline {
+            let (mine, rest) = from.split_at(e.state_len());
+            e.restore_state(mine, &mut self.particles, s.time - self.time);
+            from = rest;
         }
         self.step = s.step;
         self.time = s.time;
@@ -467,7 +486,7 @@ impl<const D: usize> Simulation<D> {
         if self.kernels.stabiliser > 0.0 {
             densities::pressure_kernel_strain(&self.kernels, &self.neighbors, &mut self.strain_p);
         }
-        if self.surface_tension.is_some() {
+        if self.effects.surface_tension {
             let p = &self.particles;
             densities::surface_densities(
                 &self.kernels,
@@ -491,119 +510,50 @@ impl<const D: usize> Simulation<D> {
         &self.masses
     }
 
-    /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles (method.md §7); with a separate
-    /// elastic kernel, [`elastic::own_kernel_energy`] (the stabiliser's `U_s` included); with
-    /// the repulsive core, its `U_c` too ([`RepulsiveCore::energy`]).
-    pub fn elastic_energy(&self) -> f64 {
-        let (p, m, e) = (&self.particles, &self.materials, &self.strain);
-        let core = self
-            .repulsive_core
-            .as_ref()
-            .map_or(0.0, |c| c.energy(&self.kernels, &self.neighbors, p, m));
-        if self.kernels.elastic != ElasticKernel::Pressure {
-            return elastic::own_kernel_energy(&self.kernels, p, m, e, &self.strain_p) + core;
-        }
-        let v = self.kernels.volume;
-        let (t, k) = (&p.type_id, &m.bulk_modulus);
-        reduce::sum(e.len(), |i| {
-            0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
-        }) + core
+    /// The potential energy of one `diagnostics.csv` column: the sum over the effects whose
+    /// [`Effect::energy_column`] it is, in pipeline order (0 without any).
+    fn column_energy(&self, column: EnergyColumn) -> f64 {
+        let s = step_state!(self);
+        self.pipeline
+            .iter()
+            .filter(|e| e.energy_column() == Some(column))
+            .fold(0.0, |sum, e| sum + e.energy(&s))
     }
 
-    /// Explicit elastic forces into `f`, with `pi`, `pi_p` as scratch: `-V C (κ ε⁺)` with the
-    /// published kernel (method.md §7), else those of [`elastic::own_kernel_pressures`].
-    fn add_elastic_forces(&self, pi: &mut Vec<f64>, pi_p: &mut Vec<f64>, f: &mut [Vector<D>]) {
-        let (k, p, m, nl) = (
-            &self.kernels,
-            &self.particles,
-            &self.materials,
-            &self.neighbors,
-        );
-        if k.elastic == ElasticKernel::Pressure {
-            elastic::elastic_pressure(p, m, &self.strain, pi);
-        } else {
-            elastic::own_kernel_pressures(k, p, m, &self.strain, &self.strain_p, pi, pi_p);
-            elastic::add_narrow_kernel_forces(k, nl, pi_p, f);
-        }
-        elastic::add_elastic_forces(k, nl, pi, f);
+    /// Elastic energy `Σ ½ κ (ε⁺)² V` over all particles (method.md §7); with a separate
+    /// elastic kernel, [`elastic::own_kernel_energy`] (the stabiliser's `U_s` included); with
+    /// the repulsive core, its `U_c` too ([`effects::RepulsiveCore::energy`]).
+    pub fn elastic_energy(&self) -> f64 {
+        self.column_energy(EnergyColumn::Elastic)
     }
 
     /// Surface energy `U_A + U_G` (0 without surface tension).
     pub fn surface_energy(&self) -> f64 {
-        if self.surface_tension.is_none() {
-            return 0.0;
-        }
-        SurfaceTension::energy(
-            &self.kernels,
-            &self.materials,
-            &self.particles.type_id,
-            &self.n_a,
-            &self.grad,
-        )
+        self.column_energy(EnergyColumn::Surface)
     }
 
     /// Potential of the uniform external forces from unwrapped positions: gravity's
     /// `-Σ m g·x` plus the body forces' `-Σ V f·x` (0 without either).
     pub fn gravity_energy(&self) -> f64 {
-        let p = &self.particles;
-        self.gravity
-            .as_ref()
-            .map_or(0.0, |g| g.potential(&self.masses, &p.x_unwrapped))
-            + self
-                .body_force
-                .as_ref()
-                .map_or(0.0, |b| b.potential(&p.type_id, &p.x_unwrapped, p.n_fluid))
+        self.column_energy(EnergyColumn::GravityPotential)
     }
 
-    /// Conservative forces on fluid particles at the current positions: surface tension, gravity
-    /// and the elastic force `-V C (κ ε⁺)` (method.md §7, test 1). Needs current densities.
+    /// Conservative forces on fluid particles at the current positions: every effect's force,
+    /// the published elastic force `-V C (κ ε⁺)` included (method.md §7, test 1). Needs
+    /// current densities.
     pub fn conservative_forces(&mut self) -> Vec<Vector<D>> {
         let nf = self.particles.n_fluid;
         let mut f = vec![Vector::<D>::zeros(); nf];
-        self.add_explicit_forces(&mut f);
-        let (mut pi, mut pi_p) = (vec![], vec![]);
-        self.add_elastic_forces(&mut pi, &mut pi_p, &mut f);
-        self.add_core_forces(&mut f);
+        for e in self.pipeline.iter_mut().filter(|e| e.has_forces()) {
+            e.add_forces(&step_state!(self), &mut f);
+        }
         f
     }
 
-    /// The repulsive core's `−∇U_c` into `f` (nothing without it).
-    fn add_core_forces(&self, f: &mut [Vector<D>]) {
-        if let Some(c) = &self.repulsive_core {
-            let (k, nl, p, m) = self.pair_state();
-            c.add_forces(k, nl, p, m, f);
-        }
-    }
-
-    /// What a pair loop reads: kernels, neighbour lists, particles, materials.
-    fn pair_state(&self) -> (&Kernels, &NeighborLists<D>, &Particles<D>, &MaterialTable) {
-        (
-            &self.kernels,
-            &self.neighbors,
-            &self.particles,
-            &self.materials,
-        )
-    }
-
-    fn add_explicit_forces(&mut self, f: &mut [Vector<D>]) {
-        let p = &self.particles;
-        if let Some(st) = &mut self.surface_tension {
-            st.update_attractive_pressure(&self.kernels, &self.materials, &p.type_id, &self.n_a);
-            st.add_forces(
-                &self.kernels,
-                &self.neighbors,
-                &self.materials,
-                &p.type_id,
-                &self.grad,
-                f,
-            );
-        }
-        if let Some(g) = &self.gravity {
-            g.add_forces(&self.masses, f);
-        }
-        if let Some(b) = &self.body_force {
-            b.add_forces(&p.type_id, f);
-        }
+    /// The names `check` lists: the active effects of the pipeline, then the terms of the
+    /// velocity system the scene has (`wall_terms`, `viscosity`).
+    pub fn effect_names(&self) -> Vec<&'static str> {
+        active_names(&self.pipeline, &self.effects)
     }
 
     /// Potential energy `U_el + U_A + U_G + U_grav` at the current positions.
@@ -638,15 +588,10 @@ impl<const D: usize> Simulation<D> {
                 .for_each(|(x, u)| *x += dt * u);
         }
         lap(&mut stages, "convection");
-        // 3. moving walls
-        if let Some(w) = &mut self.wall_motion {
-            w.apply(&mut self.particles, dt);
-            lap(&mut stages, "wall_motion");
-        }
-        // 4. periodic wrap
-        if let Some(w) = &self.periodic {
-            w.apply(&mut self.particles.x);
-            lap(&mut stages, "periodic_wrap");
+        // 3.–4. moving walls, periodic wrap
+        for e in self.pipeline.iter_mut().filter(|e| e.moves_particles()) {
+            e.move_particles(&mut self.particles, dt);
+            lap(&mut stages, e.stage());
         }
         self.check_inside(step)?;
         // 6.–7. neighbours, densities
@@ -658,42 +603,9 @@ impl<const D: usize> Simulation<D> {
         // 9.–11. explicit forces
         self.forces.clear();
         self.forces.resize(nf, Vector::<D>::zeros());
-        if let Some(st) = &mut self.surface_tension {
-            let p = &self.particles;
-            st.update_attractive_pressure(&self.kernels, &self.materials, &p.type_id, &self.n_a);
-            st.add_forces(
-                &self.kernels,
-                &self.neighbors,
-                &self.materials,
-                &p.type_id,
-                &self.grad,
-                &mut self.forces,
-            );
-            lap(&mut stages, "surface_tension");
-        }
-        if let Some(g) = &self.gravity {
-            g.add_forces(&self.masses, &mut self.forces);
-            lap(&mut stages, "gravity");
-        }
-        if let Some(b) = &self.body_force {
-            b.add_forces(&self.particles.type_id, &mut self.forces);
-            lap(&mut stages, "body_force");
-        }
-        if self.kernels.elastic != ElasticKernel::Pressure {
-            let (mut pi, mut pi_p) = (
-                std::mem::take(&mut self.elastic_pressure),
-                std::mem::take(&mut self.stabiliser_pressure),
-            );
-            let mut f = std::mem::take(&mut self.forces);
-            self.add_elastic_forces(&mut pi, &mut pi_p, &mut f);
-            (self.elastic_pressure, self.stabiliser_pressure, self.forces) = (pi, pi_p, f);
-            lap(&mut stages, "elastic");
-        }
-        if self.repulsive_core.is_some() {
-            let mut f = std::mem::take(&mut self.forces);
-            self.add_core_forces(&mut f);
-            self.forces = f;
-            lap(&mut stages, "repulsive_core");
+        for e in self.pipeline.iter_mut().filter(|e| e.forces_in_step()) {
+            e.add_forces(&step_state!(self), &mut self.forces);
+            lap(&mut stages, e.stage());
         }
         // 12. explicit intermediate velocity
         self.u_star.clear();
@@ -748,9 +660,10 @@ impl<const D: usize> Simulation<D> {
             self.assembler.viscosity(k, nl, p, mats, &mut self.system);
             lap(&mut stages, "assembly/viscosity");
         }
-        if let Some(c) = &self.repulsive_core {
-            c.add_damping(nl, p, mats, dt, &mut self.system);
-            lap(&mut stages, "assembly/core");
+        for e in &self.pipeline {
+            if let Some(stage) = e.add_to_system(&step_state!(self), dt, &mut self.system) {
+                lap(&mut stages, stage);
+            }
         }
         if self.solver.needs_pressure_coupling() {
             let with_schur = self.solver.needs_schur_matrix();
@@ -845,16 +758,11 @@ impl<const D: usize> Simulation<D> {
             &self.system,
             &self.solution,
             dt,
-            self.wall_motion.is_some(),
+            self.effects.wall_motion,
             &mut self.product,
         );
-        if let Some(c) = &self.repulsive_core {
-            // the matrix's K holds the core's damping: move it from `viscous` to `damping`
-            let (k, nl, p, m) = self.pair_state();
-            let core = c.flows(k, nl, p, m, &self.solution, dt);
-            step_flows.viscous -= core.quadratic_form;
-            step_flows.damping += core.dissipation;
-            step_flows.wall_work += core.wall_work;
+        for e in &self.pipeline {
+            e.adjust_flows(&step_state!(self), &self.solution, dt, &mut step_flows);
         }
         lap(&mut stages, "energy_flows");
         for (i, u) in self.particles.u[..nf].iter_mut().enumerate() {

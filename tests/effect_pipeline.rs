@@ -91,7 +91,7 @@ fn stages_follow_the_scene() {
     assert!(names.contains(&"gravity") && names.contains(&"assembly/viscosity"));
     assert!(!names.contains(&"wall_motion") && !names.contains(&"periodic_wrap"));
     assert_eq!(
-        s.effects.names(),
+        s.effect_names(),
         vec!["gravity", "elasticity", "wall_terms", "viscosity"]
     );
 
@@ -116,7 +116,7 @@ fn stages_follow_the_scene() {
         "{names:?}"
     );
     assert_eq!(
-        s.effects.names(),
+        s.effect_names(),
         vec!["wall_motion", "periodic_wrap", "elasticity", "wall_terms"]
     );
 }

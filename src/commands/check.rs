@@ -3,7 +3,7 @@
 use crate::kernel::Kernels;
 use crate::scene::fill::volume_sites;
 use crate::scene::{Scene, Shape};
-use crate::simulation::{scene_kernels, ActiveEffects};
+use crate::simulation::scene_kernels;
 use anyhow::Result;
 use std::fmt::Write;
 use std::path::PathBuf;
@@ -178,8 +178,8 @@ pub fn check(scene: &Scene) -> CheckReport {
             departures.join(", ")
         }
     );
-    let fx = ActiveEffects::of(scene);
-    let _ = writeln!(t, "active effects: {}", fx.names().join(", "));
+    let names = crate::simulation::active_effect_names(scene);
+    let _ = writeln!(t, "active effects: {}", names.join(", "));
     let _ = writeln!(
         t,
         "radii: R_A = {:.4} m, R_P = {:.4} m, R_V = {:.4} m, neighbour radius {:.4} m; N0a = {:.6}, N0p = {:.6}",

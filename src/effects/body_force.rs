@@ -53,6 +53,25 @@ impl<const D: usize> BodyForce<D> {
     }
 }
 
+impl<const D: usize> super::Effect<D> for BodyForce<D> {
+    fn name(&self) -> &'static str {
+        "body_force"
+    }
+    fn has_forces(&self) -> bool {
+        true
+    }
+    fn add_forces(&mut self, s: &super::StepState<D>, f: &mut [Vector<D>]) {
+        BodyForce::add_forces(self, &s.particles.type_id, f);
+    }
+    fn energy_column(&self) -> Option<super::EnergyColumn> {
+        Some(super::EnergyColumn::GravityPotential)
+    }
+    fn energy(&self, s: &super::StepState<D>) -> f64 {
+        let p = s.particles;
+        self.potential(&p.type_id, &p.x_unwrapped, p.n_fluid)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

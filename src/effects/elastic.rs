@@ -164,3 +164,80 @@ fn add_pair_forces<const D: usize>(
         }
     });
 }
+
+/// The elastic force `−∂U_el/∂x` as an effect. With the published kernel (method.md §7) the
+/// step hands `κ ε⁺` to the velocity system's right-hand side (`system::assembly`), so the
+/// force is added only where the forces are checked against the energy; with an own elastic
+/// kernel ([`Kernels::with_gaussian_elastic_kernel`]) it is explicit in the step. It is always
+/// in the effect list, for the `elastic` energy column.
+#[derive(Debug, Clone)]
+pub struct ElasticForce {
+    /// An own elastic kernel: the force is explicit.
+    explicit: bool,
+    /// Some κ > 0 (what `check` lists).
+    active: bool,
+    /// `κ ε⁺` per particle, reused from step to step.
+    pressure: Vec<f64>,
+    /// The stabiliser's pressures acting through `w_p` (stabiliser only).
+    stabiliser_pressure: Vec<f64>,
+}
+
+impl ElasticForce {
+    /// The elastic force of kernels `k`; `active`: some κ > 0.
+    pub fn new(k: &Kernels, active: bool) -> Self {
+        ElasticForce {
+            explicit: k.elastic != crate::kernel::ElasticKernel::Pressure,
+            active,
+            pressure: vec![],
+            stabiliser_pressure: vec![],
+        }
+    }
+}
+
+impl<const D: usize> super::Effect<D> for ElasticForce {
+    fn name(&self) -> &'static str {
+        "elasticity"
+    }
+    fn stage(&self) -> &'static str {
+        "elastic"
+    }
+    fn is_active(&self) -> bool {
+        self.active
+    }
+    fn has_forces(&self) -> bool {
+        true
+    }
+    fn forces_in_step(&self) -> bool {
+        self.explicit
+    }
+    /// `-V C (κ ε⁺)` with the published kernel (method.md §7), else the forces of
+    /// [`own_kernel_pressures`].
+    fn add_forces(&mut self, s: &super::StepState<D>, f: &mut [Vector<D>]) {
+        let (k, p, m, nl) = (s.kernels, s.particles, s.materials, s.neighbors);
+        let (pi, pi_p) = (&mut self.pressure, &mut self.stabiliser_pressure);
+        if !self.explicit {
+            elastic_pressure(p, m, s.strain, pi);
+        } else {
+            own_kernel_pressures(k, p, m, s.strain, s.strain_p, pi, pi_p);
+            add_narrow_kernel_forces(k, nl, pi_p, f);
+        }
+        add_elastic_forces(k, nl, pi, f);
+    }
+    fn energy_column(&self) -> Option<super::EnergyColumn> {
+        Some(super::EnergyColumn::Elastic)
+    }
+    /// `Σ ½ κ (ε⁺)² V` over all particles (method.md §7); with an own elastic kernel,
+    /// [`own_kernel_energy`] (the stabiliser's `U_s` included).
+    fn energy(&self, s: &super::StepState<D>) -> f64 {
+        let (p, m, e) = (s.particles, s.materials, s.strain);
+        if self.explicit {
+            own_kernel_energy(s.kernels, p, m, e, s.strain_p)
+        } else {
+            let v = s.kernels.volume;
+            let (t, k) = (&p.type_id, &m.bulk_modulus);
+            crate::reduce::sum(e.len(), |i| {
+                0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
+            })
+        }
+    }
+}

@@ -26,3 +26,21 @@ impl<const D: usize> Gravity<D> {
             .sum::<f64>()
     }
 }
+
+impl<const D: usize> super::Effect<D> for Gravity<D> {
+    fn name(&self) -> &'static str {
+        "gravity"
+    }
+    fn has_forces(&self) -> bool {
+        true
+    }
+    fn add_forces(&mut self, s: &super::StepState<D>, f: &mut [Vector<D>]) {
+        Gravity::add_forces(self, s.masses, f);
+    }
+    fn energy_column(&self) -> Option<super::EnergyColumn> {
+        Some(super::EnergyColumn::GravityPotential)
+    }
+    fn energy(&self, s: &super::StepState<D>) -> f64 {
+        self.potential(s.masses, &s.particles.x_unwrapped)
+    }
+}

@@ -1,7 +1,11 @@
-//! Effects, one module each. The step pipeline (see [`crate::simulation`]) holds only the
-//! effects a scene calls for: surface tension only if some σ > 0, gravity only if g ≠ 0, a
-//! body force only on a phase that sets one, wall motion only for moving walls, periodic wrap
-//! only on periodic axes, the repulsive core only where `kernel.core` sets it.
+//! Effects, one module each, behind one interface ([`Effect`]). [`build`] makes the list a
+//! scene calls for, once, in pipeline order, and `Simulation` runs it: surface tension only if
+//! some σ > 0, gravity only if g ≠ 0, a body force only on a phase that sets one, wall motion
+//! only for moving walls, periodic wrap only on periodic axes, the repulsive core only where
+//! `kernel.core` sets it. The timing tree (each effect's [`Effect::stage`]) and `check`'s
+//! active effects ([`Effect::name`]) come from the same list.
+//!
+//! A new effect is one module implementing [`Effect`] plus one line in [`build`].
 
 pub mod body_force;
 pub mod elastic;
@@ -12,8 +16,148 @@ pub mod surface_tension;
 pub mod wall_motion;
 
 pub use body_force::BodyForce;
+pub use elastic::ElasticForce;
 pub use gravity::Gravity;
 pub use periodic::PeriodicWrap;
 pub use repulsive_core::RepulsiveCore;
 pub use surface_tension::SurfaceTension;
 pub use wall_motion::WallMotion;
+
+use crate::kernel::Kernels;
+use crate::neighbors::{BoxGeometry, NeighborLists};
+use crate::particles::{MaterialTable, Particles};
+use crate::scene::Scene;
+use crate::system::{EnergyFlows, VelocitySystem};
+use crate::Vector;
+
+/// What an effect reads in a step: the particles at the post-convection positions `X^n`, their
+/// neighbours and what the density stage made of them (method.md §2 steps 6–7).
+pub struct StepState<'a, const D: usize> {
+    pub kernels: &'a Kernels,
+    pub neighbors: &'a NeighborLists<D>,
+    pub particles: &'a Particles<D>,
+    pub materials: &'a MaterialTable,
+    /// Fluid masses.
+    pub masses: &'a [f64],
+    /// Volumetric strain `ε` (of the elastic kernel when it has its own).
+    pub strain: &'a [f64],
+    /// The published strain `ε_P` with the elastic stabiliser (else empty).
+    pub strain_p: &'a [f64],
+    /// `n^a` (surface tension only, else empty).
+    pub n_a: &'a [f64],
+    /// `G` (surface tension only, else empty).
+    pub grad: &'a [Vector<D>],
+}
+
+/// The `diagnostics.csv` energy column an effect's potential energy belongs to (method.md §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EnergyColumn {
+    /// `elastic`: `U_el` and the repulsive core's `U_c`.
+    Elastic,
+    /// `surface`: `U_A + U_G`.
+    Surface,
+    /// `gravity_potential`: the uniform external forces' `-Σ m g·x`, `-Σ V f·x`.
+    GravityPotential,
+}
+
+/// One effect of the step pipeline. Every method has a do-nothing default, so an effect
+/// implements the parts it has: positions (method.md §2 steps 3–4), an explicit force with
+/// its potential energy (steps 9–11, §7), terms of the velocity system and their energy
+/// flows (step 13), and state a checkpoint keeps.
+pub trait Effect<const D: usize>: Send {
+    /// The name `check` lists among the active effects.
+    fn name(&self) -> &'static str;
+    /// Whether `check` lists it. An effect kept only for the energy bookkeeping (the elastic
+    /// force when every κ is 0) is not listed.
+    fn is_active(&self) -> bool {
+        true
+    }
+    /// The stage name of its work in the step: the timing tree's path and the
+    /// `seconds_<stage>` column of `diagnostics.csv`.
+    fn stage(&self) -> &'static str {
+        self.name()
+    }
+    /// Whether it moves particles after convection.
+    fn moves_particles(&self) -> bool {
+        false
+    }
+    /// Moves particles after convection, before the neighbour search.
+    fn move_particles(&mut self, _p: &mut Particles<D>, _dt: f64) {}
+    /// Whether it has an explicit force ([`Effect::add_forces`]).
+    fn has_forces(&self) -> bool {
+        false
+    }
+    /// Whether the step adds its force explicitly. The published elastic force has a force
+    /// (checked against its energy) but the step hands it to the velocity system's
+    /// right-hand side instead.
+    fn forces_in_step(&self) -> bool {
+        self.has_forces()
+    }
+    /// Adds its force on the fluid particles (`f` has one entry per fluid particle).
+    fn add_forces(&mut self, _s: &StepState<D>, _f: &mut [Vector<D>]) {}
+    /// The energy column of its potential energy, if it has one.
+    fn energy_column(&self) -> Option<EnergyColumn> {
+        None
+    }
+    /// Its potential energy at the current positions (0 without an [`Effect::energy_column`]).
+    fn energy(&self, _s: &StepState<D>) -> f64 {
+        0.0
+    }
+    /// Adds its terms to the assembled velocity system; returns the stage name to time them
+    /// under, or `None` if it has none.
+    fn add_to_system(
+        &self,
+        _s: &StepState<D>,
+        _dt: f64,
+        _sys: &mut VelocitySystem,
+    ) -> Option<&'static str> {
+        None
+    }
+    /// Books its system terms in the step's energy flows (`u_new`: the solution).
+    fn adjust_flows(&self, _s: &StepState<D>, _u_new: &[f64], _dt: f64, _f: &mut EnergyFlows) {}
+    /// Appends the state a checkpoint must keep (the centres of moving walls).
+    fn save_state(&self, _into: &mut Vec<Vector<D>>) {}
+    /// How many entries [`Effect::save_state`] appends.
+    fn state_len(&self) -> usize {
+        0
+    }
+    /// Restores what [`Effect::save_state`] kept; `elapsed` is the restored time minus the
+    /// current one.
+    fn restore_state(&mut self, _from: &[Vector<D>], _p: &mut Particles<D>, _elapsed: f64) {}
+}
+
+/// The effects a scene calls for, in pipeline order: positions first (wall motion, periodic
+/// wrap), then the explicit forces (surface tension, gravity, body force, elastic force,
+/// repulsive core). `surface_tension` forces the surface-tension pass on (a test option).
+pub fn build<const D: usize>(
+    scene: &Scene,
+    kernels: &Kernels,
+    geometry: BoxGeometry<D>,
+    surface_tension: bool,
+) -> Vec<Box<dyn Effect<D>>> {
+    let m = scene.materials();
+    let mut list: Vec<Box<dyn Effect<D>>> = Vec::new();
+    if let Some(w) = WallMotion::<D>::from_scene(scene) {
+        list.push(Box::new(w));
+    }
+    if (0..scene.dim).any(|k| scene.periodic(k)) {
+        list.push(Box::new(PeriodicWrap { geometry }));
+    }
+    if surface_tension || m.iter().any(|m| m.surface_tension > 0.0) {
+        list.push(Box::new(SurfaceTension::default()));
+    }
+    if let Some(g) = scene.active_gravity() {
+        list.push(Box::new(Gravity {
+            g: crate::scene::fill::to_vector(g),
+        }));
+    }
+    if let Some(b) = BodyForce::<D>::of(&m, kernels.volume) {
+        list.push(Box::new(b));
+    }
+    let elastic = m.iter().any(|m| m.bulk_modulus > 0.0);
+    list.push(Box::new(ElasticForce::new(kernels, elastic)));
+    if let Some(c) = RepulsiveCore::of(kernels).filter(|_| elastic) {
+        list.push(Box::new(c));
+    }
+    list
+}

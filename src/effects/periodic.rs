@@ -17,3 +17,15 @@ impl<const D: usize> PeriodicWrap<D> {
         x.par_iter_mut().for_each(|p| self.geometry.wrap(p));
     }
 }
+
+impl<const D: usize> super::Effect<D> for PeriodicWrap<D> {
+    fn name(&self) -> &'static str {
+        "periodic_wrap"
+    }
+    fn moves_particles(&self) -> bool {
+        true
+    }
+    fn move_particles(&mut self, p: &mut crate::particles::Particles<D>, _dt: f64) {
+        self.apply(&mut p.x);
+    }
+}

@@ -238,3 +238,44 @@ impl RepulsiveCore {
         }
     }
 }
+
+impl<const D: usize> super::Effect<D> for RepulsiveCore {
+    fn name(&self) -> &'static str {
+        "repulsive_core"
+    }
+    fn has_forces(&self) -> bool {
+        true
+    }
+    fn add_forces(&mut self, s: &super::StepState<D>, f: &mut [Vector<D>]) {
+        RepulsiveCore::add_forces(self, s.kernels, s.neighbors, s.particles, s.materials, f);
+    }
+    fn energy_column(&self) -> Option<super::EnergyColumn> {
+        Some(super::EnergyColumn::Elastic)
+    }
+    /// `U_c`, reported with the elastic energy.
+    fn energy(&self, s: &super::StepState<D>) -> f64 {
+        RepulsiveCore::energy(self, s.kernels, s.neighbors, s.particles, s.materials)
+    }
+    fn add_to_system(
+        &self,
+        s: &super::StepState<D>,
+        dt: f64,
+        sys: &mut VelocitySystem,
+    ) -> Option<&'static str> {
+        self.add_damping(s.neighbors, s.particles, s.materials, dt, sys);
+        Some("assembly/core")
+    }
+    /// The matrix's `K` holds the core's damping: move it from `viscous` to `damping`.
+    fn adjust_flows(
+        &self,
+        s: &super::StepState<D>,
+        u_new: &[f64],
+        dt: f64,
+        f: &mut crate::system::EnergyFlows,
+    ) {
+        let core = self.flows(s.kernels, s.neighbors, s.particles, s.materials, u_new, dt);
+        f.viscous -= core.quadratic_form;
+        f.damping += core.dissipation;
+        f.wall_work += core.wall_work;
+    }
+}

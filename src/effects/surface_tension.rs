@@ -100,3 +100,24 @@ impl SurfaceTension {
         })
     }
 }
+
+impl<const D: usize> super::Effect<D> for SurfaceTension {
+    fn name(&self) -> &'static str {
+        "surface_tension"
+    }
+    fn has_forces(&self) -> bool {
+        true
+    }
+    fn add_forces(&mut self, s: &super::StepState<D>, f: &mut [Vector<D>]) {
+        let types = &s.particles.type_id;
+        self.update_attractive_pressure(s.kernels, s.materials, types, s.n_a);
+        SurfaceTension::add_forces(self, s.kernels, s.neighbors, s.materials, types, s.grad, f);
+    }
+    fn energy_column(&self) -> Option<super::EnergyColumn> {
+        Some(super::EnergyColumn::Surface)
+    }
+    fn energy(&self, s: &super::StepState<D>) -> f64 {
+        let types = &s.particles.type_id;
+        SurfaceTension::energy(s.kernels, s.materials, types, s.n_a, s.grad)
+    }
+}

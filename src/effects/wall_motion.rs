@@ -135,3 +135,27 @@ impl<const D: usize> WallMotion<D> {
         }
     }
 }
+
+impl<const D: usize> super::Effect<D> for WallMotion<D> {
+    fn name(&self) -> &'static str {
+        "wall_motion"
+    }
+    fn moves_particles(&self) -> bool {
+        true
+    }
+    fn move_particles(&mut self, p: &mut Particles<D>, dt: f64) {
+        self.apply(p, dt);
+    }
+    fn save_state(&self, into: &mut Vec<Vector<D>>) {
+        into.extend(self.walls.iter().map(|w| w.center));
+    }
+    fn state_len(&self) -> usize {
+        self.walls.len()
+    }
+    fn restore_state(&mut self, from: &[Vector<D>], p: &mut Particles<D>, elapsed: f64) {
+        for (w, c) in self.walls.iter_mut().zip(from) {
+            w.center = *c;
+        }
+        self.rotate_normals(p, elapsed);
+    }
+}

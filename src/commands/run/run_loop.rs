@@ -401,10 +401,7 @@ fn run_dim<const D: usize>(
             sim.scene.dt,
             sim.solver_name()
         );
-        eprintln!(
-            "mphflow: active effects: {}",
-            sim.effects.names().join(", ")
-        );
+        eprintln!("mphflow: active effects: {}", sim.effect_names().join(", "));
         if let Some(ck) = &opts.resume {
             eprintln!(
                 "mphflow: resuming at step {} (t = {} s) from {}",
