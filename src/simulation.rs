@@ -635,8 +635,10 @@ impl<const D: usize> Simulation<D> {
         self.assembler
             .pattern_within(k, nl, nf, reach, &mut self.system);
         lap(&mut stages, "assembly/pattern");
-        self.assembler
-            .explicit_pressure(k, nl, p, mats, &self.strain);
+        self.assembler.begin_explicit_pressure(k, nl, p.len());
+        for e in &self.pipeline {
+            e.add_explicit_pressure(&step_state!(self), self.assembler.explicit_pressure_mut());
+        }
         if self.effects.walls {
             self.assembler.wall_pressure(k, nl, p, mats);
         }

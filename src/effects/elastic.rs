@@ -24,6 +24,19 @@ pub fn elastic_pressure<const D: usize>(
     );
 }
 
+/// Adds the published elastic pressure `κ_k ε_k⁺` of every particle, walls included, to `out`
+/// (the explicit pressures of the velocity system's right-hand side, method.md §3.2).
+pub fn add_published_pressure<const D: usize>(
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    strain: &[f64],
+    out: &mut [f64],
+) {
+    out.par_iter_mut().enumerate().for_each(|(i, o)| {
+        *o += mats.bulk_modulus[p.type_id[i] as usize] * strain[i].max(0.0);
+    });
+}
+
 /// The pressures of a separate elastic kernel: `pi` acting through `w_e`, `pi_p` through `w_p`.
 ///
 /// Every particle `k`, walls included: `π_k = κ_k ε_e,k⁺` through `w_e`, and with the
@@ -209,6 +222,13 @@ impl<const D: usize> super::Effect<D> for ElasticForce {
     }
     fn forces_in_step(&self) -> bool {
         self.explicit
+    }
+    /// With the published kernel, `κ ε⁺` joins the explicit pressures of the velocity
+    /// system's right-hand side instead of an explicit force.
+    fn add_explicit_pressure(&self, s: &super::StepState<D>, p: &mut [f64]) {
+        if !self.explicit {
+            add_published_pressure(s.particles, s.materials, s.strain, p);
+        }
     }
     /// `-V C (κ ε⁺)` with the published kernel (method.md §7), else the forces of
     /// [`own_kernel_pressures`].

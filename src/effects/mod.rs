@@ -62,8 +62,9 @@ pub enum EnergyColumn {
 
 /// One effect of the step pipeline. Every method has a do-nothing default, so an effect
 /// implements the parts it has: positions (method.md §2 steps 3–4), an explicit force with
-/// its potential energy (steps 9–11, §7), terms of the velocity system and their energy
-/// flows (step 13), and state a checkpoint keeps.
+/// its potential energy (steps 9–11, §7), an explicit pressure for the velocity system's
+/// right-hand side, terms of its matrix with their energy flows (step 13), and state a
+/// checkpoint keeps.
 pub trait Effect<const D: usize>: Send {
     /// The name `check` lists among the active effects.
     fn name(&self) -> &'static str;
@@ -103,6 +104,9 @@ pub trait Effect<const D: usize>: Send {
     fn energy(&self, _s: &StepState<D>) -> f64 {
         0.0
     }
+    /// Adds its explicit pressure to `p_k`, which the velocity system's right-hand side
+    /// carries as `-V C p` (method.md §3.2): the published elastic term `κ ε⁺`.
+    fn add_explicit_pressure(&self, _s: &StepState<D>, _p: &mut [f64]) {}
     /// Adds its terms to the assembled velocity system; returns the stage name to time them
     /// under, or `None` if it has none.
     fn add_to_system(

@@ -179,7 +179,21 @@ impl<const D: usize> VelocityAssembler<D> {
         mats: &MaterialTable,
         strain: &[f64],
     ) {
-        let n = p.len();
+        self.begin_explicit_pressure(k, nl, p.len());
+        if k.elastic == ElasticKernel::Pressure {
+            crate::effects::elastic::add_published_pressure(
+                p,
+                mats,
+                strain,
+                &mut self.explicit_pressure,
+            );
+        }
+    }
+
+    /// Starts `p_k` at 0 for `n` particles (and updates the divergence measure and `C`'s self
+    /// terms); the effects then add theirs ([`Self::explicit_pressure_mut`],
+    /// `crate::effects::Effect::add_explicit_pressure`), and [`Self::wall_pressure`] the walls'.
+    pub fn begin_explicit_pressure(&mut self, k: &Kernels, nl: &NeighborLists<D>, n: usize) {
         self.divergence.update(k, nl, n);
         let metric = &self.divergence;
         self.c_self.clear();
@@ -193,15 +207,12 @@ impl<const D: usize> VelocityAssembler<D> {
             metric.apply(i, c)
         }));
         self.explicit_pressure.clear();
-        if k.elastic != ElasticKernel::Pressure {
-            self.explicit_pressure.resize(n, 0.0);
-            return;
-        }
-        self.explicit_pressure.par_extend(
-            (0..n)
-                .into_par_iter()
-                .map(|i| mats.bulk_modulus[p.type_id[i] as usize] * strain[i].max(0.0)),
-        );
+        self.explicit_pressure.resize(n, 0.0);
+    }
+
+    /// The explicit pressures `p_k` of this step, one per particle, for the effects to add to.
+    pub fn explicit_pressure_mut(&mut self) -> &mut [f64] {
+        &mut self.explicit_pressure
     }
 
     /// Adds the wall-velocity part of `p_k`, `λ_k Σ_j g_kj e_kj · (u_k[k wall] - u_j[j wall])`
