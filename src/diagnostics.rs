@@ -178,13 +178,23 @@ impl DiagnosticsWriter {
                 break;
             }
             if expect > 0 {
-                let text = String::from_utf8_lossy(&line);
-                let step: usize = text
-                    .split(',')
+                // the row's first field, as the csv crate reads it (the line's bytes are
+                // counted here, so the file is cut exactly after the rows it keeps)
+                let record = csv::ReaderBuilder::new()
+                    .has_headers(false)
+                    .from_reader(&line[..])
+                    .records()
                     .next()
+                    .and_then(Result::ok);
+                let step: usize = record
+                    .as_ref()
+                    .and_then(|r| r.get(0))
                     .and_then(|s| s.trim().parse().ok())
                     .ok_or_else(|| {
-                        format!("{name}: row `{}` has no step number", text.trim_end())
+                        format!(
+                            "{name}: row `{}` has no step number",
+                            String::from_utf8_lossy(&line).trim_end()
+                        )
                     })?;
                 if step > through {
                     break;

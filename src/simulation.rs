@@ -131,66 +131,16 @@ pub struct SimulationOptions {
     pub force_surface_tension: bool,
 }
 
-/// What a scene switches on, as flags (the effect list itself is [`effects::build`]'s).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ActiveEffects {
-    /// Some σ > 0.
-    pub surface_tension: bool,
-    /// g ≠ 0.
-    pub gravity: bool,
-    /// Some phase has a non-zero `body_force`.
-    pub body_force: bool,
-    /// Some wall moves.
-    pub wall_motion: bool,
-    /// Some axis is periodic.
-    pub periodic_wrap: bool,
-    /// Some μ > 0.
-    pub viscosity: bool,
-    /// The scene has walls.
-    pub walls: bool,
-    /// Some κ > 0.
-    pub elasticity: bool,
-    /// `kernel.core` > 0 and some κ > 0 (the repulsive core).
-    pub repulsive_core: bool,
-}
-
-impl ActiveEffects {
-    /// Effects of a validated scene.
-    pub fn of(scene: &Scene) -> Self {
-        let m = scene.materials();
-        ActiveEffects {
-            surface_tension: m.iter().any(|m| m.surface_tension > 0.0),
-            gravity: scene.active_gravity().is_some(),
-            body_force: m.iter().any(|m| {
-                m.body_force
-                    .as_ref()
-                    .is_some_and(|f| f.iter().any(|c| *c != 0.0))
-            }),
-            wall_motion: scene.walls.iter().any(|w| {
-                w.velocity
-                    .as_ref()
-                    .is_some_and(|v| v.iter().any(|c| *c != 0.0))
-                    || w.angular_velocity
-                        .as_ref()
-                        .is_some_and(|v| v.iter().any(|c| *c != 0.0))
-            }),
-            periodic_wrap: (0..scene.dim).any(|k| scene.periodic(k)),
-            viscosity: m.iter().any(|m| m.shear_viscosity > 0.0),
-            walls: !scene.walls.is_empty(),
-            elasticity: m.iter().any(|m| m.bulk_modulus > 0.0),
-            repulsive_core: scene.kernel.core.is_some_and(|b| b > 0.0)
-                && m.iter().any(|m| m.bulk_modulus > 0.0),
-        }
-    }
-}
+pub use crate::effects::ActiveEffects;
 
 /// `check`'s active effects of a scene: those of the effect list a [`Simulation`] of it runs
 /// ([`effects::build`]), then the system terms.
 pub fn active_effect_names(scene: &Scene) -> Vec<&'static str> {
     fn of<const D: usize>(scene: &Scene) -> Vec<&'static str> {
         let k = scene_kernels(scene);
-        let pipeline = effects::build::<D>(scene, &k, box_geometry(scene), false);
-        active_names(&pipeline, &ActiveEffects::of(scene))
+        let flags = ActiveEffects::of(scene);
+        let pipeline = effects::build::<D>(scene, &k, box_geometry(scene), &flags);
+        active_names(&pipeline, &flags)
     }
     match scene.dim {
         2 => of::<2>(scene),
@@ -368,7 +318,7 @@ impl<const D: usize> Simulation<D> {
         let mut neighbors = NeighborLists::default();
         neighbors.cache_prefixes(&kernels.pair_radii());
         let mut sim = Simulation {
-            pipeline: effects::build(&scene, &kernels, geometry, options.force_surface_tension),
+            pipeline: effects::build(&scene, &kernels, geometry, &effects),
             scene,
             kernels,
             materials,

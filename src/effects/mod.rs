@@ -130,37 +130,91 @@ pub trait Effect<const D: usize>: Send {
     fn restore_state(&mut self, _from: &[Vector<D>], _p: &mut Particles<D>, _elapsed: f64) {}
 }
 
+/// What a scene switches on, as flags: [`build`] makes the effect list from them, and the
+/// step reads the system terms (`viscosity`, `walls`) from them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActiveEffects {
+    /// Some σ > 0.
+    pub surface_tension: bool,
+    /// g ≠ 0.
+    pub gravity: bool,
+    /// Some phase has a non-zero `body_force`.
+    pub body_force: bool,
+    /// Some wall moves.
+    pub wall_motion: bool,
+    /// Some axis is periodic.
+    pub periodic_wrap: bool,
+    /// Some μ > 0.
+    pub viscosity: bool,
+    /// The scene has walls.
+    pub walls: bool,
+    /// Some κ > 0.
+    pub elasticity: bool,
+    /// `kernel.core` > 0 and some κ > 0 (the repulsive core).
+    pub repulsive_core: bool,
+}
+
+impl ActiveEffects {
+    /// Effects of a validated scene.
+    pub fn of(scene: &Scene) -> Self {
+        let m = scene.materials();
+        ActiveEffects {
+            surface_tension: m.iter().any(|m| m.surface_tension > 0.0),
+            gravity: scene.active_gravity().is_some(),
+            body_force: m.iter().any(|m| {
+                m.body_force
+                    .as_ref()
+                    .is_some_and(|f| f.iter().any(|c| *c != 0.0))
+            }),
+            wall_motion: scene.walls.iter().any(|w| {
+                w.velocity
+                    .as_ref()
+                    .is_some_and(|v| v.iter().any(|c| *c != 0.0))
+                    || w.angular_velocity
+                        .as_ref()
+                        .is_some_and(|v| v.iter().any(|c| *c != 0.0))
+            }),
+            periodic_wrap: (0..scene.dim).any(|k| scene.periodic(k)),
+            viscosity: m.iter().any(|m| m.shear_viscosity > 0.0),
+            walls: !scene.walls.is_empty(),
+            elasticity: m.iter().any(|m| m.bulk_modulus > 0.0),
+            repulsive_core: scene.kernel.core.is_some_and(|b| b > 0.0)
+                && m.iter().any(|m| m.bulk_modulus > 0.0),
+        }
+    }
+}
+
 /// The effects a scene calls for, in pipeline order: positions first (wall motion, periodic
 /// wrap), then the explicit forces (surface tension, gravity, body force, elastic force,
-/// repulsive core). `surface_tension` forces the surface-tension pass on (a test option).
+/// repulsive core), as `flags` switch them on.
 pub fn build<const D: usize>(
     scene: &Scene,
     kernels: &Kernels,
     geometry: BoxGeometry<D>,
-    surface_tension: bool,
+    flags: &ActiveEffects,
 ) -> Vec<Box<dyn Effect<D>>> {
-    let m = scene.materials();
     let mut list: Vec<Box<dyn Effect<D>>> = Vec::new();
-    if let Some(w) = WallMotion::<D>::from_scene(scene) {
+    if let Some(w) = WallMotion::<D>::from_scene(scene).filter(|_| flags.wall_motion) {
         list.push(Box::new(w));
     }
-    if (0..scene.dim).any(|k| scene.periodic(k)) {
+    if flags.periodic_wrap {
         list.push(Box::new(PeriodicWrap { geometry }));
     }
-    if surface_tension || m.iter().any(|m| m.surface_tension > 0.0) {
+    if flags.surface_tension {
         list.push(Box::new(SurfaceTension::default()));
     }
-    if let Some(g) = scene.active_gravity() {
+    if let Some(g) = scene.active_gravity().filter(|_| flags.gravity) {
         list.push(Box::new(Gravity {
             g: crate::scene::fill::to_vector(g),
         }));
     }
-    if let Some(b) = BodyForce::<D>::of(&m, kernels.volume) {
+    if let Some(b) =
+        BodyForce::<D>::of(&scene.materials(), kernels.volume).filter(|_| flags.body_force)
+    {
         list.push(Box::new(b));
     }
-    let elastic = m.iter().any(|m| m.bulk_modulus > 0.0);
-    list.push(Box::new(ElasticForce::new(kernels, elastic)));
-    if let Some(c) = RepulsiveCore::of(kernels).filter(|_| elastic) {
+    list.push(Box::new(ElasticForce::new(kernels, flags.elasticity)));
+    if let Some(c) = RepulsiveCore::of(kernels).filter(|_| flags.repulsive_core) {
         list.push(Box::new(c));
     }
     list
