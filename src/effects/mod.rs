@@ -5,7 +5,8 @@
 //! `kernel.core` sets it. The timing tree (each effect's [`Effect::stage`]) and `check`'s
 //! active effects ([`Effect::name`]) come from the same list.
 //!
-//! A new effect is one module implementing [`Effect`] plus one line in [`build`].
+//! A new effect is one module implementing [`Effect`] plus one line in [`build`], guarded by
+//! a flag of [`ActiveEffects`] when the scene decides whether it runs.
 
 pub mod body_force;
 pub mod elastic;
