@@ -20,7 +20,6 @@ use crate::commands::child::{
     ChildOutcome, PhaseObservables, RunDiagnostics,
 };
 use crate::diagnostics::Hydrostatic;
-
 use crate::scene::Scene;
 use anyhow::{Context, Result};
 use std::ffi::OsString;
