@@ -11,11 +11,11 @@
 //! (`cargo bench --bench step`, or `-- hydrostatic` for one group), not against old runs.
 
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion};
-use mphflow::densities;
 use mphflow::effects::{Gravity, SurfaceTension};
+use mphflow::particles::densities;
 use mphflow::scene::Scene;
-use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::step::{Simulation, SimulationOptions};
 use mphflow::system::{assemble_velocity_system, step_energy_flows, SystemTerms};
 use mphflow::Vector;
 use std::path::Path;

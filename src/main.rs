@@ -57,7 +57,7 @@ fn main() -> ExitCode {
                 return ExitCode::from(128 + i.signal.clamp(0, 127) as u8);
             }
             eprintln!("mphflow: error: {e:#}");
-            if e.downcast_ref::<mphflow::simulation::StepError>().is_some() {
+            if e.downcast_ref::<mphflow::step::StepError>().is_some() {
                 return ExitCode::from(EXIT_FAULT);
             }
             ExitCode::FAILURE

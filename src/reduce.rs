@@ -4,18 +4,16 @@
 //! along a tree that follows work stealing, so the last digits change from run to run. Here
 //! `0..n` is split at fixed points (halves of whole chunks), each chunk is summed sequentially
 //! and the halves are added in order: the tree depends only on `n` and the chunk length.
-//! No allocation; inputs of one chunk or less are summed on the calling thread.
+//! No allocation; inputs of one chunk or less are summed on the calling thread. The solvers'
+//! dot product sums along the same tree (`solver::linalg::dot`).
 
 use std::ops::Range;
-
-/// Chunk length of [`dot`] (cheap terms; tiny tasks cost more than they save).
-pub const DOT_CHUNK: usize = 4096;
 
 /// Chunk length of [`sum`] and [`sums`] (per-particle terms, often a neighbour loop each).
 pub const ITEM_CHUNK: usize = 256;
 
 /// Sums `leaf(chunk)` over the fixed chunks of `range`, pairwise in a fixed tree.
-fn tree<const K: usize, L>(range: Range<usize>, chunk: usize, leaf: &L) -> [f64; K]
+pub(crate) fn tree<const K: usize, L>(range: Range<usize>, chunk: usize, leaf: &L) -> [f64; K]
 where
     L: Fn(Range<usize>) -> [f64; K] + Sync,
 {
@@ -51,21 +49,11 @@ pub fn sum(n: usize, f: impl Fn(usize) -> f64 + Sync) -> f64 {
     s
 }
 
-/// `a · b` (panics on different lengths).
-pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len(), "dot of vectors of different lengths");
-    let [s] = tree(0..a.len(), DOT_CHUNK, &|r: Range<usize>| {
-        [a[r.clone()].iter().zip(&b[r]).map(|(x, y)| x * y).sum()]
-    });
-    s
-}
-
+/// Test inputs shared with [`crate::solver::linalg`]'s tests.
 #[cfg(test)]
-mod tests {
-    use super::*;
-
+pub(crate) mod test_values {
     /// Values of mixed signs over 6 orders of magnitude: the summation order shows in the last bits.
-    fn values(n: usize) -> Vec<f64> {
+    pub(crate) fn values(n: usize) -> Vec<f64> {
         let mut s = 0x2545_f491_4f6c_dd1du64;
         (0..n)
             .map(|_| {
@@ -78,20 +66,27 @@ mod tests {
             .collect()
     }
 
-    fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    /// `f` on a rayon pool of `threads` threads.
+    pub(crate) fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap()
             .install(f)
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_values::{in_pool, values};
+    use super::*;
 
     #[test]
     fn sums_are_bit_identical_for_any_thread_count() {
         let (a, b) = (values(100_003), values(100_004)[1..].to_vec());
         let run = || {
             let [s0, s1] = sums(a.len(), |i| [a[i], a[i] * b[i]]);
-            [dot(&a, &b), sum(a.len(), |i| a[i]), s0, s1].map(f64::to_bits)
+            [sum(a.len(), |i| a[i]), s0, s1].map(f64::to_bits)
         };
         let one = in_pool(1, run);
         for threads in [2, 3, 7] {
@@ -102,9 +97,7 @@ mod tests {
         // the same numbers as the sum it replaces, up to rounding
         let exact: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
         let scale: f64 = a.iter().zip(&b).map(|(x, y)| (x * y).abs()).sum();
-        for bits in [one[0], one[3]] {
-            assert!((f64::from_bits(bits) - exact).abs() <= 1e-12 * scale);
-        }
+        assert!((f64::from_bits(one[2]) - exact).abs() <= 1e-12 * scale);
     }
 
     #[test]
@@ -113,7 +106,6 @@ mod tests {
         let seq = a.iter().fold(0.0, |s, x| s + x);
         assert_eq!(sum(a.len(), |i| a[i]).to_bits(), seq.to_bits());
         assert_eq!(sum(0, |_| 1.0), 0.0);
-        assert_eq!(dot(&[], &[]), 0.0);
         assert_eq!(sums::<2>(3, |i| [i as f64, 1.0]), [3.0, 3.0]);
     }
 }

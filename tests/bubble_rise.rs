@@ -4,8 +4,8 @@
 //! energy bound `H(t) - H(0) <= 0.01 max_t E_kin`.
 
 use mphflow::scene::Scene;
-use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::{NativeCg, Preconditioner, SolverSettings};
+use mphflow::step::{Simulation, SimulationOptions};
 use std::path::Path;
 
 fn run_bubble_rise(spacing: f64, steps: usize) {

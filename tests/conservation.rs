@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mphflow::simulation::SimulationOptions;
+use mphflow::step::SimulationOptions;
 
 /// With κ = σ = 0 and stationary walls, the staggered energy `H` never increases by more than
 /// the solver-residual term `Δt V |r·U|` of method.md §7 (bounded by `Δt V rtol ||b|| ||U||`).

@@ -3,7 +3,7 @@
 
 mod common;
 use common::*;
-use mphflow::simulation::SimulationOptions;
+use mphflow::step::SimulationOptions;
 
 /// Two phases in a closed tank with gravity, surface tension and elasticity: 10,000 fluid
 /// particles, so a velocity vector (20,000 unknowns) spans several chunks of the CG dot products.

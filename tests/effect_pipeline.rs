@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mphflow::simulation::SimulationOptions;
+use mphflow::step::SimulationOptions;
 
 fn stage_names(r: &mphflow::diagnostics::StepRecord) -> Vec<&'static str> {
     r.stage_seconds.iter().map(|s| s.0).collect()

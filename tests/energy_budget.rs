@@ -6,7 +6,7 @@
 mod common;
 use common::*;
 use mphflow::diagnostics::StepRecord;
-use mphflow::simulation::SimulationOptions;
+use mphflow::step::SimulationOptions;
 use mphflow::system::{pairwise_energy_flows, EnergyFlows};
 
 /// Tight solver tolerance, so the residual term is far below the dissipation.

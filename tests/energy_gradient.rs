@@ -7,7 +7,7 @@
 
 mod common;
 use common::*;
-use mphflow::simulation::{Simulation, SimulationOptions};
+use mphflow::step::{Simulation, SimulationOptions};
 
 fn cluster_scene(dim: usize) -> String {
     let (g, min, max, a_box, b_box) = if dim == 2 {
@@ -225,7 +225,7 @@ fn body_forces_are_minus_energy_gradient() {
         );
         assert!(cluster.contains("body_force"));
         let s = scene(&cluster);
-        assert!(mphflow::simulation::ActiveEffects::of(&s).body_force);
+        assert!(mphflow::step::ActiveEffects::of(&s).body_force);
         if d == 2 {
             gradient_check_of::<2>(&cluster, "", 1.0, "");
         } else {

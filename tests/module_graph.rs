@@ -314,11 +314,16 @@ fn no_module_imports_its_way_back_into_itself() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let graph = module_graph(&src);
     // the parser sees the edges it should: the step uses the solver, the CG its configuration
-    assert!(graph["simulation"].contains("solver"), "{graph:?}");
+    assert!(graph["step"].contains("solver"), "{graph:?}");
     assert!(
         graph["solver::native_cg"].contains("solver::config"),
         "{graph:?}"
     );
+    // the pressure-Schur preconditioner gets its inner solve from the factory: it names the
+    // shared vector operations, never a backend
+    let schur = &graph["solver::schur"];
+    assert!(schur.contains("solver::linalg"), "{schur:?}");
+    assert!(!schur.contains("solver::petsc"), "{schur:?}");
     // the configuration is plain data: it imports no module of the crate
     assert!(
         graph["solver::config"].is_empty(),

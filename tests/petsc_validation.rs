@@ -8,9 +8,9 @@
 #![cfg(feature = "petsc")]
 
 use mphflow::scene::{PetscSettings, Scene};
-use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::petsc::{self, MixedKsp, PetscKsp};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::step::{Simulation, SimulationOptions};
 use mphflow::system::{MixedSystem, VelocitySystem};
 
 mod common;

@@ -3,9 +3,9 @@
 //! with it solves real scenes to the same answer as block-Jacobi CG.
 
 use mphflow::scene::Scene;
-use mphflow::simulation::{Simulation, SimulationOptions};
-use mphflow::solver::schur::{PressureSchur, SchurInner};
+use mphflow::solver::schur::{JacobiCg, PressureSchur};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::step::{Simulation, SimulationOptions};
 use mphflow::system::VelocitySystem;
 use std::path::Path;
 
@@ -19,10 +19,7 @@ fn schur_solver(rtol: f64, inner_rtol: f64) -> Box<dyn LinearSolver> {
             max_iterations: 20_000,
         },
         Preconditioner::PressureSchur,
-        SchurInner::Native {
-            rtol: inner_rtol,
-            max_iterations: 20_000,
-        },
+        Box::new(JacobiCg::new(inner_rtol, 20_000)),
     ))
 }
 
@@ -42,10 +39,7 @@ fn inverse_error(sys: &VelocitySystem) -> f64 {
         .collect();
     let mut ax = vec![0.0; n];
     sys.apply(&x, &mut ax);
-    let mut pc = PressureSchur::new(SchurInner::Native {
-        rtol: 1e-13,
-        max_iterations: 100_000,
-    });
+    let mut pc = PressureSchur::new(Box::new(JacobiCg::new(1e-13, 100_000)));
     pc.setup(sys).unwrap();
     let mut z = vec![0.0; n];
     pc.apply(sys, &ax, &mut z).unwrap();
@@ -128,9 +122,10 @@ fn native_inner_solve_gives_the_block_jacobi_answer_in_few_iterations() {
 fn petsc_inner_solve_gives_the_block_jacobi_answer() {
     use mphflow::scene::PetscSettings;
     use mphflow::solver::petsc::{self, SchurKsp};
+    use mphflow::solver::schur::SchurSolve;
     petsc::initialize_for_tests().unwrap();
     let sys = schur_system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"]));
-    let inner = SchurInner::Petsc(SchurKsp::new(&PetscSettings::default()).unwrap());
+    let inner = SchurKsp::new(&PetscSettings::default()).unwrap();
     assert_eq!(inner.name(), "cg+gamg");
     let solver = NativeCg::with_schur_inner(
         SolverSettings {
@@ -138,7 +133,7 @@ fn petsc_inner_solve_gives_the_block_jacobi_answer() {
             max_iterations: 1000,
         },
         Preconditioner::PressureSchur,
-        inner,
+        Box::new(inner),
     );
     let (diff, its, its_ref) = compare_with_block_jacobi(&sys, Box::new(solver));
     assert!(diff < 1e-8, "solutions differ by {diff:e}");

@@ -4,7 +4,7 @@
 //! numbers stored from that form (so a change meant for the default cannot move it); and a run
 //! folder written before the form key existed resumes as the form it ran with.
 
-use mphflow::kernel::ElasticKernel;
+use mphflow::particles::kernel::ElasticKernel;
 use mphflow::scene::{Form, Scene, ViscosityNormalisation, ViscousBoundary};
 use std::path::Path;
 
@@ -41,8 +41,11 @@ fn the_form_sets_the_switches_and_an_explicit_switch_overrides_it() {
         iso.form_departures(),
         vec!["kernel.divergence = \"isotropic\"".to_string()]
     );
-    let built = mphflow::simulation::scene_kernels(&iso);
-    assert_eq!(built.divergence, mphflow::kernel::BulkDivergence::Isotropic);
+    let built = mphflow::step::scene_kernels(&iso);
+    assert_eq!(
+        built.divergence,
+        mphflow::particles::kernel::BulkDivergence::Isotropic
+    );
     let published = Scene::load(&bubble(), &["method.form=\"published\"".into()]).unwrap();
     assert_eq!(
         published.walls[0].viscous_boundary(),

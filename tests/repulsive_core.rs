@@ -3,7 +3,7 @@
 
 mod common;
 use common::*;
-use mphflow::simulation::SimulationOptions;
+use mphflow::step::SimulationOptions;
 
 /// Two particles 0.2 apart meet at 0.5 m/s with a small transverse velocity; the only forces
 /// are the core's (no gravity, μ = λ = 0, and `ε⁺ = 0` for two lone particles). Under the
@@ -43,7 +43,7 @@ core = 1.0
     assert!(sim.effects.repulsive_core && !sim.effects.viscosity && !sim.effects.gravity);
     let (m, v, r_c) = (sim.masses()[0], sim.kernels.volume, sim.kernels.r_core);
     let k_dt2_m = bulk_modulus * v / (r_c * r_c) * sim.scene.dt.powi(2) / m;
-    type Sim = mphflow::simulation::Simulation<2>;
+    type Sim = mphflow::step::Simulation<2>;
     let normal_speed = |s: &Sim| {
         let dx = s.particles.x[1] - s.particles.x[0];
         (s.particles.u[1] - s.particles.u[0]).dot(&dx) / dx.norm()

@@ -16,7 +16,7 @@ use common::{
     bin, csv_steps, kill, output, pvd_times, s, spawn, stderr, wait_for_rows, write_scene,
 };
 use mphflow::output::{read_pvd, read_vtu, FieldData};
-use mphflow::simulation::MAX_LISTED;
+use mphflow::step::MAX_LISTED;
 use std::collections::BTreeSet;
 use std::path::Path;
 use std::process::{Output, Stdio};

@@ -3,8 +3,8 @@
 //! (the largest, `cube_collapse_3d`, is 12.6k particles), so no overrides are needed.
 
 use mphflow::scene::Scene;
-use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::solver_for_scene;
+use mphflow::step::{Simulation, SimulationOptions};
 use std::path::{Path, PathBuf};
 
 const STEPS: usize = 2;

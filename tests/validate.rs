@@ -66,7 +66,8 @@ fn quick_dam_break_passes_and_writes_the_report() {
     let mut csv = csv::Reader::from_path(cont.join("results.csv")).unwrap();
     let row = csv.records().next().unwrap().unwrap();
     let continuum: f64 = row[3].parse().unwrap();
-    let moment = mphflow::kernel::Kernels::new(2, 1.0, 3.5, 1.75, 3.5).viscous_lattice_moment;
+    let moment =
+        mphflow::particles::kernel::Kernels::new(2, 1.0, 3.5, 1.75, 3.5).viscous_lattice_moment;
     assert!(
         (continuum / ratio / moment - 1.0).abs() < 0.005,
         "continuum {continuum} / lattice {ratio} against the moment {moment}"

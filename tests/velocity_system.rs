@@ -4,10 +4,10 @@
 
 mod common;
 use common::*;
-use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::{
     LinearSolver, NativeCg, Preconditioner, SolveReport, SolverError, SolverSettings,
 };
+use mphflow::step::{Simulation, SimulationOptions};
 use mphflow::system::{MixedSystem, VelocitySystem};
 
 /// Dense Cholesky; returns false if a pivot is not positive.

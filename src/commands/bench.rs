@@ -3,8 +3,8 @@
 //! run (machines are shared and noisy: compare ratios, not seconds).
 
 use crate::scene::Scene;
-use crate::simulation::{Simulation, SimulationOptions};
 use crate::solver::{solver_for_scene, LinearSolver};
+use crate::step::{Simulation, SimulationOptions};
 use anyhow::{Context, Result};
 use std::time::Instant;
 

@@ -1,9 +1,9 @@
 //! `mphflow check`: what a scene will do, before running it.
 
-use crate::kernel::Kernels;
+use crate::particles::kernel::Kernels;
 use crate::scene::fill::volume_sites;
 use crate::scene::{Scene, Shape};
-use crate::simulation::scene_kernels;
+use crate::step::scene_kernels;
 use anyhow::Result;
 use std::fmt::Write;
 use std::path::PathBuf;
@@ -178,7 +178,7 @@ pub fn check(scene: &Scene) -> CheckReport {
             departures.join(", ")
         }
     );
-    let names = crate::simulation::active_effect_names(scene);
+    let names = crate::step::active_effect_names(scene);
     let _ = writeln!(t, "active effects: {}", names.join(", "));
     let _ = writeln!(
         t,
@@ -186,11 +186,11 @@ pub fn check(scene: &Scene) -> CheckReport {
         k.r_a, k.r_p, k.r_v, k.r_max, k.n0a, k.n0p
     );
     let _ = match k.elastic {
-        crate::kernel::ElasticKernel::Pressure => writeln!(
+        crate::particles::kernel::ElasticKernel::Pressure => writeln!(
             t,
             "elastic kernel: pressure (ε from w_p, R_P; kernel.elastic)"
         ),
-        crate::kernel::ElasticKernel::Gaussian => writeln!(
+        crate::particles::kernel::ElasticKernel::Gaussian => writeln!(
             t,
             "elastic kernel: gaussian, h_e = {:.4} m, cut off at R_E = {:.4} m, N0e = {:.6} (kernel.elastic); stabiliser {} (kernel.elastic_stabiliser = {}, c = {:.6})",
             k.h_e,
@@ -205,8 +205,8 @@ pub fn check(scene: &Scene) -> CheckReport {
         t,
         "bulk-term divergence: {} (kernel.divergence)",
         match k.divergence {
-            crate::kernel::BulkDivergence::Plain => "plain, D_k = Σ g e·(u_k − u_j) (method.md §3.1)",
-            crate::kernel::BulkDivergence::Isotropic =>
+            crate::particles::kernel::BulkDivergence::Plain => "plain, D_k = Σ g e·(u_k − u_j) (method.md §3.1)",
+            crate::particles::kernel::BulkDivergence::Isotropic =>
                 "isotropic, D_k with each neighbourhood's second moment made isotropic (L_k = (tr B_k/d) B_k⁻¹)",
         }
     );

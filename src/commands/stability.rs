@@ -51,8 +51,8 @@
 
 use crate::output::plot::{write_heatmap, HeatMap};
 use crate::scene::Scene;
-use crate::simulation::{Simulation, SimulationOptions, StepError};
 use crate::solver::solver_for_scene;
+use crate::step::{Simulation, SimulationOptions, StepError};
 use crate::Vector;
 use anyhow::{bail, Context, Result};
 use std::fmt::Write as _;

@@ -3,8 +3,8 @@
 //! measured with `w_e` (method.md §7, with `w_e` in place of `w_p`), and the particle-scale
 //! stabiliser `U_s` of [`Kernels::with_elastic_stabiliser`].
 
-use crate::kernel::Kernels;
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
 use crate::Vector;
 use rayon::prelude::*;
@@ -199,7 +199,7 @@ impl ElasticForce {
     /// The elastic force of kernels `k`; `active`: some κ > 0.
     pub fn new(k: &Kernels, active: bool) -> Self {
         ElasticForce {
-            explicit: k.elastic != crate::kernel::ElasticKernel::Pressure,
+            explicit: k.elastic != crate::particles::kernel::ElasticKernel::Pressure,
             active,
             pressure: vec![],
             stabiliser_pressure: vec![],

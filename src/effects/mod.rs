@@ -24,8 +24,8 @@ pub use repulsive_core::RepulsiveCore;
 pub use surface_tension::SurfaceTension;
 pub use wall_motion::WallMotion;
 
-use crate::kernel::Kernels;
-use crate::neighbors::{BoxGeometry, NeighborLists};
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::{BoxGeometry, NeighborLists};
 use crate::particles::{MaterialTable, Particles};
 use crate::scene::Scene;
 use crate::system::{EnergyFlows, VelocitySystem};

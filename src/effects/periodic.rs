@@ -1,6 +1,6 @@
 //! Periodic wrap (method.md §2 step 4), on the scene's periodic axes only.
 
-use crate::neighbors::BoxGeometry;
+use crate::particles::neighbours::BoxGeometry;
 use crate::Vector;
 use rayon::prelude::*;
 

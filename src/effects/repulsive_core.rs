@@ -40,14 +40,14 @@
 //! implicit-Euler damping (`damping_numerical`). Forces are central and pairwise: momentum and
 //! angular momentum are conserved.
 
-use crate::kernel::Kernels;
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
-use crate::system::{add_pair_term, split_rows, Partner, RowSlots, VelocitySystem};
+use crate::system::{add_pair_term, for_each_row, Partner, VelocitySystem};
 use crate::Vector;
 use rayon::prelude::*;
 
-pub use crate::kernel::CORE_DAMPING_REACH as DAMPING_REACH;
+pub use crate::particles::kernel::CORE_DAMPING_REACH as DAMPING_REACH;
 
 /// The repulsive core of [`Kernels::core`] and [`Kernels::r_core`] (module doc).
 #[derive(Debug, Clone, Copy)]
@@ -97,7 +97,8 @@ impl RepulsiveCore {
         mats: &'a MaterialTable,
         i: usize,
         radius: f64,
-    ) -> impl Iterator<Item = (usize, f64, &'a crate::neighbors::Neighbor<D>)> + 'a {
+    ) -> impl Iterator<Item = (usize, f64, &'a crate::particles::neighbours::Neighbor<D>)> + 'a
+    {
         let ti = p.type_id[i];
         nl.within(i, radius)
             .iter()
@@ -164,38 +165,26 @@ impl RepulsiveCore {
         sys: &mut VelocitySystem,
     ) {
         let nf = p.n_fluid;
-        let b2 = D * D;
-        let a = &mut sys.matrix;
-        let (row_ptr, col_idx) = (&a.row_ptr, &a.col_idx);
-        let rows = split_rows(&mut a.values, row_ptr, b2);
-        rows.into_par_iter()
-            .zip(sys.rhs.par_chunks_mut(D))
-            .enumerate()
-            .for_each_init(
-                || RowSlots::new(nf),
-                |slots, (i, (vals, rhs))| {
-                    let reach = self.damping_radius();
-                    let mut close = self.pairs(nl, p, mats, i, reach).peekable();
-                    if close.peek().is_none() {
-                        return;
-                    }
-                    let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
-                    slots.load(cols);
-                    let pos =
-                        |j: usize| slots.slot(cols, j, "the pattern covers the core (r_c < R_V)");
-                    let di = pos(i);
-                    for (j, kc, e) in close {
-                        // c e eᵀ = c / r² x xᵀ
-                        let c = self.damping(kc, dt) / (e.r * e.r);
-                        let partner = if j < nf {
-                            Partner::Fluid(pos(j))
-                        } else {
-                            Partner::Wall(&p.u[j])
-                        };
-                        add_pair_term(vals, rhs, di, partner, c, &e.dx);
-                    }
-                },
-            );
+        for_each_row::<D, _>(sys, |i, slots, cols, vals, rhs| {
+            let reach = self.damping_radius();
+            let mut close = self.pairs(nl, p, mats, i, reach).peekable();
+            if close.peek().is_none() {
+                return;
+            }
+            slots.load(cols);
+            let pos = |j: usize| slots.slot(cols, j, "the pattern covers the core (r_c < R_V)");
+            let di = pos(i);
+            for (j, kc, e) in close {
+                // c e eᵀ = c / r² x xᵀ
+                let c = self.damping(kc, dt) / (e.r * e.r);
+                let partner = if j < nf {
+                    Partner::Fluid(pos(j))
+                } else {
+                    Partner::Wall(&p.u[j])
+                };
+                add_pair_term(vals, rhs, di, partner, c, &e.dx);
+            }
+        });
     }
 
     /// The core's part of one step's energy flows ([`CoreFlows`]): `u_new` is the solution

@@ -6,8 +6,8 @@
 //! type of `j` (`a_j = CofA_{t_j} K²`). The reference's `master` uses the type of `i`, which
 //! makes the force non-conservative and breaks momentum between types with different σ.
 
-use crate::kernel::Kernels;
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::MaterialTable;
 use crate::Vector;
 use rayon::prelude::*;

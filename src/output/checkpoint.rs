@@ -18,7 +18,7 @@
 //! checkpoint intact. A run keeps the newest [`KEEP`].
 
 use crate::scene::{Output, Scene};
-use crate::simulation::{SimState, Simulation};
+use crate::step::{SimState, Simulation};
 use crate::system::EnergyFlows;
 use crate::Vector;
 use std::io::Write;

@@ -14,7 +14,7 @@ use errors::with_hint;
 pub use errors::SceneError;
 use overrides::{apply_override, override_origin};
 
-use crate::kernel::{BulkDivergence, ElasticKernel};
+use crate::particles::kernel::{BulkDivergence, ElasticKernel};
 pub use crate::solver::config::{Backend, Formulation, PetscSettings, SchurInnerKind, Solver};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -241,7 +241,7 @@ impl KernelRatios {
     /// `R_max / l = max(R_A, 2 R_P, R_V, R_E) / l`, the neighbour-list radius (method.md §1.2
     /// with the elastic kernel's reach added).
     pub fn max_reach(&self) -> f64 {
-        crate::kernel::max_reach(
+        crate::particles::kernel::max_reach(
             self.attraction,
             self.pressure,
             self.viscosity,

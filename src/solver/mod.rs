@@ -6,6 +6,7 @@
 //! feature `petsc`) implements the same trait.
 
 pub mod config;
+pub mod linalg;
 pub mod native_cg;
 #[cfg(feature = "petsc")]
 pub mod petsc;
@@ -144,27 +145,27 @@ pub fn check_values(system: &VelocitySystem) -> Result<(), SolverError> {
 fn schur_inner(
     solver: &config::Solver,
     petsc_options: &[String],
-) -> Result<schur::SchurInner, SolverError> {
+) -> Result<Box<dyn schur::SchurSolve>, SolverError> {
     use config::SchurInnerKind;
-    let native = schur::SchurInner::Native {
-        rtol: solver.schur_rtol,
-        max_iterations: solver.max_iterations,
+    let native = || -> Box<dyn schur::SchurSolve> {
+        Box::new(schur::JacobiCg::new(
+            solver.schur_rtol,
+            solver.max_iterations,
+        ))
     };
     match solver.schur_inner {
         #[cfg(feature = "petsc")]
         SchurInnerKind::Auto | SchurInnerKind::Petsc => {
             petsc::initialize(petsc_options)?;
-            Ok(schur::SchurInner::Petsc(petsc::SchurKsp::new(
-                &solver.petsc,
-            )?))
+            Ok(Box::new(petsc::SchurKsp::new(&solver.petsc)?))
         }
         #[cfg(not(feature = "petsc"))]
         SchurInnerKind::Petsc => Err(SolverError::Backend(
             "[solver] schur_inner = \"petsc\" needs a build with the `petsc` feature; use \"native\"".into(),
         )),
         #[cfg(not(feature = "petsc"))]
-        SchurInnerKind::Auto if petsc_options.is_empty() => Ok(native),
-        SchurInnerKind::Native if petsc_options.is_empty() => Ok(native),
+        SchurInnerKind::Auto if petsc_options.is_empty() => Ok(native()),
+        SchurInnerKind::Native if petsc_options.is_empty() => Ok(native()),
         _ => Err(SolverError::Backend(format!(
             "PETSc options ({}) were given but the pressure-Schur inner solve is native; set [solver] schur_inner = \"petsc\"",
             petsc_options.join(" ")

@@ -9,9 +9,9 @@
 //! fixed symmetric preconditioner.
 
 use super::config::Preconditioner;
-use super::schur::{PressureSchur, SchurInner};
+use super::linalg::{axpy, difference, dot, norm, xpby, MIN_LEN};
+use super::schur::{JacobiCg, PressureSchur, SchurSolve};
 use super::{check_finite, check_values, LinearSolver, SolveReport, SolverError, SolverSettings};
-use crate::reduce::dot;
 use crate::system::VelocitySystem;
 use rayon::prelude::*;
 
@@ -34,14 +34,14 @@ pub struct NativeCg {
 impl NativeCg {
     /// A solver with the given tolerance, iteration cap and preconditioner.
     pub fn new(settings: SolverSettings, preconditioner: Preconditioner) -> Self {
-        Self::with_schur_inner(settings, preconditioner, SchurInner::default_native())
+        Self::with_schur_inner(settings, preconditioner, Box::new(JacobiCg::default()))
     }
 
     /// As [`NativeCg::new`], with the inner solver of the pressure-Schur preconditioner given.
     pub fn with_schur_inner(
         settings: SolverSettings,
         preconditioner: Preconditioner,
-        inner: SchurInner,
+        inner: Box<dyn SchurSolve>,
     ) -> Self {
         let schur =
             (preconditioner == Preconditioner::PressureSchur).then(|| PressureSchur::new(inner));
@@ -114,9 +114,6 @@ impl NativeCg {
     }
 }
 
-/// Smallest piece of a vector one rayon task handles (tiny tasks cost more than they save).
-const MIN_LEN: usize = 4096;
-
 impl LinearSolver for NativeCg {
     fn name(&self) -> String {
         super::Backend::Native.name().into()
@@ -168,7 +165,7 @@ impl NativeCg {
             method: "cg".into(),
             preconditioner: pc_name.into(),
         };
-        let b_norm = dot(&sys.rhs, &sys.rhs).sqrt();
+        let b_norm = norm(&sys.rhs);
         if b_norm == 0.0 {
             x.iter_mut().for_each(|v| *v = 0.0);
             return Ok(report(0, 0.0, true, "CONVERGED_ATOL"));
@@ -201,12 +198,9 @@ impl NativeCg {
             }
         };
         sys.apply_with(x, q, scratch);
-        r.par_iter_mut()
-            .zip(sys.rhs.par_iter())
-            .zip(q.par_iter())
-            .for_each(|((r, b), q)| *r = b - q);
+        difference(r, &sys.rhs, q);
         let tol = self.settings.rtol * b_norm;
-        let mut r_norm = dot(r, r).sqrt();
+        let mut r_norm = norm(r);
         if r_norm <= tol {
             return Ok(report(0, r_norm / b_norm, true, "CONVERGED_RTOL"));
         }
@@ -228,15 +222,9 @@ impl NativeCg {
             if flexible {
                 self.r_prev.copy_from_slice(r);
             }
-            x.par_iter_mut()
-                .with_min_len(MIN_LEN)
-                .zip(p.par_iter())
-                .for_each(|(x, p)| *x += alpha * p);
-            r.par_iter_mut()
-                .with_min_len(MIN_LEN)
-                .zip(q.par_iter())
-                .for_each(|(r, q)| *r -= alpha * q);
-            r_norm = dot(r, r).sqrt();
+            axpy(x, alpha, p);
+            axpy(r, -alpha, q);
+            r_norm = norm(r);
             if !r_norm.is_finite() {
                 return Ok(report(it, r_norm, false, "DIVERGED_NANORINF"));
             }
@@ -251,10 +239,7 @@ impl NativeCg {
                 rz_new / rz
             };
             rz = rz_new;
-            p.par_iter_mut()
-                .with_min_len(MIN_LEN)
-                .zip(z.par_iter())
-                .for_each(|(p, z)| *p = z + beta * *p);
+            xpby(p, z, beta);
         }
         Ok(report(
             self.settings.max_iterations,

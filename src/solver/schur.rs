@@ -12,11 +12,15 @@
 //! I + B K`: when `K` is small next to `M` (water, `bubble_rise`) CG needs a handful of
 //! iterations whatever the density ratio, the `λ` ratio and the resolution. The quality of the
 //! whole rests on the inner solve:
-//! - [`SchurInner::Native`]: Jacobi-preconditioned CG on `S` to a relative tolerance (no
-//!   PETSc needed; the inner iteration count grows with resolution like any Poisson solve).
-//! - `SchurInner::Petsc` (feature `petsc`): a PETSc KSP with options prefix `schur_`, by
+//! - [`JacobiCg`]: Jacobi-preconditioned CG on `S` to a relative tolerance (no PETSc needed;
+//!   the inner iteration count grows with resolution like any Poisson solve).
+//! - `solver::petsc::SchurKsp` (feature `petsc`): a PETSc KSP with options prefix `schur_`, by
 //!   default CG + GAMG (one SOR sweep per level) to rtol 1e-7; every PETSc option for it is
 //!   reachable as `-schur_…`.
+//!
+//! Both implement [`SchurSolve`]; the solver factory (`solver::solver_for_scene`) picks one from
+//! `[solver] schur_inner` and hands it to [`PressureSchur::new`], so this module knows no
+//! backend.
 //!
 //! The inner solve must be accurate: `B r` is the difference of `M⁻¹ r` and a correction of
 //! nearly the same size (for the pressure-dominated components `A⁻¹ r` is about `λ`-ratio times
@@ -30,54 +34,92 @@
 //! `C` and `Λ` are assembled for `B` anyway, and the step then builds only the `R_V` pattern of
 //! `M + K` instead of the `2 R_P` pairs of pairs of `C Λ Cᵀ`.
 
+use super::linalg::{axpy, dot, norm, scale, xpby};
 use super::SolverError;
-use crate::reduce::dot;
 use crate::system::{BlockCsr, PressureCoupling, VelocitySystem};
 use rayon::prelude::*;
 
-/// How the pressure system `S y = t` is solved inside one preconditioner application.
-pub enum SchurInner {
-    /// Jacobi-preconditioned CG from `y = 0` to `||t − S y|| ≤ rtol ||t||` (at most
-    /// `max_iterations`).
-    Native {
-        /// Relative tolerance of the inner solve.
-        rtol: f64,
-        /// Inner iteration cap.
-        max_iterations: usize,
-    },
-    /// A PETSc KSP with options prefix `schur_`.
-    #[cfg(feature = "petsc")]
-    Petsc(super::petsc::SchurKsp),
+/// A solver for the pressure system `S y = t` inside one preconditioner application.
+pub trait SchurSolve {
+    /// Short name for reports (`jacobi-cg`, or the PETSc `ksp+pc`).
+    fn name(&self) -> String;
+    /// Takes this step's `S` (at least one row).
+    fn setup(&mut self, s: &BlockCsr) -> Result<(), SolverError>;
+    /// `y ≈ S⁻¹ t` with the `S` of the last [`SchurSolve::setup`]; returns the iterations taken.
+    fn solve(&mut self, s: &BlockCsr, t: &[f64], y: &mut [f64]) -> Result<usize, SolverError>;
 }
 
-impl SchurInner {
-    /// The native inner solve with its defaults: rtol 1e-7, at most 10000 iterations.
-    pub fn default_native() -> SchurInner {
-        SchurInner::Native {
-            rtol: 1e-7,
-            max_iterations: 10_000,
+/// Jacobi-preconditioned CG from `y = 0` to `||t − S y|| ≤ rtol ||t||` (at most
+/// `max_iterations`).
+#[derive(Debug, Clone)]
+pub struct JacobiCg {
+    rtol: f64,
+    max_iterations: usize,
+    inv_diag: Vec<f64>,
+    work: [Vec<f64>; 4],
+}
+
+impl JacobiCg {
+    /// An inner CG with relative tolerance `rtol` and iteration cap `max_iterations`.
+    pub fn new(rtol: f64, max_iterations: usize) -> JacobiCg {
+        JacobiCg {
+            rtol,
+            max_iterations,
+            inv_diag: vec![],
+            work: Default::default(),
         }
     }
+}
 
-    /// Short name for reports (`jacobi-cg`, or the PETSc `ksp+pc`).
-    pub fn name(&self) -> String {
-        match self {
-            SchurInner::Native { .. } => "jacobi-cg".into(),
-            #[cfg(feature = "petsc")]
-            SchurInner::Petsc(k) => k.name(),
+impl Default for JacobiCg {
+    /// rtol 1e-7, at most 10000 iterations.
+    fn default() -> JacobiCg {
+        JacobiCg::new(1e-7, 10_000)
+    }
+}
+
+impl SchurSolve for JacobiCg {
+    fn name(&self) -> String {
+        "jacobi-cg".into()
+    }
+
+    fn setup(&mut self, s: &BlockCsr) -> Result<(), SolverError> {
+        let ns = s.rows();
+        self.inv_diag.clear();
+        self.inv_diag.par_extend((0..ns).into_par_iter().map(|i| {
+            let d = s.find(i, i).map_or(0.0, |p| s.values[p]);
+            if d > 0.0 {
+                1.0 / d
+            } else {
+                0.0
+            }
+        }));
+        for v in &mut self.work {
+            v.resize(ns, 0.0);
         }
+        Ok(())
+    }
+
+    fn solve(&mut self, s: &BlockCsr, t: &[f64], y: &mut [f64]) -> Result<usize, SolverError> {
+        Ok(jacobi_cg(
+            s,
+            &self.inv_diag,
+            t,
+            y,
+            &mut self.work,
+            self.rtol,
+            self.max_iterations,
+        ))
     }
 }
 
 /// The preconditioner with its work vectors and inner solver.
 pub struct PressureSchur {
-    inner: SchurInner,
-    inv_diag_s: Vec<f64>,
+    inner: Box<dyn SchurSolve>,
     w: Vec<f64>,
     t: Vec<f64>,
     y: Vec<f64>,
     cy: Vec<f64>,
-    cg: [Vec<f64>; 4],
     /// Inner iterations since the last [`PressureSchur::setup`].
     pub inner_iterations: usize,
 }
@@ -93,15 +135,13 @@ impl std::fmt::Debug for PressureSchur {
 
 impl PressureSchur {
     /// A preconditioner solving `S` with `inner`.
-    pub fn new(inner: SchurInner) -> PressureSchur {
+    pub fn new(inner: Box<dyn SchurSolve>) -> PressureSchur {
         PressureSchur {
             inner,
-            inv_diag_s: vec![],
             w: vec![],
             t: vec![],
             y: vec![],
             cy: vec![],
-            cg: Default::default(),
             inner_iterations: 0,
         }
     }
@@ -127,26 +167,8 @@ impl PressureSchur {
         self.cy.resize(sys.unknowns(), 0.0);
         self.t.resize(ns, 0.0);
         self.y.resize(ns, 0.0);
-        match &mut self.inner {
-            SchurInner::Native { .. } => {
-                let s = &c.schur;
-                self.inv_diag_s.clear();
-                self.inv_diag_s.par_extend((0..ns).into_par_iter().map(|i| {
-                    let d = s.find(i, i).map_or(0.0, |p| s.values[p]);
-                    if d > 0.0 {
-                        1.0 / d
-                    } else {
-                        0.0
-                    }
-                }));
-                for v in &mut self.cg {
-                    v.resize(ns, 0.0);
-                }
-            }
-            #[cfg(feature = "petsc")]
-            SchurInner::Petsc(k) if ns > 0 => k.setup(&c.schur)?,
-            #[cfg(feature = "petsc")]
-            SchurInner::Petsc(_) => {}
+        if ns > 0 {
+            self.inner.setup(&c.schur)?;
         }
         Ok(())
     }
@@ -167,24 +189,7 @@ impl PressureSchur {
             return Ok(());
         }
         c.apply_ct(&self.w, &mut self.t);
-        match &mut self.inner {
-            SchurInner::Native {
-                rtol,
-                max_iterations,
-            } => {
-                self.inner_iterations += jacobi_cg(
-                    &c.schur,
-                    &self.inv_diag_s,
-                    &self.t,
-                    &mut self.y,
-                    &mut self.cg,
-                    *rtol,
-                    *max_iterations,
-                );
-            }
-            #[cfg(feature = "petsc")]
-            SchurInner::Petsc(k) => self.inner_iterations += k.solve(&self.t, &mut self.y)?,
-        }
+        self.inner_iterations += self.inner.solve(&c.schur, &self.t, &mut self.y)?;
         c.apply_c(&self.y, &mut self.cy);
         let (w, cy) = (&self.w, &self.cy);
         z.par_chunks_mut(d)
@@ -226,14 +231,12 @@ fn jacobi_cg(
     let [r, z, p, q] = work;
     y.iter_mut().for_each(|v| *v = 0.0);
     r.copy_from_slice(t);
-    let t_norm = dot(t, t).sqrt();
+    let t_norm = norm(t);
     if t_norm == 0.0 {
         return 0;
     }
     let tol = rtol * t_norm;
-    z.par_iter_mut()
-        .zip(r.par_iter().zip(inv_diag.par_iter()))
-        .for_each(|(z, (r, m))| *z = m * r);
+    scale(z, inv_diag, r);
     p.copy_from_slice(z);
     let mut rz = dot(r, z);
     for it in 1..=max_iterations {
@@ -243,24 +246,16 @@ fn jacobi_cg(
             return it;
         }
         let alpha = rz / pq;
-        y.par_iter_mut()
-            .zip(p.par_iter())
-            .for_each(|(y, p)| *y += alpha * p);
-        r.par_iter_mut()
-            .zip(q.par_iter())
-            .for_each(|(r, q)| *r -= alpha * q);
-        if dot(r, r).sqrt() <= tol {
+        axpy(y, alpha, p);
+        axpy(r, -alpha, q);
+        if norm(r) <= tol {
             return it;
         }
-        z.par_iter_mut()
-            .zip(r.par_iter().zip(inv_diag.par_iter()))
-            .for_each(|(z, (r, m))| *z = m * r);
+        scale(z, inv_diag, r);
         let rz_new = dot(r, z);
         let beta = rz_new / rz;
         rz = rz_new;
-        p.par_iter_mut()
-            .zip(z.par_iter())
-            .for_each(|(p, z)| *p = z + beta * *p);
+        xpby(p, z, beta);
     }
     max_iterations
 }

@@ -8,18 +8,14 @@
 //! velocities, which enter the right-hand side.
 
 use super::{BlockCsr, DivergenceMetric, RowSlots, VelocitySystem};
-use crate::kernel::{ElasticKernel, Kernels};
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::{ElasticKernel, Kernels};
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
 use crate::Vector;
 use rayon::prelude::*;
 
 /// Splits block values into one mutable slice per block row.
-pub(crate) fn split_rows<'a>(
-    values: &'a mut [f64],
-    row_ptr: &[usize],
-    b2: usize,
-) -> Vec<&'a mut [f64]> {
+fn split_rows<'a>(values: &'a mut [f64], row_ptr: &[usize], b2: usize) -> Vec<&'a mut [f64]> {
     let mut rows = Vec::with_capacity(row_ptr.len().saturating_sub(1));
     let mut rest = values;
     for w in row_ptr.windows(2) {
@@ -28,6 +24,29 @@ pub(crate) fn split_rows<'a>(
         rest = b;
     }
     rows
+}
+
+/// Runs `row(i, slots, cols, blocks, rhs)` for every block row `i` of `sys` in parallel: `cols`
+/// are the row's block columns, `blocks` its `D × D` blocks in that order, `rhs` its `D`
+/// right-hand-side entries, and `slots` this thread's [`RowSlots`] table, not yet loaded with
+/// `cols` (a row with nothing to add skips the load).
+pub(crate) fn for_each_row<const D: usize, F>(sys: &mut VelocitySystem, row: F)
+where
+    F: Fn(usize, &mut RowSlots, &[u32], &mut [f64], &mut [f64]) + Sync + Send,
+{
+    let a: &mut BlockCsr = &mut sys.matrix;
+    let (row_ptr, col_idx) = (&a.row_ptr, &a.col_idx);
+    let n = row_ptr.len().saturating_sub(1);
+    split_rows(&mut a.values, row_ptr, D * D)
+        .into_par_iter()
+        .zip(sys.rhs.par_chunks_mut(D))
+        .enumerate()
+        .for_each_init(
+            || RowSlots::new(n),
+            |slots, (i, (vals, rhs))| {
+                row(i, slots, &col_idx[row_ptr[i]..row_ptr[i + 1]], vals, rhs)
+            },
+        );
 }
 
 /// `blk += s a bᵀ` for one `D × D` block.
@@ -282,10 +301,6 @@ impl<const D: usize> VelocityAssembler<D> {
         let couple = coupling == Coupling::Assembled;
         let nf = p.n_fluid;
         let b2 = D * D;
-        let a: &mut BlockCsr = &mut sys.matrix;
-        let row_ptr = &a.row_ptr;
-        let col_idx = &a.col_idx;
-        let rows = split_rows(&mut a.values, row_ptr, b2);
         let c_self = &self.c_self;
         let metric = &self.divergence;
         sys.divergence.clone_from(metric);
@@ -310,65 +325,58 @@ impl<const D: usize> VelocityAssembler<D> {
             }
         };
         let rp = k.r_p;
-        rows.into_par_iter()
-            .zip(sys.rhs.par_chunks_mut(D))
-            .enumerate()
-            .for_each_init(
-                || RowSlots::new(nf),
-                |slots, (i, (vals, rhs))| {
-                    let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
-                    slots.load(cols);
-                    let pos = |j: usize| slots.slot(cols, j, "the pattern covers 2 R_P");
-                    let rho = mats.density[p.type_id[i] as usize];
-                    let di = pos(i);
-                    for r in 0..D {
-                        vals[di * b2 + r * D + r] += rho / dt;
+        for_each_row::<D, _>(sys, |i, slots, cols, vals, rhs| {
+            slots.load(cols);
+            let pos = |j: usize| slots.slot(cols, j, "the pattern covers 2 R_P");
+            let rho = mats.density[p.type_id[i] as usize];
+            let di = pos(i);
+            for r in 0..D {
+                vals[di * b2 + r * D + r] += rho / dt;
+            }
+            // Centre particles k ∈ {i} ∪ N_P(i), each with C_ik.
+            let mut add_centre = |kk: usize, c_ik: Vector<D>| {
+                let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
+                if lam == 0.0 || !couple {
+                    return;
+                }
+                if kk < nf {
+                    let q = pos(kk);
+                    add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_self[kk]);
+                }
+                for e in nl.within(kk, rp) {
+                    let j = e.j as usize;
+                    if j >= nf || e.r == 0.0 {
+                        continue;
                     }
-                    // Centre particles k ∈ {i} ∪ N_P(i), each with C_ik.
-                    let mut add_centre = |kk: usize, c_ik: Vector<D>| {
-                        let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
-                        if lam == 0.0 || !couple {
-                            return;
-                        }
-                        if kk < nf {
-                            let q = pos(kk);
-                            add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_self[kk]);
-                        }
-                        for e in nl.within(kk, rp) {
-                            let j = e.j as usize;
-                            if j >= nf || e.r == 0.0 {
-                                continue;
-                            }
-                            // C_jk = g_kj e_jk = -g_kj e_kj
-                            let c_jk = metric.apply(kk, (k.dw_q(e.r, rp) / e.r) * e.dx);
-                            let q = pos(j);
-                            add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_jk);
-                        }
-                    };
-                    add_centre(i, c_self[i]);
-                    let mut f = Vector::<D>::zeros();
-                    for e in nl.within(i, rp) {
-                        if e.r == 0.0 {
-                            continue;
-                        }
-                        let kk = e.j as usize;
-                        let g_over_r = -k.dw_q(e.r, rp) / e.r;
-                        add_centre(kk, metric.apply(kk, g_over_r * e.dx));
-                        if split {
-                            let (bi, bk) = (bulk_of(i), bulk_of(kk));
-                            f += (g_over_r * (p_of(i) - bi + p_of(kk) - bk)) * e.dx
-                                + metric.apply(i, (g_over_r * bi) * e.dx)
-                                + metric.apply(kk, (g_over_r * bk) * e.dx);
-                        } else {
-                            f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
-                        }
-                    }
-                    let b = (rho / dt) * u_star[i] - f;
-                    for r in 0..D {
-                        rhs[r] += b[r];
-                    }
-                },
-            );
+                    // C_jk = g_kj e_jk = -g_kj e_kj
+                    let c_jk = metric.apply(kk, (k.dw_q(e.r, rp) / e.r) * e.dx);
+                    let q = pos(j);
+                    add_outer(&mut vals[q * b2..(q + 1) * b2], lam, &c_ik, &c_jk);
+                }
+            };
+            add_centre(i, c_self[i]);
+            let mut f = Vector::<D>::zeros();
+            for e in nl.within(i, rp) {
+                if e.r == 0.0 {
+                    continue;
+                }
+                let kk = e.j as usize;
+                let g_over_r = -k.dw_q(e.r, rp) / e.r;
+                add_centre(kk, metric.apply(kk, g_over_r * e.dx));
+                if split {
+                    let (bi, bk) = (bulk_of(i), bulk_of(kk));
+                    f += (g_over_r * (p_of(i) - bi + p_of(kk) - bk)) * e.dx
+                        + metric.apply(i, (g_over_r * bi) * e.dx)
+                        + metric.apply(kk, (g_over_r * bk) * e.dx);
+                } else {
+                    f += (g_over_r * (p_of(i) + p_of(kk))) * e.dx;
+                }
+            }
+            let b = (rho / dt) * u_star[i] - f;
+            for r in 0..D {
+                rhs[r] += b[r];
+            }
+        });
     }
 
     /// Keeps `M`, `C`, `Λ` and the diagonal of `S = Λ⁻¹ + Cᵀ M⁻¹ C` in `sys.coupling`, and `S`
@@ -410,47 +418,35 @@ impl<const D: usize> VelocityAssembler<D> {
         sys: &mut VelocitySystem,
     ) {
         let nf = p.n_fluid;
-        let b2 = D * D;
-        let a: &mut BlockCsr = &mut sys.matrix;
-        let row_ptr = &a.row_ptr;
-        let col_idx = &a.col_idx;
-        let rows = split_rows(&mut a.values, row_ptr, b2);
         let rv = k.r_v;
         let factor = k.viscous_coefficient;
-        rows.into_par_iter()
-            .zip(sys.rhs.par_chunks_mut(D))
-            .enumerate()
-            .for_each_init(
-                || RowSlots::new(nf),
-                |slots, (i, (vals, rhs))| {
-                    let cols = &col_idx[row_ptr[i]..row_ptr[i + 1]];
-                    slots.load(cols);
-                    let pos = |j: usize| slots.slot(cols, j, "the pattern covers R_V");
-                    let ti = p.type_id[i];
-                    let di = pos(i);
-                    for e in nl.within(i, rv) {
-                        if e.r == 0.0 {
-                            continue;
-                        }
-                        let j = e.j as usize;
-                        let mu = mats.mu_pair(ti, p.type_id[j]);
-                        if mu == 0.0 {
-                            continue;
-                        }
-                        // c_ij e eᵀ = c_ij / r² x xᵀ; wall pairs scaled by the no-slip factor
-                        let mut c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
-                        if j >= nf {
-                            c *= p.no_slip_factor(j, &e.dx);
-                        }
-                        let partner = if j < nf {
-                            Partner::Fluid(pos(j))
-                        } else {
-                            Partner::Wall(&p.u[j])
-                        };
-                        add_pair_term(vals, rhs, di, partner, c, &e.dx);
-                    }
-                },
-            );
+        for_each_row::<D, _>(sys, |i, slots, cols, vals, rhs| {
+            slots.load(cols);
+            let pos = |j: usize| slots.slot(cols, j, "the pattern covers R_V");
+            let ti = p.type_id[i];
+            let di = pos(i);
+            for e in nl.within(i, rv) {
+                if e.r == 0.0 {
+                    continue;
+                }
+                let j = e.j as usize;
+                let mu = mats.mu_pair(ti, p.type_id[j]);
+                if mu == 0.0 {
+                    continue;
+                }
+                // c_ij e eᵀ = c_ij / r² x xᵀ; wall pairs scaled by the no-slip factor
+                let mut c = factor * mu * (-k.dw_q(e.r, rv)) / e.r / (e.r * e.r);
+                if j >= nf {
+                    c *= p.no_slip_factor(j, &e.dx);
+                }
+                let partner = if j < nf {
+                    Partner::Fluid(pos(j))
+                } else {
+                    Partner::Wall(&p.u[j])
+                };
+                add_pair_term(vals, rhs, di, partner, c, &e.dx);
+            }
+        });
     }
 }
 
@@ -472,6 +468,43 @@ pub struct SystemTerms {
     pub walls: bool,
 }
 
+/// The explicit pressure (and the walls' part of it), after the pattern: the stage both one-call
+/// forms run before the matrix terms.
+fn add_explicit_pressure<const D: usize>(
+    asm: &mut VelocityAssembler<D>,
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    strain: &[f64],
+    terms: SystemTerms,
+) {
+    asm.explicit_pressure(k, nl, p, mats, strain);
+    if terms.walls {
+        asm.wall_pressure(k, nl, p, mats);
+    }
+}
+
+/// Inertia and pressure, then the viscous block when the scene has one, into `sys`.
+#[allow(clippy::too_many_arguments)]
+fn add_matrix_terms<const D: usize>(
+    asm: &VelocityAssembler<D>,
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    u_star: &[Vector<D>],
+    dt: f64,
+    coupling: Coupling,
+    terms: SystemTerms,
+    sys: &mut VelocitySystem,
+) {
+    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, coupling, sys);
+    if terms.viscosity {
+        asm.viscosity(k, nl, p, mats, sys);
+    }
+}
+
 /// One-call assembly of the whole system (tests and tools; the time loop calls the stages).
 #[allow(clippy::too_many_arguments)]
 pub fn assemble_velocity_system<const D: usize>(
@@ -484,17 +517,21 @@ pub fn assemble_velocity_system<const D: usize>(
     dt: f64,
     terms: SystemTerms,
 ) -> VelocitySystem {
-    let mut asm = VelocityAssembler::<D>::default();
-    let mut sys = VelocitySystem::default();
+    let (mut asm, mut sys) = (VelocityAssembler::<D>::default(), VelocitySystem::default());
     asm.pattern(k, nl, p.n_fluid, &mut sys);
-    asm.explicit_pressure(k, nl, p, mats, strain);
-    if terms.walls {
-        asm.wall_pressure(k, nl, p, mats);
-    }
-    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, Coupling::Assembled, &mut sys);
-    if terms.viscosity {
-        asm.viscosity(k, nl, p, mats, &mut sys);
-    }
+    add_explicit_pressure(&mut asm, k, nl, p, mats, strain, terms);
+    add_matrix_terms(
+        &asm,
+        k,
+        nl,
+        p,
+        mats,
+        u_star,
+        dt,
+        Coupling::Assembled,
+        terms,
+        &mut sys,
+    );
     sys
 }
 
@@ -515,25 +552,21 @@ pub fn assemble_mixed_system<const D: usize>(
     let (mut sys, mut base) = (VelocitySystem::default(), VelocitySystem::default());
     asm.pattern(k, nl, p.n_fluid, &mut sys);
     asm.pattern_within(k, nl, p.n_fluid, k.r_v, &mut base);
-    asm.explicit_pressure(k, nl, p, mats, strain);
-    if terms.walls {
-        asm.wall_pressure(k, nl, p, mats);
-    }
-    asm.inertia_and_pressure(k, nl, p, mats, u_star, dt, Coupling::Assembled, &mut sys);
-    asm.inertia_and_pressure(
+    add_explicit_pressure(&mut asm, k, nl, p, mats, strain, terms);
+    add_matrix_terms(
+        &asm,
         k,
         nl,
         p,
         mats,
         u_star,
         dt,
-        Coupling::InPressureRows,
-        &mut base,
+        Coupling::Assembled,
+        terms,
+        &mut sys,
     );
-    if terms.viscosity {
-        asm.viscosity(k, nl, p, mats, &mut sys);
-        asm.viscosity(k, nl, p, mats, &mut base);
-    }
+    let in_rows = Coupling::InPressureRows;
+    add_matrix_terms(&asm, k, nl, p, mats, u_star, dt, in_rows, terms, &mut base);
     asm.pressure_coupling(k, nl, p, mats, dt, true, &mut sys);
     let mixed = super::MixedSystem::build(&base, &sys.coupling, &asm.wall_divergence);
     (sys, mixed)

@@ -1,8 +1,8 @@
 //! The divergence measure of the bulk-viscosity term (method.md §3.1 `D_k`): as published, or
 //! with each neighbourhood's second moment made isotropic ([`BulkDivergence`]).
 
-use crate::kernel::{BulkDivergence, Kernels};
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::{BulkDivergence, Kernels};
+use crate::particles::neighbours::NeighborLists;
 use crate::Vector;
 use nalgebra::{DMatrix, SMatrix};
 use rayon::prelude::*;
@@ -93,7 +93,7 @@ pub fn isotropic_metric<const D: usize>(b: &SMatrix<f64, D, D>) -> SMatrix<f64, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::neighbors::{BoxGeometry, NeighborLists};
+    use crate::particles::neighbours::{BoxGeometry, NeighborLists};
 
     /// A square lattice of `n × n` particles, jittered by `jitter · l` (a fixed pseudo-random
     /// sequence), and the plain and isotropic divergences of `u = A x` at the interior ones.

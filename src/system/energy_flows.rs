@@ -17,8 +17,8 @@
 //! prescribed velocity; for `W = 0` the dissipation is `Δt V Uᵀ(K + CΛCᵀ)U` of method.md §7.
 
 use super::VelocitySystem;
-use crate::kernel::Kernels;
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
 use crate::reduce;
 use crate::Vector;
@@ -306,8 +306,8 @@ mod tests {
     //! `viscous + bulk = Δt V Uᵀ(A - M)U` (method.md §7).
     use super::*;
     use crate::scene::Scene;
-    use crate::simulation::{scene_kernels, Simulation, SimulationOptions};
     use crate::solver::{NativeCg, Preconditioner, SolverSettings};
+    use crate::step::{scene_kernels, Simulation, SimulationOptions};
     use crate::system::{assemble_velocity_system, SystemTerms};
 
     const SCENE: &str = r#"

@@ -7,7 +7,7 @@ pub mod energy_flows;
 pub mod mixed;
 pub mod pressure_coupling;
 
-pub(crate) use assembly::{add_pair_term, split_rows, Partner};
+pub(crate) use assembly::{add_pair_term, for_each_row, Partner};
 pub use assembly::{
     assemble_mixed_system, assemble_velocity_system, Coupling, SystemTerms, VelocityAssembler,
 };

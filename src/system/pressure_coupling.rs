@@ -10,8 +10,8 @@
 //! with `λ_k = 0` contribute nothing to `C Λ Cᵀ` and are left out.
 
 use super::{BlockCsr, RowSlots};
-use crate::kernel::Kernels;
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::{MaterialTable, Particles};
 use rayon::prelude::*;
 

@@ -2,8 +2,8 @@
 #![allow(dead_code)]
 
 use mphflow::scene::Scene;
-use mphflow::simulation::{Simulation, SimulationOptions};
 use mphflow::solver::{LinearSolver, NativeCg, Preconditioner, SolverSettings};
+use mphflow::step::{Simulation, SimulationOptions};
 use mphflow::system::VelocitySystem;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};

@@ -4,7 +4,7 @@
 use super::measure::{self, couette, interpolate, layer_means, neighbourhood_mean, poiseuille};
 use super::{CaseOutcome, CaseRun, CaseRunOutput, Level, Quantity, Tolerance, ValidateOptions};
 use crate::output::plot::{Chart, Series, SeriesStyle};
-use crate::simulation::Simulation;
+use crate::step::Simulation;
 use crate::Vector;
 use anyhow::Result;
 

@@ -238,7 +238,7 @@ fn polygon_length_and_area(ring: &[[f64; 2]]) -> (f64, f64) {
 /// For each of the first `n` particles, the mean of `value` over itself and its neighbours
 /// `j < n` within `radius`, weighted by `(1 − r/radius)²` (the shape of `w_v`, method.md §1.1).
 pub fn neighbourhood_mean<const D: usize>(
-    nl: &crate::neighbors::NeighborLists<D>,
+    nl: &crate::particles::neighbours::NeighborLists<D>,
     n: usize,
     radius: f64,
     value: &[f64],
@@ -350,7 +350,7 @@ mod tests {
     /// that is linear in y is returned unchanged (the neighbourhood is symmetric).
     #[test]
     fn neighbourhood_mean_removes_the_row_alternating_mode() {
-        use crate::neighbors::{BoxGeometry, NeighborLists};
+        use crate::particles::neighbours::{BoxGeometry, NeighborLists};
         let (l, n_side) = (0.1, 16);
         let geom = BoxGeometry::<2> {
             min: Vector::<2>::zeros(),

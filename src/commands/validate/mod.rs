@@ -13,8 +13,8 @@ pub mod reference_trajectory;
 
 use crate::output::plot::{write_charts, Chart};
 use crate::scene::Scene;
-use crate::simulation::{Simulation, SimulationOptions};
 use crate::solver::solver_for_scene;
+use crate::step::{Simulation, SimulationOptions};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

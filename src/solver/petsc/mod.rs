@@ -36,6 +36,7 @@ pub use runtime::{
 
 use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::solver::config::PetscSettings;
+use crate::solver::schur::SchurSolve;
 use crate::system::VelocitySystem;
 use runtime::check;
 use std::path::{Path, PathBuf};
@@ -287,9 +288,11 @@ impl SchurKsp {
             rows: None,
         })
     }
+}
 
+impl SchurSolve for SchurKsp {
     /// `ksp+pc`, e.g. `preonly+hypre`.
-    pub fn name(&self) -> String {
+    fn name(&self) -> String {
         match (self.ksp.method(), self.ksp.preconditioner()) {
             (Ok(m), Ok(p)) => format!("{m}+{p}"),
             _ => "petsc".into(),
@@ -298,7 +301,7 @@ impl SchurKsp {
 
     /// Takes this step's `S` (scalar) as operator; the preconditioner is rebuilt at the next
     /// solve.
-    pub fn setup(&mut self, s: &crate::system::BlockCsr) -> Result<(), SolverError> {
+    fn setup(&mut self, s: &crate::system::BlockCsr) -> Result<(), SolverError> {
         let a = Mat::from_block_csr(s)?;
         let n = s.rows();
         if self.rows.is_some_and(|m| m != n) {
@@ -313,8 +316,14 @@ impl SchurKsp {
         Ok(())
     }
 
-    /// `y ≈ S⁻¹ t`; returns the inner iterations (at least 1: `preonly` reports 0).
-    pub fn solve(&mut self, t: &[f64], y: &mut [f64]) -> Result<usize, SolverError> {
+    /// `y ≈ S⁻¹ t` (the operator is the `S` of the last setup); returns the inner iterations
+    /// (at least 1: `preonly` reports 0).
+    fn solve(
+        &mut self,
+        _s: &crate::system::BlockCsr,
+        t: &[f64],
+        y: &mut [f64],
+    ) -> Result<usize, SolverError> {
         let Some((_, x, b)) = &mut self.operator else {
             return Err(PetscError::wrapper("pressure-Schur inner solve before its setup").into());
         };

@@ -411,7 +411,7 @@ impl Kernels {
 
     /// The radii the pair loops cut neighbour lists at (`R_P`, `R_V`, `R_E`, the surface
     /// terms' `max(R_A, R_G)`, the repulsive core's `r_c` and `r_d`, `R_P` when off), whose prefix
-    /// lengths the lists store ([`crate::neighbors::NeighborLists::cache_prefixes`]).
+    /// lengths the lists store ([`crate::particles::neighbours::NeighborLists::cache_prefixes`]).
     pub fn pair_radii(&self) -> [f64; 6] {
         let core = if self.core > 0.0 {
             self.r_core

@@ -1,4 +1,13 @@
-//! Particle state in structure-of-arrays form: fluid particles occupy `[0, n_fluid)`, walls after.
+//! Particle state in structure-of-arrays form: fluid particles occupy `[0, n_fluid)`, walls after,
+//! and what each step computes from the positions alone before any effect runs:
+//!
+//! * [`kernel`]: weight functions, radii and lattice constants (method.md §1);
+//! * [`neighbours`]: the cell-list search (method.md §2 step 6);
+//! * [`densities`]: `ε`, `n^a` and `G` (method.md §2 step 7).
+
+pub mod densities;
+pub mod kernel;
+pub mod neighbours;
 
 use crate::Vector;
 

@@ -1,8 +1,8 @@
 //! Number densities of method.md §2 step 7: volumetric strain `ε`, and for surface tension the
 //! attractive number density `n^a` and the density-gradient vector `G`.
 
-use crate::kernel::Kernels;
-use crate::neighbors::NeighborLists;
+use crate::particles::kernel::Kernels;
+use crate::particles::neighbours::NeighborLists;
 use crate::particles::MaterialTable;
 use crate::Vector;
 use rayon::prelude::*;

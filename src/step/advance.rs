@@ -1,0 +1,276 @@
+//! One MPH-I time step (method.md §2 steps 2–13).
+
+use super::errors::{largest_residuals, non_finite_rows};
+use super::{Simulation, StepError};
+use crate::diagnostics::StepRecord;
+use crate::solver::SolverError;
+use crate::system::{step_energy_flows, Coupling};
+use crate::Vector;
+use rayon::prelude::*;
+use std::time::Instant;
+
+impl<const D: usize> Simulation<D> {
+    /// Advances one step (method.md §2 steps 2–13) and returns its diagnostics row.
+    pub fn step(&mut self) -> Result<StepRecord, StepError> {
+        let step = self.step + 1;
+        let dt = self.scene.dt;
+        let nf = self.particles.n_fluid;
+        let mut stages: Vec<(&'static str, f64)> = Vec::with_capacity(12);
+        let mut clock = Instant::now();
+        let mut lap = |stages: &mut Vec<(&'static str, f64)>, name: &'static str| {
+            let now = Instant::now();
+            stages.push((name, (now - clock).as_secs_f64()));
+            clock = now;
+        };
+        let kinetic_old = self.kinetic_energy();
+
+        // 2. convection (fluid)
+        {
+            let p = &mut self.particles;
+            let (xf, uf) = (&mut p.x[..nf], &p.u[..nf]);
+            xf.par_iter_mut()
+                .zip(uf.par_iter())
+                .for_each(|(x, u)| *x += dt * u);
+            p.x_unwrapped
+                .par_iter_mut()
+                .zip(uf.par_iter())
+                .for_each(|(x, u)| *x += dt * u);
+        }
+        lap(&mut stages, "convection");
+        // 3.–4. moving walls, periodic wrap
+        for e in self.pipeline.iter_mut().filter(|e| e.moves_particles()) {
+            e.move_particles(&mut self.particles, dt);
+            lap(&mut stages, e.stage());
+        }
+        self.check_inside(step)?;
+        // 6.–7. neighbours, densities
+        self.neighbors
+            .build(&self.geometry, &self.particles.x, self.list_radius());
+        lap(&mut stages, "neighbour_search");
+        self.update_densities();
+        lap(&mut stages, "densities");
+        // 9.–11. explicit forces
+        self.forces.clear();
+        self.forces.resize(nf, Vector::<D>::zeros());
+        for e in self.pipeline.iter_mut().filter(|e| e.forces_in_step()) {
+            e.add_forces(&step_state!(self), &mut self.forces);
+            lap(&mut stages, e.stage());
+        }
+        // 12. explicit intermediate velocity
+        self.u_star.clear();
+        self.u_star.par_extend(
+            self.particles.u[..nf]
+                .par_iter()
+                .zip(self.forces.par_iter())
+                .zip(self.masses.par_iter())
+                .map(|((u, f), m)| u + (dt / m) * f),
+        );
+        let potential = self.potential_energy();
+        let total_h = kinetic_old + potential;
+        lap(&mut stages, "energy");
+        // 13. implicit velocity solve
+        let (k, nl, p, mats) = (
+            &self.kernels,
+            &self.neighbors,
+            &self.particles,
+            &self.materials,
+        );
+        // In the mixed form, and for the native pressure-Schur CG, `self.system` holds only
+        // M + K (pattern within R_V) and A = M + K + C Λ Cᵀ stays implicit
+        // (VelocitySystem::apply): C Λ Cᵀ is never assembled.
+        let mixed = self.solver.solves_mixed();
+        let implicit = mixed || self.solver.takes_implicit_coupling();
+        let reach = if implicit { k.r_v } else { k.matrix_reach() };
+        self.assembler
+            .pattern_within(k, nl, nf, reach, &mut self.system);
+        lap(&mut stages, "assembly/pattern");
+        self.assembler.begin_explicit_pressure(k, nl, p.len());
+        for e in &self.pipeline {
+            e.add_explicit_pressure(&step_state!(self), self.assembler.explicit_pressure_mut());
+        }
+        if self.effects.walls {
+            self.assembler.wall_pressure(k, nl, p, mats);
+        }
+        let coupling = if implicit {
+            Coupling::InPressureRows
+        } else {
+            Coupling::Assembled
+        };
+        self.assembler.inertia_and_pressure(
+            k,
+            nl,
+            p,
+            mats,
+            &self.u_star,
+            dt,
+            coupling,
+            &mut self.system,
+        );
+        lap(&mut stages, "assembly/pressure");
+        if self.effects.viscosity {
+            self.assembler.viscosity(k, nl, p, mats, &mut self.system);
+            lap(&mut stages, "assembly/viscosity");
+        }
+        for e in &self.pipeline {
+            if let Some(stage) = e.add_to_system(&step_state!(self), dt, &mut self.system) {
+                lap(&mut stages, stage);
+            }
+        }
+        if self.solver.needs_pressure_coupling() {
+            let with_schur = self.solver.needs_schur_matrix();
+            self.assembler
+                .pressure_coupling(k, nl, p, mats, dt, with_schur, &mut self.system);
+            if implicit && !mixed {
+                self.system
+                    .make_coupling_implicit(&self.assembler.wall_divergence);
+            }
+            lap(&mut stages, "assembly/pressure_schur");
+        }
+        if mixed {
+            self.mixed.rebuild(
+                &self.system,
+                &self.system.coupling,
+                &self.assembler.wall_divergence,
+            );
+            self.system
+                .make_coupling_implicit(&self.assembler.wall_divergence);
+            lap(&mut stages, "assembly/mixed");
+        }
+        self.solution.clear();
+        self.solution.extend(
+            self.particles.u[..nf]
+                .iter()
+                .flat_map(|u| u.iter().copied()),
+        );
+        let solved = if mixed {
+            self.mixed
+                .scaled_guess(&self.solution, &mut self.mixed_solution);
+            let r = self
+                .solver
+                .solve_mixed(&self.mixed, &mut self.mixed_solution);
+            self.mixed
+                .velocities(&self.mixed_solution, &mut self.solution);
+            r
+        } else {
+            self.solver.solve(&self.system, &mut self.solution)
+        };
+        let report = solved.map_err(|source| match source {
+            SolverError::NonFinite(what) => StepError::NonFinite {
+                step,
+                what: format!("velocity system: {what}"),
+                particles: non_finite_rows(&self.system),
+            },
+            error => StepError::Solver {
+                step,
+                error,
+                particles: vec![],
+            },
+        })?;
+        lap(&mut stages, "solve");
+        if !report.converged {
+            let limit = self.scene.solver.max_iterations;
+            let hint = if report.reason == "DIVERGED_ITS" && report.iterations < limit {
+                // the KSP stopped below [solver] max_iterations: an option set its own limit
+                format!(
+                    "the solver stopped at an iteration limit of {} set by a PETSc option (-ksp_max_it, below [solver] max_iterations = {limit}): raise or drop that option, loosen rtol, or try another preconditioner",
+                    report.iterations
+                )
+            } else {
+                "raise [solver] max_iterations, loosen rtol, or try another preconditioner".into()
+            };
+            return Err(StepError::NotConverged {
+                step,
+                hint,
+                report: Box::new(report),
+                particles: largest_residuals(&self.system, &self.solution, &mut self.product),
+            });
+        }
+        if self.solution.iter().any(|v| !v.is_finite()) {
+            let particles: Vec<usize> = (0..nf)
+                .filter(|i| {
+                    self.solution[i * D..(i + 1) * D]
+                        .iter()
+                        .any(|v| !v.is_finite())
+                })
+                .collect();
+            return Err(StepError::NonFinite {
+                step,
+                what: format!("velocity of fluid particle {}", particles[0]),
+                particles,
+            });
+        }
+        // method.md §7 balance terms, while p.u still holds u^n
+        let mut step_flows = step_energy_flows(
+            &self.kernels,
+            &self.neighbors,
+            &self.particles,
+            &self.materials,
+            &self.masses,
+            &self.system,
+            &self.solution,
+            dt,
+            self.effects.wall_motion,
+            &mut self.product,
+        );
+        for e in &self.pipeline {
+            e.adjust_flows(&step_state!(self), &self.solution, dt, &mut step_flows);
+        }
+        lap(&mut stages, "energy_flows");
+        for (i, u) in self.particles.u[..nf].iter_mut().enumerate() {
+            *u = Vector::<D>::from_fn(|r, _| self.solution[i * D + r]);
+        }
+        let flows = self.energy_flows;
+        self.energy_flows.accumulate(&step_flows);
+        self.step = step;
+        self.time = step as f64 * dt;
+        let record = StepRecord {
+            step,
+            time: self.time,
+            kinetic: self.kinetic_energy(),
+            elastic: self.elastic_energy(),
+            surface: self.surface_energy(),
+            gravity: self.gravity_energy(),
+            total_h,
+            flows,
+            step_flows,
+            momentum: self.momentum().iter().copied().collect(),
+            angular_momentum: self.angular_momentum(),
+            max_speed: self.max_speed(),
+            solve: report,
+            stage_seconds: vec![],
+        };
+        lap(&mut stages, "diagnostics");
+        Ok(StepRecord {
+            stage_seconds: stages,
+            ..record
+        })
+    }
+
+    fn check_inside(&self, step: usize) -> Result<(), StepError> {
+        let p = &self.particles;
+        let geom = &self.geometry;
+        let finite = |i: usize| p.x[i].iter().all(|c| c.is_finite());
+        let bad: Vec<usize> = (0..p.len())
+            .into_par_iter()
+            .filter(|&i| !finite(i) || !geom.contains(&p.x[i]))
+            .collect();
+        let Some(&first) = bad.first() else {
+            return Ok(());
+        };
+        let non_finite: Vec<usize> = bad.iter().copied().filter(|&i| !finite(i)).collect();
+        if let Some(&i) = non_finite.first() {
+            return Err(StepError::NonFinite {
+                step,
+                what: format!("position of particle {i}"),
+                particles: non_finite,
+            });
+        }
+        Err(StepError::LeftDomain {
+            step,
+            kind: if p.is_wall(first) { "wall" } else { "fluid" },
+            index: first,
+            position: format!("{:?}", p.x[first].as_slice()),
+            particles: bad,
+        })
+    }
+}
