@@ -26,6 +26,7 @@
 //! * [`diagnostics`]: energy budget, momenta, per-step CSV rows.
 //! * [`output`]: VTU/PVD frames, checkpoints, the run folder, plots, the timing tree.
 //! * [`reduce`]: parallel sums with the same bits for any thread count.
+//! * [`parallel`]: splitting a scene across MPI ranks (issue 17; so far the decomposition).
 //! * [`commands`]: the subcommands of the `mphflow` binary, one module each (`run`, `check`,
 //!   `plot`, `bench`, `validate`, `stability`, `batch`, `sweep`).
 //!
@@ -37,6 +38,7 @@ pub mod commands;
 pub mod diagnostics;
 pub mod effects;
 pub mod output;
+pub mod parallel;
 pub mod particles;
 pub mod reduce;
 pub mod scene;

@@ -29,16 +29,13 @@ fn mpi_launch_size() -> usize {
 const EXIT_FAULT: u8 = 3;
 
 fn main() -> ExitCode {
-    let ranks = mpi_launch_size();
-    if ranks > 1 {
-        eprintln!(
-            "mphflow: error: started as {ranks} MPI ranks; multi-rank runs are not supported yet (every rank would run the whole scene). Run one process: the velocity system is solved by PETSc on one rank."
-        );
-        return ExitCode::from(2);
-    }
     let args: Vec<String> = std::env::args().collect();
     let (clap_args, petsc_options) = mphflow::solver::split_petsc_args(args);
     let cli = Cli::parse_from(clap_args);
+    if let Some(why) = cli.command.refuse_mpi(mpi_launch_size()) {
+        eprintln!("mphflow: error: {why}");
+        return ExitCode::from(2);
+    }
     if !matches!(cli.command, Command::Run(_)) {
         // `mphflow check x.toml | head`: end quietly, as other command-line tools do, instead
         // of panicking on the closed pipe. `run` keeps ignoring SIGPIPE: it prints no results to

@@ -337,19 +337,52 @@ fn a_particle_leaving_the_domain_stops_with_the_step_and_keeps_earlier_output() 
     );
 }
 
+/// Under `mpirun`: `run` and `bench` say they do not split a scene yet, every other command
+/// that it does not run under MPI, naming the two that are meant to; all exit with 2 at once,
+/// before reading the scene.
 #[test]
 fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
-    let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
-        .args(["check", "no-such-scene.toml"])
-        .env("OMPI_COMM_WORLD_SIZE", "2")
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("2 MPI ranks") && err.contains("not supported yet"),
-        "{err}"
-    );
+    let launch = |args: &[&str], var: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_mphflow"))
+            .args(args)
+            .env(var, "2")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        err
+    };
+    for (args, var) in [
+        (
+            &["run", "no-such-scene.toml", "--out", "x"][..],
+            "OMPI_COMM_WORLD_SIZE",
+        ),
+        (&["bench", "no-such-scene.toml"][..], "PMI_SIZE"),
+    ] {
+        let err = launch(args, var);
+        assert!(
+            err.contains("started as 2 MPI ranks") && err.contains("does not split a scene"),
+            "{err}"
+        );
+    }
+    for (args, var) in [
+        (&["check", "no-such-scene.toml"][..], "OMPI_COMM_WORLD_SIZE"),
+        (&["plot", "no-such-folder"][..], "PMIX_SIZE"),
+        (&["validate", "--list"][..], "OMPI_COMM_WORLD_SIZE"),
+    ] {
+        let err = launch(args, var);
+        assert!(
+            err.contains(&format!(
+                "`{}` does not run under MPI (started as 2 ranks)",
+                args[0]
+            )) && err.contains("only `run` and `bench`"),
+            "{err}"
+        );
+        assert!(
+            !err.contains("no-such"),
+            "refused before reading its input: {err}"
+        );
+    }
 }
 
 /// PETSc through the CLI: command-line options reach PETSc, a typo is reported as unused, a

@@ -62,7 +62,43 @@ pub enum Command {
     Sweep(sweep::SweepArgs),
 }
 
+/// The subcommands meant to run as several MPI ranks (issue 17); every other one refuses.
+pub const MPI_COMMANDS: [&str; 2] = ["run", "bench"];
+
 impl Command {
+    /// The subcommand's name on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Check(_) => "check",
+            Command::Run(_) => "run",
+            Command::Plot(_) => "plot",
+            Command::Bench(_) => "bench",
+            Command::Validate(_) => "validate",
+            Command::Stability(_) => "stability",
+            Command::Batch(_) => "batch",
+            Command::Sweep(_) => "sweep",
+        }
+    }
+
+    /// Why the command cannot start as `ranks` MPI ranks (`None` for one rank). The commands of
+    /// [`MPI_COMMANDS`] do not split a scene across ranks yet either, and say so.
+    pub fn refuse_mpi(&self, ranks: usize) -> Option<String> {
+        if ranks <= 1 {
+            return None;
+        }
+        let name = self.name();
+        Some(if MPI_COMMANDS.contains(&name) {
+            format!(
+                "started as {ranks} MPI ranks; `{name}` does not split a scene across ranks yet (every rank would run the whole scene). Run one process: PETSc solves the velocity system on one rank."
+            )
+        } else {
+            format!(
+                "`{name}` does not run under MPI (started as {ranks} ranks); only `{}` are meant to. Start `{name}` as one process, without mpirun.",
+                MPI_COMMANDS.join("` and `")
+            )
+        })
+    }
+
     /// Runs the command; `petsc_options` are the PETSc options of the command line.
     pub fn execute(self, petsc_options: Vec<String>) -> Result<()> {
         match self {

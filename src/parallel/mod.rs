@@ -1,0 +1,11 @@
+//! Splitting one scene across MPI ranks (issue 17), built up in parts.
+//!
+//! * [`partition`]: which rank owns which part of the box ([`partition::Partitioner`], with
+//!   recursive coordinate bisection along the cell grid as the first implementation), which
+//!   particles each rank needs as ghosts, and when the counts have drifted far enough apart to
+//!   rebalance.
+//!
+//! The transport (PETSc's own MPI layer) and the distributed step build on these; until they
+//! land, `mphflow` refuses to start as more than one rank.
+
+pub mod partition;
