@@ -520,18 +520,8 @@ pub fn assemble_velocity_system<const D: usize>(
     let (mut asm, mut sys) = (VelocityAssembler::<D>::default(), VelocitySystem::default());
     asm.pattern(k, nl, p.n_fluid, &mut sys);
     add_explicit_pressure(&mut asm, k, nl, p, mats, strain, terms);
-    add_matrix_terms(
-        &asm,
-        k,
-        nl,
-        p,
-        mats,
-        u_star,
-        dt,
-        Coupling::Assembled,
-        terms,
-        &mut sys,
-    );
+    let whole = Coupling::Assembled;
+    add_matrix_terms(&asm, k, nl, p, mats, u_star, dt, whole, terms, &mut sys);
     sys
 }
 
@@ -553,18 +543,8 @@ pub fn assemble_mixed_system<const D: usize>(
     asm.pattern(k, nl, p.n_fluid, &mut sys);
     asm.pattern_within(k, nl, p.n_fluid, k.r_v, &mut base);
     add_explicit_pressure(&mut asm, k, nl, p, mats, strain, terms);
-    add_matrix_terms(
-        &asm,
-        k,
-        nl,
-        p,
-        mats,
-        u_star,
-        dt,
-        Coupling::Assembled,
-        terms,
-        &mut sys,
-    );
+    let whole = Coupling::Assembled;
+    add_matrix_terms(&asm, k, nl, p, mats, u_star, dt, whole, terms, &mut sys);
     let in_rows = Coupling::InPressureRows;
     add_matrix_terms(&asm, k, nl, p, mats, u_star, dt, in_rows, terms, &mut base);
     asm.pressure_coupling(k, nl, p, mats, dt, true, &mut sys);
