@@ -5,7 +5,6 @@
 //! periodic axes; the viscous block only if some μ > 0, wall terms only if there are walls.
 //! [`Simulation::step`] runs the list through the [`Effect`] interface, each effect as one
 //! stage that reports its wall time; an effect the scene does not call for never runs.
-
 //!
 //! The folder: [`Simulation`] and its state here, the step itself in `advance.rs`, the
 //! composition from the scene (kernels, materials, effect names) in `setup.rs`, the energies,
