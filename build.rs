@@ -153,6 +153,12 @@ mod petsc {
             "MPI_Init_thread",
             "MPI_Finalize",
             "MPI_Comm_size",
+            "MPI_Comm_rank",
+            "MPI_Allgather",
+            "MPI_Allgatherv",
+            "MPI_Alltoall",
+            "MPI_Alltoallv",
+            "PetscDataTypeToMPIDataType",
             // options database
             "PetscOptionsCreate",
             "PetscOptionsDestroy",

@@ -7,8 +7,18 @@
 //! * [`halo`]: what each rank sends, decided from its own particles: the migrants to their new
 //!   owners, then its ghosts to the ranks whose regions they are near.
 //!
-//! The transport (PETSc's own MPI layer) and the distributed step build on these; until they
-//! land, `mphflow` refuses to start as more than one rank.
+//! * [`comm`]: the collectives ([`comm::Communicator`]): reductions folded in rank order and an
+//!   all-to-all of records; one-rank [`comm::SingleProcess`] in every build, and (feature
+//!   `petsc`) `mpi::MpiWorld` over the MPI that PETSc runs on.
+//! * [`exchange`]: the particles a rank holds ([`exchange::LocalParticles`]: its own and its
+//!   ghosts, by global id), migration and the ghost refresh over a communicator.
+//!
+//! The distributed step (assembly into MPIAIJ, output, faults) builds on these; until it lands,
+//! `mphflow run` refuses to start as more than one rank.
 
+pub mod comm;
+pub mod exchange;
 pub mod halo;
+#[cfg(feature = "petsc")]
+pub mod mpi;
 pub mod partition;

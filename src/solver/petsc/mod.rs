@@ -31,7 +31,8 @@ mod runtime;
 pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS};
 pub use objects::{BinaryViewer, CsrArrays, IndexSet, Ksp, Mat, Vector};
 pub use runtime::{
-    clear_option, finalize, initialize, initialize_for_tests, options_left, set_option, PetscError,
+    clear_option, finalize, initialize, initialize_for_tests, initialize_ranks, options_left,
+    set_option, PetscError,
 };
 
 use super::{check_finite, LinearSolver, SolveReport, SolverError, SolverSettings};

@@ -112,7 +112,7 @@ pub(crate) fn c_string(s: &str) -> Result<CString, PetscError> {
         .map_err(|_| PetscError::wrapper(format!("string for PETSc contains a NUL byte: {s:?}")))
 }
 
-static INITIALIZED: OnceLock<Result<(), PetscError>> = OnceLock::new();
+static INITIALIZED: OnceLock<Result<usize, PetscError>> = OnceLock::new();
 static FINALIZED: AtomicBool = AtomicBool::new(false);
 static MPI_STARTED_HERE: AtomicBool = AtomicBool::new(false);
 
@@ -122,8 +122,21 @@ static MPI_STARTED_HERE: AtomicBool = AtomicBool::new(false);
 /// [`crate::solver::petsc_args::split_petsc_args`]); PETSc sees `["mphflow", command_line...]`,
 /// reads `PETSC_OPTIONS` itself and lets the command line win over it. Only the first call has an
 /// effect; later calls return its result. Fails with "multi-rank runs are not supported yet; run
-/// with one process" under `mpirun -n N`, N > 1.
+/// with one process" under `mpirun -n N`, N > 1: the solvers assemble the whole system on one
+/// rank. The distributed layer starts PETSc with [`initialize_ranks`] instead.
 pub fn initialize(command_line: &[String]) -> Result<(), SolverError> {
+    let ranks = initialize_ranks(command_line)?;
+    if ranks > 1 {
+        return Err(SolverError::Backend(format!(
+            "multi-rank runs are not supported yet; run with one process (this run has {ranks} MPI ranks)"
+        )));
+    }
+    Ok(())
+}
+
+/// [`initialize`] for any number of ranks; returns the size of `PETSC_COMM_WORLD`. For
+/// [`crate::parallel`], whose collectives work on every rank count.
+pub fn initialize_ranks(command_line: &[String]) -> Result<usize, SolverError> {
     INITIALIZED
         .get_or_init(|| start(command_line))
         .clone()
@@ -137,7 +150,7 @@ pub fn initialize_for_tests() -> Result<(), SolverError> {
     initialize(&["-no_signal_handler".to_string()])
 }
 
-fn start(command_line: &[String]) -> Result<(), PetscError> {
+fn start(command_line: &[String]) -> Result<usize, PetscError> {
     // PETSc and MPI keep pointers into argv, so it is leaked on purpose.
     let mut args = vec![c_string("mphflow")?];
     for a in command_line {
@@ -179,20 +192,15 @@ fn start(command_line: &[String]) -> Result<(), PetscError> {
             ffi::MPI_Comm_size(ffi::PETSC_COMM_WORLD, &mut ranks),
             "MPI_Comm_size",
         )?;
-        if ranks > 1 {
-            return Err(PetscError::wrapper(format!(
-                "multi-rank runs are not supported yet; run with one process (this run has {ranks} MPI ranks)"
-            )));
-        }
+        Ok(ranks as usize)
     }
-    Ok(())
 }
 
 /// Errors unless PETSc is initialised and not yet finalised.
 pub(crate) fn ensure_running() -> Result<(), PetscError> {
     match INITIALIZED.get() {
-        Some(Ok(())) if !FINALIZED.load(Ordering::SeqCst) => Ok(()),
-        Some(Ok(())) => Err(PetscError::wrapper("PETSc has already been finalised")),
+        Some(Ok(_)) if !FINALIZED.load(Ordering::SeqCst) => Ok(()),
+        Some(Ok(_)) => Err(PetscError::wrapper("PETSc has already been finalised")),
         Some(Err(e)) => Err(e.clone()),
         None => Err(PetscError::wrapper(
             "PETSc is not initialised; call solver::petsc::initialize first",
@@ -202,7 +210,7 @@ pub(crate) fn ensure_running() -> Result<(), PetscError> {
 
 /// Whether PETSc objects can still be destroyed (false after [`finalize`]).
 pub(crate) fn running() -> bool {
-    matches!(INITIALIZED.get(), Some(Ok(()))) && !FINALIZED.load(Ordering::SeqCst)
+    matches!(INITIALIZED.get(), Some(Ok(_))) && !FINALIZED.load(Ordering::SeqCst)
 }
 
 /// Finalises PETSc (printing `-log_view`, `-options_left` reports) and MPI, once, at the end of

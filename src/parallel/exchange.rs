@@ -1,0 +1,329 @@
+//! The particles one rank holds, and the two exchanges of a distributed step (issue 17):
+//! migration of the particles that left the rank's region, and the refresh of its ghosts.
+//!
+//! **Layout.** [`LocalParticles::particles`] keeps the rule the whole step relies on, fluid in
+//! `[0, n_fluid)` and walls after. Within each kind the owned particles come first, then the
+//! ghosts, each group sorted by global id:
+//! `[owned fluid | ghost fluid | owned walls | ghost walls]`. Sorting by id makes a rank's order
+//! independent of the order messages arrived in, so a run is repeatable.
+//!
+//! **Global id** is a particle's index in the scene's initial particle list, which every rank
+//! builds the same way. It travels with the particle.
+//!
+//! **Record.** A particle travels as `4 D + 4` `f64`s: id, type, `x`, `u`, `x_unwrapped`
+//! (NaN for walls), the wall frame's normal, depth and least gap (NaN for fluid). Ids and
+//! types are exact in an `f64` below 2⁵³.
+
+use super::comm::{exchange_f64, Communicator};
+use super::halo::{ghost_sends, migrations, SendLists, Unowned};
+use super::partition::Decomposition;
+use crate::particles::{Particles, WallFrame};
+use crate::Vector;
+use thiserror::Error;
+
+/// A failed exchange.
+#[derive(Debug, Error)]
+pub enum ExchangeError {
+    /// A particle left the box: no rank owns it.
+    #[error(transparent)]
+    Unowned(#[from] Unowned),
+    /// The transport failed.
+    #[error(transparent)]
+    Comm(#[from] super::comm::CommError),
+}
+
+/// The particles this rank holds: its own and its ghosts.
+#[derive(Debug, Clone)]
+pub struct LocalParticles<const D: usize> {
+    /// Positions, velocities, types and wall frames, in the layout of the module doc.
+    pub particles: Particles<D>,
+    /// Global id of each particle.
+    pub id: Vec<u64>,
+    /// Whether each particle is a ghost (another rank owns it).
+    pub ghost: Vec<bool>,
+    /// Types `0..n_phases` are fluid.
+    pub n_phases: usize,
+}
+
+/// Values per particle record.
+pub const fn record_width(d: usize) -> usize {
+    4 * d + 4
+}
+
+impl<const D: usize> LocalParticles<D> {
+    /// The particles of the whole scene that `rank` owns under `d`, with no ghosts yet.
+    /// Every rank builds the scene's particles the same way and keeps its own.
+    pub fn own_share(
+        all: &Particles<D>,
+        n_phases: usize,
+        d: &Decomposition<D>,
+        rank: usize,
+    ) -> Self {
+        let mine: Vec<usize> = (0..all.len())
+            .filter(|&i| d.owns(rank, &all.x[i]))
+            .collect();
+        Self::from_indices(all, n_phases, &mine)
+    }
+
+    /// The particles `indices` of the whole scene, owned by this rank, whatever region they
+    /// lie in (a [`Self::migrate`] then sends them where they belong).
+    pub fn from_indices(all: &Particles<D>, n_phases: usize, indices: &[usize]) -> Self {
+        let mut records = vec![];
+        for &i in indices {
+            push_record(&mut records, all, i as u64, i);
+        }
+        Self::from_records(n_phases, &records, &[])
+    }
+
+    /// Number of particles this rank owns (fluid and wall).
+    pub fn n_owned(&self) -> usize {
+        self.ghost.iter().filter(|g| !**g).count()
+    }
+
+    /// Number of owned fluid particles: the velocity unknowns this rank assembles.
+    pub fn n_owned_fluid(&self) -> usize {
+        (0..self.particles.n_fluid)
+            .filter(|&i| !self.ghost[i])
+            .count()
+    }
+
+    /// The local indices of the owned particles (fluid then walls).
+    pub fn owned(&self) -> Vec<usize> {
+        (0..self.id.len()).filter(|&i| !self.ghost[i]).collect()
+    }
+
+    /// Sends the owned particles that left this rank's region to their new owners and takes
+    /// in those that entered it; drops the ghosts (refresh them with [`Self::refresh_ghosts`]).
+    pub fn migrate(
+        &mut self,
+        comm: &dyn Communicator,
+        d: &Decomposition<D>,
+    ) -> Result<(), ExchangeError> {
+        let owned = self.owned();
+        let x: Vec<Vector<D>> = owned.iter().map(|&i| self.particles.x[i]).collect();
+        let lists = migrations(d, comm.rank(), &x)?;
+        let mut leaving = vec![false; owned.len()];
+        for (_, list) in &lists {
+            for &k in list {
+                leaving[k] = true;
+            }
+        }
+        let got = self.send(comm, &owned, &lists)?;
+        let mut stay = vec![];
+        for (k, &i) in owned.iter().enumerate() {
+            if !leaving[k] {
+                push_record(&mut stay, &self.particles, self.id[i], i);
+            }
+        }
+        *self = Self::from_records(self.n_phases, &[stay, got.concat()].concat(), &[]);
+        Ok(())
+    }
+
+    /// Replaces the ghosts by the particles other ranks own within `reach` of this rank's
+    /// region, with their current state. Call after [`Self::migrate`].
+    pub fn refresh_ghosts(
+        &mut self,
+        comm: &dyn Communicator,
+        d: &Decomposition<D>,
+        reach: f64,
+    ) -> Result<(), ExchangeError> {
+        let owned = self.owned();
+        let x: Vec<Vector<D>> = owned.iter().map(|&i| self.particles.x[i]).collect();
+        let lists = ghost_sends(d, comm.rank(), &x, reach);
+        let ghosts = self.send(comm, &owned, &lists)?.concat();
+        let mut mine = vec![];
+        for &i in &owned {
+            push_record(&mut mine, &self.particles, self.id[i], i);
+        }
+        *self = Self::from_records(self.n_phases, &mine, &ghosts);
+        Ok(())
+    }
+
+    /// Sends the records of `owned[k]` for every `k` in each list to its rank; returns what
+    /// arrived, by sending rank.
+    fn send(
+        &self,
+        comm: &dyn Communicator,
+        owned: &[usize],
+        lists: &SendLists,
+    ) -> Result<Vec<Vec<f64>>, ExchangeError> {
+        let mut to: Vec<Vec<f64>> = vec![vec![]; comm.size()];
+        for (rank, list) in lists {
+            for &k in list {
+                let i = owned[k];
+                push_record(&mut to[*rank], &self.particles, self.id[i], i);
+            }
+        }
+        Ok(exchange_f64(comm, &to, record_width(D))?)
+    }
+
+    /// Builds the layout of the module doc from owned and ghost records.
+    fn from_records(n_phases: usize, owned: &[f64], ghosts: &[f64]) -> Self {
+        let w = record_width(D);
+        // (is wall, is ghost, id, record)
+        let mut rows: Vec<(bool, bool, u64, &[f64])> = owned
+            .chunks_exact(w)
+            .map(|r| (false, r))
+            .chain(ghosts.chunks_exact(w).map(|r| (true, r)))
+            .map(|(g, r)| ((r[1] as usize) >= n_phases, g, r[0] as u64, r))
+            .collect();
+        rows.sort_unstable_by_key(|&(wall, g, id, _)| (wall, g, id));
+        let n_fluid = rows.iter().take_while(|r| !r.0).count();
+        let v = |r: &[f64], at: usize| Vector::<D>::from_fn(|k, _| r[at + k]);
+        let mut p = Particles {
+            x: Vec::with_capacity(rows.len()),
+            u: Vec::with_capacity(rows.len()),
+            type_id: Vec::with_capacity(rows.len()),
+            n_fluid,
+            x_unwrapped: Vec::with_capacity(n_fluid),
+            wall_frame: Vec::with_capacity(rows.len() - n_fluid),
+        };
+        for (k, &(wall, _, _, r)) in rows.iter().enumerate() {
+            p.type_id.push(r[1] as u16);
+            p.x.push(v(r, 2));
+            p.u.push(v(r, 2 + D));
+            if k < n_fluid {
+                p.x_unwrapped.push(v(r, 2 + 2 * D));
+            }
+            if wall {
+                p.wall_frame.push(WallFrame {
+                    normal: v(r, 2 + 3 * D),
+                    depth: r[2 + 4 * D],
+                    min_gap: r[3 + 4 * D],
+                });
+            }
+        }
+        LocalParticles {
+            particles: p,
+            id: rows.iter().map(|r| r.2).collect(),
+            ghost: rows.iter().map(|r| r.1).collect(),
+            n_phases,
+        }
+    }
+}
+
+/// Appends particle `i` of `p`, with global id `id`, as one record.
+fn push_record<const D: usize>(out: &mut Vec<f64>, p: &Particles<D>, id: u64, i: usize) {
+    out.push(id as f64);
+    out.push(p.type_id[i] as f64);
+    out.extend(p.x[i].iter());
+    out.extend(p.u[i].iter());
+    if i < p.n_fluid {
+        out.extend(p.x_unwrapped[i].iter());
+        out.extend(std::iter::repeat_n(f64::NAN, D + 2));
+    } else {
+        let f = &p.wall_frame[i - p.n_fluid];
+        out.extend(std::iter::repeat_n(f64::NAN, D));
+        out.extend(f.normal.iter());
+        out.push(f.depth);
+        out.push(f.min_gap);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::parallel::comm::SingleProcess;
+    use crate::parallel::partition::{CellBisection, Partitioner};
+    use crate::particles::neighbours::BoxGeometry;
+
+    /// 40 fluid particles on a line through a unit box, then 10 wall particles below them.
+    fn line() -> (Particles<2>, BoxGeometry<2>) {
+        let n = 40;
+        let x: Vec<Vector<2>> = (0..n)
+            .map(|k| Vector::<2>::new((k as f64 + 0.5) / n as f64, 0.5))
+            .chain((0..10).map(|k| Vector::<2>::new((k as f64 + 0.5) / 10.0, 0.05)))
+            .collect();
+        let u = (0..x.len())
+            .map(|k| Vector::<2>::new(k as f64, -(k as f64)))
+            .collect();
+        let frame = |k: usize| WallFrame {
+            normal: Vector::<2>::new(0.0, 1.0),
+            depth: 0.01 * k as f64,
+            min_gap: 0.5,
+        };
+        let p = Particles {
+            type_id: (0..x.len())
+                .map(|k| if k < n { (k % 2) as u16 } else { 2 })
+                .collect(),
+            x_unwrapped: x[..n]
+                .iter()
+                .map(|v| v + Vector::<2>::new(3.0, 0.0))
+                .collect(),
+            wall_frame: (0..10).map(frame).collect(),
+            u,
+            x,
+            n_fluid: n,
+        };
+        let g = BoxGeometry {
+            min: Vector::<2>::zeros(),
+            max: Vector::<2>::from_element(1.0),
+            periodic: [false; 2],
+        };
+        (p, g)
+    }
+
+    #[test]
+    fn records_carry_every_field_and_land_in_the_layout_whatever_their_order() {
+        let (all, _) = line();
+        let mut recs = vec![];
+        for i in (0..all.len()).rev() {
+            push_record(&mut recs, &all, i as u64, i);
+        }
+        let local = LocalParticles::<2>::from_records(2, &recs, &[]);
+        assert_eq!(local.particles.n_fluid, 40);
+        assert_eq!(local.id, (0..50).collect::<Vec<u64>>());
+        assert_eq!(local.particles.x, all.x);
+        assert_eq!(local.particles.u, all.u);
+        assert_eq!(local.particles.type_id, all.type_id);
+        assert_eq!(local.particles.x_unwrapped, all.x_unwrapped);
+        assert_eq!(local.particles.wall_frame, all.wall_frame);
+        assert!(local.ghost.iter().all(|g| !g));
+        // odd ids as ghosts: [owned fluid | ghost fluid | owned walls | ghost walls]
+        let (mut mine, mut theirs) = (vec![], vec![]);
+        for i in 0..all.len() {
+            let out = if i % 2 == 0 { &mut mine } else { &mut theirs };
+            push_record(out, &all, i as u64, i);
+        }
+        let split = LocalParticles::<2>::from_records(2, &theirs, &mine);
+        let odd = |r: std::ops::Range<u64>| r.filter(|i| i % 2 == 1);
+        let even = |r: std::ops::Range<u64>| r.filter(|i| i % 2 == 0);
+        let expect: Vec<u64> = odd(0..40)
+            .chain(even(0..40))
+            .chain(odd(40..50))
+            .chain(even(40..50))
+            .collect();
+        assert_eq!(split.id, expect);
+        assert_eq!(split.n_owned(), 25);
+        assert_eq!(split.n_owned_fluid(), 20);
+        assert_eq!(split.particles.n_fluid, 40);
+        for (k, &id) in split.id.iter().enumerate() {
+            assert_eq!(split.ghost[k], id % 2 == 0);
+            assert_eq!(split.particles.x[k], all.x[id as usize]);
+        }
+        assert_eq!(split.particles.wall_frame[0], all.wall_frame[1]);
+    }
+
+    #[test]
+    fn one_rank_migrates_nothing_and_has_no_ghosts() {
+        let (all, g) = line();
+        let d = CellBisection { cell: 0.1 }.partition(&g, &all.x, 1);
+        let mut local = LocalParticles::own_share(&all, 2, &d, 0);
+        local.particles.x[3].x = 0.99;
+        local.migrate(&SingleProcess, &d).unwrap();
+        local.refresh_ghosts(&SingleProcess, &d, 0.2).unwrap();
+        assert_eq!(local.n_owned(), 50);
+        assert_eq!(local.particles.x[3].x, 0.99);
+        assert!(local.ghost.iter().all(|g| !g));
+    }
+
+    #[test]
+    fn a_particle_that_left_the_box_is_an_error() {
+        let (all, g) = line();
+        let d = CellBisection { cell: 0.1 }.partition(&g, &all.x, 1);
+        let mut local = LocalParticles::own_share(&all, 2, &d, 0);
+        local.particles.x[7].y = 1.5;
+        let e = local.migrate(&SingleProcess, &d).unwrap_err();
+        assert!(e.to_string().contains("particle 7"), "{e}");
+    }
+}
