@@ -11,7 +11,7 @@
 //!   ghost refresh ([`super::exchange`]).
 //!
 //! [`SingleProcess`] is the one-rank communicator: every build has it. `MpiWorld` (feature
-//! `petsc`, [`super::mpi`]) carries the same calls over the MPI that PETSc runs on. mphflow does
+//! `petsc`, `parallel::mpi`) carries the same calls over the MPI that PETSc runs on. mphflow does
 //! not write a transport of its own.
 
 use thiserror::Error;
