@@ -12,10 +12,12 @@ use mphflow::parallel::comm::{self, Communicator};
 use mphflow::parallel::exchange::LocalParticles;
 use mphflow::parallel::mpi::MpiWorld;
 use mphflow::parallel::partition::{CellBisection, Decomposition, Partitioner};
-use mphflow::particles::neighbours::BoxGeometry;
+use mphflow::particles::densities;
+use mphflow::particles::neighbours::{BoxGeometry, NeighborLists};
 use mphflow::particles::Particles;
 use mphflow::scene::fill::{fill, to_vector};
 use mphflow::scene::Scene;
+use mphflow::step::{material_table, scene_kernels};
 use std::path::Path;
 use std::process::Command;
 
@@ -87,6 +89,101 @@ fn check_share<const D: usize>(
     }
 }
 
+/// The density stage on each rank's particles, with the ghosts' values exchanged afterwards,
+/// gives every local particle (owned and ghost) the serial values of its id.
+fn check_densities<const D: usize>(
+    world: &MpiWorld,
+    local: &LocalParticles<D>,
+    all: &Particles<D>,
+    scene: &Scene,
+) {
+    let k = scene_kernels(scene);
+    let mats = material_table(scene, &k);
+    let g = BoxGeometry::<D> {
+        min: to_vector(&scene.domain.min),
+        max: to_vector(&scene.domain.max),
+        periodic: std::array::from_fn(|a| scene.periodic(a)),
+    };
+    let stage = |p: &Particles<D>| {
+        let mut nl = NeighborLists::<D>::default();
+        nl.build(&g, &p.x, k.r_max);
+        let (mut eps, mut na, mut grad) = (vec![], vec![], vec![]);
+        densities::volumetric_strain(&k, &nl, &mut eps);
+        densities::surface_densities(&k, &nl, &p.type_id, &mats, &mut na, &mut grad);
+        // one row per particle: ε, nᵃ, G
+        (0..p.len())
+            .flat_map(|i| {
+                [eps[i], na[i]]
+                    .into_iter()
+                    .chain(grad[i].iter().copied())
+                    .collect::<Vec<_>>()
+            })
+            .collect::<Vec<f64>>()
+    };
+    let w = 2 + D;
+    let serial = stage(all);
+    let mut values = stage(&local.particles);
+    local.ghost_values(world, &mut values, w).unwrap();
+    let mut worst = 0.0f64;
+    for (i, &id) in local.id.iter().enumerate() {
+        let j = id as usize;
+        for c in 0..w {
+            worst = worst.max((values[i * w + c] - serial[j * w + c]).abs());
+        }
+    }
+    assert!(
+        worst < 1e-12,
+        "rank {}: densities differ by {worst:e}",
+        world.rank()
+    );
+    assert!(
+        serial.iter().any(|v| *v != 0.0),
+        "the stage computed something"
+    );
+}
+
+/// Rows `0..N` are numbered once each over the ranks, owned ones contiguously, and a ghost
+/// carries its owner's number.
+fn check_numbering<const D: usize>(world: &MpiWorld, local: &LocalParticles<D>, n_fluid: usize) {
+    let n = local.fluid_numbering(world).unwrap();
+    assert_eq!(n.total, n_fluid);
+    assert_eq!(n.owned, local.n_owned_fluid());
+    assert_eq!(
+        &n.row[..n.owned],
+        &(n.first..n.first + n.owned).collect::<Vec<_>>()[..]
+    );
+    // every rank's (id, row) of its owned fluid, gathered: a bijection onto 0..N
+    let pairs: Vec<f64> = (0..n.owned)
+        .flat_map(|i| [local.id[i] as f64, n.row[i] as f64])
+        .collect();
+    let every: Vec<f64> = world
+        .all_gather(&comm::f64_bytes(&pairs))
+        .unwrap()
+        .iter()
+        .flat_map(|b| comm::bytes_f64(b))
+        .collect();
+    let mut row_of = vec![usize::MAX; n_fluid];
+    for p in every.chunks_exact(2) {
+        assert_eq!(
+            row_of[p[0] as usize],
+            usize::MAX,
+            "id {} numbered twice",
+            p[0]
+        );
+        row_of[p[0] as usize] = p[1] as usize;
+    }
+    let mut rows = row_of.clone();
+    rows.sort_unstable();
+    assert_eq!(rows, (0..n_fluid).collect::<Vec<_>>());
+    for i in n.owned..local.particles.n_fluid {
+        assert!(local.ghost[i]);
+        assert_eq!(
+            n.row[i], row_of[local.id[i] as usize],
+            "a ghost has its owner's row"
+        );
+    }
+}
+
 fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
     let (rank, size) = (world.rank(), world.size());
     let mut all = fill::<D>(scene);
@@ -109,6 +206,8 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
     assert_eq!(total(&local), all.len(), "migration conserves the count");
     local.refresh_ghosts(world, &d, reach).unwrap();
     check_share(&local, &all, &d, rank, reach);
+    check_densities(world, &local, &all, scene);
+    check_numbering(world, &local, all.n_fluid);
 
     // every rank moves its own particles the same way; the box is then cut anew
     let shift = |x: &mut mphflow::Vector<D>, id: u64| {

@@ -135,6 +135,24 @@ fn fold_u64(
     Ok(out)
 }
 
+/// Every rank's `value`, in rank order.
+pub fn gather_u64(comm: &dyn Communicator, value: u64) -> Result<Vec<u64>, CommError> {
+    let parts = comm.all_gather(&value.to_ne_bytes())?;
+    parts
+        .iter()
+        .enumerate()
+        .map(|(r, b)| {
+            b.as_slice()
+                .try_into()
+                .map(u64::from_ne_bytes)
+                .map_err(|_| CommError {
+                    call: "MPI_Allgatherv (gather)",
+                    message: format!("rank {r} contributed {} bytes, not one u64", b.len()),
+                })
+        })
+        .collect()
+}
+
 /// Element-wise minimum over ranks.
 pub fn min_u64(comm: &dyn Communicator, values: &[u64]) -> Result<Vec<u64>, CommError> {
     fold_u64(comm, values, u64::min)
@@ -232,6 +250,11 @@ mod tests {
         };
         assert_eq!(min_u64(&m, &[4, 4]).unwrap(), vec![2, 1]);
         assert_eq!(max_u64(&m, &[4, 4]).unwrap(), vec![5, 9]);
+        let one = Fake {
+            rank: 1,
+            others: vec![u64_bytes(&[8]), vec![], u64_bytes(&[6])],
+        };
+        assert_eq!(gather_u64(&one, 7).unwrap(), vec![8, 7, 6]);
         let stop = |flags: [u64; 3]| Fake {
             rank: 2,
             others: flags.iter().map(|f| u64_bytes(&[*f])).collect(),

@@ -30,6 +30,9 @@ pub enum ExchangeError {
     /// The transport failed.
     #[error(transparent)]
     Comm(#[from] super::comm::CommError),
+    /// Derived values were exchanged before any ghost refresh (or after a migration).
+    #[error("no ghost routes: refresh the ghosts after migrating, before exchanging their values")]
+    NoGhostRoutes,
 }
 
 /// The particles this rank holds: its own and its ghosts.
@@ -43,6 +46,32 @@ pub struct LocalParticles<const D: usize> {
     pub ghost: Vec<bool>,
     /// Types `0..n_phases` are fluid.
     pub n_phases: usize,
+    /// Who gets which of this rank's particles as ghosts, and where the ghosts that came in
+    /// sit: set by [`Self::refresh_ghosts`], used by [`Self::ghost_values`].
+    plan: Option<GhostPlan>,
+}
+
+/// The routes of the last ghost refresh, reused for derived values until the particles move.
+#[derive(Debug, Clone)]
+struct GhostPlan {
+    /// Local indices (current layout) sent to each rank.
+    sends: SendLists,
+    /// Local index of each ghost, in the order ghosts arrive (by sending rank, then in the
+    /// sender's order).
+    arrivals: Vec<usize>,
+}
+
+/// Global velocity rows of one step ([`LocalParticles::fluid_numbering`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FluidNumbering {
+    /// This rank's first row: its rows are `first..first + owned`.
+    pub first: usize,
+    /// Owned fluid particles (rows) of this rank.
+    pub owned: usize,
+    /// Fluid particles (rows) of all ranks.
+    pub total: usize,
+    /// Global row of each local fluid particle, owned and ghost (`[0, n_fluid)`).
+    pub row: Vec<usize>,
 }
 
 /// Values per particle record.
@@ -72,7 +101,7 @@ impl<const D: usize> LocalParticles<D> {
         for &i in indices {
             push_record(&mut records, all, i as u64, i);
         }
-        Self::from_records(n_phases, &records, &[])
+        Self::from_records(n_phases, &records, &[]).0
     }
 
     /// Number of particles this rank owns (fluid and wall).
@@ -115,7 +144,7 @@ impl<const D: usize> LocalParticles<D> {
                 push_record(&mut stay, &self.particles, self.id[i], i);
             }
         }
-        *self = Self::from_records(self.n_phases, &[stay, got.concat()].concat(), &[]);
+        *self = Self::from_records(self.n_phases, &[stay, got.concat()].concat(), &[]).0;
         Ok(())
     }
 
@@ -135,8 +164,80 @@ impl<const D: usize> LocalParticles<D> {
         for &i in &owned {
             push_record(&mut mine, &self.particles, self.id[i], i);
         }
-        *self = Self::from_records(self.n_phases, &mine, &ghosts);
+        let (mut next, at) = Self::from_records(self.n_phases, &mine, &ghosts);
+        // the k-th owned record sits at at[k] now; the ghosts' arrivals follow them
+        let sends = lists
+            .into_iter()
+            .map(|(r, list)| (r, list.into_iter().map(|k| at[k]).collect()))
+            .collect();
+        next.plan = Some(GhostPlan {
+            sends,
+            arrivals: at[owned.len()..].to_vec(),
+        });
+        *self = next;
         Ok(())
+    }
+
+    /// Copies each owned particle's `width` values in `values` (`width` per local particle,
+    /// local order) to the ranks that hold it as a ghost: the exchange of ε, nᵃ and G after the
+    /// density stage. Uses the routes of the last [`Self::refresh_ghosts`].
+    pub fn ghost_values(
+        &self,
+        comm: &dyn Communicator,
+        values: &mut [f64],
+        width: usize,
+    ) -> Result<(), ExchangeError> {
+        assert_eq!(
+            values.len(),
+            width * self.id.len(),
+            "width values per particle"
+        );
+        let plan = self.plan.as_ref().ok_or(ExchangeError::NoGhostRoutes)?;
+        let mut to: Vec<Vec<f64>> = vec![vec![]; comm.size()];
+        for (rank, list) in &plan.sends {
+            for &i in list {
+                to[*rank].extend_from_slice(&values[i * width..(i + 1) * width]);
+            }
+        }
+        let got = exchange_f64(comm, &to, width)?.concat();
+        if got.len() != width * plan.arrivals.len() {
+            return Err(ExchangeError::Comm(super::comm::CommError {
+                call: "MPI_Alltoallv",
+                message: format!(
+                    "{} ghost values arrived for {} ghosts of width {width}",
+                    got.len(),
+                    plan.arrivals.len()
+                ),
+            }));
+        }
+        for (k, &i) in plan.arrivals.iter().enumerate() {
+            values[i * width..(i + 1) * width].copy_from_slice(&got[k * width..(k + 1) * width]);
+        }
+        Ok(())
+    }
+
+    /// The global velocity-row numbering of this step: every rank numbers its owned fluid
+    /// particles contiguously after the lower ranks' (in id order), and learns its ghosts'
+    /// numbers from their owners. Renew it whenever the particles migrate.
+    pub fn fluid_numbering(
+        &self,
+        comm: &dyn Communicator,
+    ) -> Result<FluidNumbering, ExchangeError> {
+        let counts = super::comm::gather_u64(comm, self.n_owned_fluid() as u64)?;
+        let first = counts[..comm.rank()].iter().sum::<u64>() as usize;
+        let total = counts.iter().sum::<u64>() as usize;
+        // owned fluid come first in the layout; ghosts and walls get theirs from the owner
+        let mut row: Vec<f64> = (0..self.id.len()).map(|i| (first + i) as f64).collect();
+        self.ghost_values(comm, &mut row, 1)?;
+        Ok(FluidNumbering {
+            first,
+            owned: self.n_owned_fluid(),
+            total,
+            row: row[..self.particles.n_fluid]
+                .iter()
+                .map(|&r| r as usize)
+                .collect(),
+        })
     }
 
     /// Sends the records of `owned[k]` for every `k` in each list to its rank; returns what
@@ -157,17 +258,23 @@ impl<const D: usize> LocalParticles<D> {
         Ok(exchange_f64(comm, &to, record_width(D))?)
     }
 
-    /// Builds the layout of the module doc from owned and ghost records.
-    fn from_records(n_phases: usize, owned: &[f64], ghosts: &[f64]) -> Self {
+    /// Builds the layout of the module doc from owned and ghost records; also returns where
+    /// each record landed (owned records first, then ghosts, in the order given).
+    fn from_records(n_phases: usize, owned: &[f64], ghosts: &[f64]) -> (Self, Vec<usize>) {
         let w = record_width(D);
-        // (is wall, is ghost, id, record)
-        let mut rows: Vec<(bool, bool, u64, &[f64])> = owned
+        // (is wall, is ghost, id, record, input position)
+        let mut rows: Vec<(bool, bool, u64, &[f64], usize)> = owned
             .chunks_exact(w)
             .map(|r| (false, r))
             .chain(ghosts.chunks_exact(w).map(|r| (true, r)))
-            .map(|(g, r)| ((r[1] as usize) >= n_phases, g, r[0] as u64, r))
+            .enumerate()
+            .map(|(k, (g, r))| ((r[1] as usize) >= n_phases, g, r[0] as u64, r, k))
             .collect();
-        rows.sort_unstable_by_key(|&(wall, g, id, _)| (wall, g, id));
+        rows.sort_unstable_by_key(|&(wall, g, id, _, _)| (wall, g, id));
+        let mut at = vec![0; rows.len()];
+        for (i, row) in rows.iter().enumerate() {
+            at[row.4] = i;
+        }
         let n_fluid = rows.iter().take_while(|r| !r.0).count();
         let v = |r: &[f64], at: usize| Vector::<D>::from_fn(|k, _| r[at + k]);
         let mut p = Particles {
@@ -178,7 +285,7 @@ impl<const D: usize> LocalParticles<D> {
             x_unwrapped: Vec::with_capacity(n_fluid),
             wall_frame: Vec::with_capacity(rows.len() - n_fluid),
         };
-        for (k, &(wall, _, _, r)) in rows.iter().enumerate() {
+        for (k, &(wall, _, _, r, _)) in rows.iter().enumerate() {
             p.type_id.push(r[1] as u16);
             p.x.push(v(r, 2));
             p.u.push(v(r, 2 + D));
@@ -193,12 +300,14 @@ impl<const D: usize> LocalParticles<D> {
                 });
             }
         }
-        LocalParticles {
+        let local = LocalParticles {
             particles: p,
             id: rows.iter().map(|r| r.2).collect(),
             ghost: rows.iter().map(|r| r.1).collect(),
             n_phases,
-        }
+            plan: None,
+        };
+        (local, at)
     }
 }
 
@@ -270,7 +379,7 @@ mod tests {
         for i in (0..all.len()).rev() {
             push_record(&mut recs, &all, i as u64, i);
         }
-        let local = LocalParticles::<2>::from_records(2, &recs, &[]);
+        let local = LocalParticles::<2>::from_records(2, &recs, &[]).0;
         assert_eq!(local.particles.n_fluid, 40);
         assert_eq!(local.id, (0..50).collect::<Vec<u64>>());
         assert_eq!(local.particles.x, all.x);
@@ -285,7 +394,7 @@ mod tests {
             let out = if i % 2 == 0 { &mut mine } else { &mut theirs };
             push_record(out, &all, i as u64, i);
         }
-        let split = LocalParticles::<2>::from_records(2, &theirs, &mine);
+        let split = LocalParticles::<2>::from_records(2, &theirs, &mine).0;
         let odd = |r: std::ops::Range<u64>| r.filter(|i| i % 2 == 1);
         let even = |r: std::ops::Range<u64>| r.filter(|i| i % 2 == 0);
         let expect: Vec<u64> = odd(0..40)
@@ -315,6 +424,27 @@ mod tests {
         assert_eq!(local.n_owned(), 50);
         assert_eq!(local.particles.x[3].x, 0.99);
         assert!(local.ghost.iter().all(|g| !g));
+    }
+
+    #[test]
+    fn ghost_values_need_routes_and_one_rank_numbers_its_fluid_in_order() {
+        let (all, g) = line();
+        let d = CellBisection { cell: 0.1 }.partition(&g, &all.x, 1);
+        let mut local = LocalParticles::own_share(&all, 2, &d, 0);
+        let mut v = vec![1.0; 50];
+        let e = local.ghost_values(&SingleProcess, &mut v, 1).unwrap_err();
+        assert!(matches!(e, ExchangeError::NoGhostRoutes), "{e}");
+        local.refresh_ghosts(&SingleProcess, &d, 0.2).unwrap();
+        local.ghost_values(&SingleProcess, &mut v, 1).unwrap();
+        assert_eq!(v, vec![1.0; 50]);
+        let n = local.fluid_numbering(&SingleProcess).unwrap();
+        assert_eq!((n.first, n.owned, n.total), (0, 40, 40));
+        assert_eq!(n.row, (0..40).collect::<Vec<_>>());
+        local.migrate(&SingleProcess, &d).unwrap();
+        assert!(
+            local.fluid_numbering(&SingleProcess).is_err(),
+            "a migration drops the routes"
+        );
     }
 
     #[test]
