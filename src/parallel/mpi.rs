@@ -58,6 +58,15 @@ fn displacements(counts: &[c_int], call: &'static str) -> Result<Vec<c_int>, Com
     Ok(out)
 }
 
+/// A zeroed buffer of `n` bytes with its own allocation even when `n` is 0: OpenMPI rejects a
+/// send buffer equal to the receive buffer (`MPI_ERR_ARG`), which two empty `Vec`s are (both
+/// dangling at the same address).
+fn buffer(n: usize) -> Vec<u8> {
+    let mut b = Vec::with_capacity(n.max(1));
+    b.resize(n, 0);
+    b
+}
+
 /// Splits `flat` into blocks of `counts` bytes.
 fn split(flat: &[u8], counts: &[c_int]) -> Vec<Vec<u8>> {
     let mut at = 0;
@@ -131,7 +140,7 @@ impl Communicator for MpiWorld {
         )?;
         let displs = displacements(&counts, CALL)?;
         let total: usize = counts.iter().map(|&c| c as usize).sum();
-        let mut flat = vec![0u8; total];
+        let mut flat = buffer(total);
         // SAFETY: `flat` holds the sum of `counts` bytes at `displs`; `bytes` holds `mine`.
         check(
             unsafe {
@@ -174,10 +183,11 @@ impl Communicator for MpiWorld {
             },
             "MPI_Alltoall",
         )?;
-        let send: Vec<u8> = to.concat();
+        let mut send = buffer(0);
+        to.iter().for_each(|b| send.extend_from_slice(b));
         let send_displs = displacements(&send_counts, CALL)?;
         let recv_displs = displacements(&recv_counts, CALL)?;
-        let mut recv = vec![0u8; recv_counts.iter().map(|&c| c as usize).sum()];
+        let mut recv = buffer(recv_counts.iter().map(|&c| c as usize).sum());
         // SAFETY: both buffers hold the sums of their counts at their displacements.
         check(
             unsafe {

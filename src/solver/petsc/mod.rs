@@ -29,7 +29,7 @@ mod objects;
 mod runtime;
 
 pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS};
-pub use objects::{BinaryViewer, CsrArrays, IndexSet, Ksp, Mat, Vector};
+pub use objects::{BinaryViewer, BlockRows, CsrArrays, IndexSet, Ksp, Mat, Vector};
 pub use runtime::{
     clear_option, finalize, initialize, initialize_for_tests, initialize_ranks, options_left,
     set_option, PetscError,
@@ -175,6 +175,28 @@ impl PetscKsp {
             return self.report(0, 0.0, (true, "CONVERGED_ATOL".into()));
         }
         let a = Mat::from_block_csr(&system.matrix)?;
+        let (mut xv, mut bv) = a.create_vecs()?;
+        bv.copy_from(&system.rhs)?;
+        self.run(&a, &mut xv, &bv, x, n)?;
+        let (iterations, converged, reason) = self.ksp.outcome()?;
+        // The KSP's own norm may be the preconditioned one (GMRES, left preconditioning).
+        let relative_residual = system.relative_residual(x);
+        self.report(iterations, relative_residual, (converged, reason))
+    }
+}
+
+impl PetscKsp {
+    /// One KSP solve of `a` with right-hand side `bv` and initial guess `x` (this rank's
+    /// part), the answer written back to `x` and left in `xv`; `n` is the global number of
+    /// unknowns.
+    fn run(
+        &mut self,
+        a: &Mat,
+        xv: &mut Vector,
+        bv: &Vector,
+        x: &mut [f64],
+        n: usize,
+    ) -> Result<(), PetscError> {
         if self.last_unknowns.is_some_and(|m| m != n) {
             // PETSc cannot change operator sizes on a set-up KSP.
             // SAFETY: valid KSP; keeps its type and options.
@@ -188,8 +210,6 @@ impl PetscKsp {
         } else {
             ffi::PetscBool::PETSC_TRUE
         };
-        let (mut xv, mut bv) = a.create_vecs()?;
-        bv.copy_from(&system.rhs)?;
         xv.copy_from(x)?;
         // SAFETY: valid KSP, Mat and Vecs; the KSP takes its own reference to the Mat.
         unsafe {
@@ -202,11 +222,53 @@ impl PetscKsp {
         } else {
             self.solves_since_setup.unwrap_or(0) + 1
         });
-        xv.copy_to(x)?;
+        xv.copy_to(x)
+    }
+
+    /// Solves the block rows this rank owns (issue 17) of a velocity system assembled on its
+    /// local particles, owned fluid first: rows `0..rows.owned` of `system` go into a
+    /// distributed AIJ matrix (MPIAIJ with block size `dim`) in the global numbering `rows`,
+    /// with every option of the single-rank path. `x` holds this rank's `dim · rows.owned`
+    /// unknowns: the initial guess, then the answer. Every rank must call it together. The
+    /// reported residual is the true `‖b − A x‖ / ‖b‖` over all ranks.
+    pub fn solve_block_rows(
+        &mut self,
+        system: &VelocitySystem,
+        rows: &BlockRows,
+        x: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        check_finite(system)?;
+        let d = system.dim;
+        let n_local = d * rows.owned;
+        if x.len() != n_local || system.rhs.len() < n_local || system.matrix.bs != d {
+            return Err(SolverError::Backend(format!(
+                "inconsistent distributed system: {} owned block rows of size {d}, block size {}, rhs length {}, initial guess length {}",
+                rows.owned,
+                system.matrix.bs,
+                system.rhs.len(),
+                x.len()
+            )));
+        }
+        let a = Mat::from_block_rows(&system.matrix, rows, true)?;
+        let (mut xv, mut bv) = a.create_vecs()?;
+        bv.copy_from(&system.rhs[..n_local])?;
+        let b_norm = bv.norm()?;
+        if b_norm == 0.0 {
+            x.iter_mut().for_each(|v| *v = 0.0);
+            return Ok(self.report(0, 0.0, (true, "CONVERGED_ATOL".into()))?);
+        }
+        // `-ksp_diagonal_scale` leaves A and b scaled after the solve unless told to undo it;
+        // the true residual below needs them as assembled.
+        // SAFETY: valid KSP.
+        check(unsafe { ffi::KSPSetDiagonalScaleFix(self.ksp.0, ffi::PetscBool::PETSC_TRUE) })
+            .map_err(SolverError::from)?;
+        self.run(&a, &mut xv, &bv, x, d * rows.total)?;
         let (iterations, converged, reason) = self.ksp.outcome()?;
-        // The KSP's own norm may be the preconditioned one (GMRES, left preconditioning).
-        let relative_residual = system.relative_residual(x);
-        self.report(iterations, relative_residual, (converged, reason))
+        let (mut r, _) = a.create_vecs()?;
+        a.mult(&xv, &mut r)?;
+        r.subtract_from(&bv)?;
+        let relative_residual = r.norm()? / b_norm;
+        Ok(self.report(iterations, relative_residual, (converged, reason))?)
     }
 }
 

@@ -29,11 +29,11 @@ fn petsc_int(value: usize, what: &str) -> Result<ffi::PetscInt, PetscError> {
 pub struct Mat(pub(crate) ffi::Mat);
 
 /// Every (block) row's columns ascend and lie within the square matrix.
-fn check_columns(a: &BlockCsr) -> Result<(), PetscError> {
-    let rows = a.block_rows();
-    for i in 0..rows {
+fn check_columns(a: &BlockCsr, n_cols: usize) -> Result<(), PetscError> {
+    for i in 0..a.block_rows() {
         let cols = a.row_cols(i);
-        if cols.last().is_some_and(|&c| c as usize >= rows) || cols.windows(2).any(|w| w[0] >= w[1])
+        if cols.last().is_some_and(|&c| c as usize >= n_cols)
+            || cols.windows(2).any(|w| w[0] >= w[1])
         {
             return Err(PetscError::wrapper(format!(
                 "block row {i} has columns out of range or not ascending"
@@ -192,6 +192,32 @@ unsafe extern "C" fn shell_mult_transpose(
     unsafe { shell_product(m, x, y, true) }
 }
 
+/// Which block rows of a [`BlockCsr`] one rank puts into a distributed Mat, and the global
+/// number of each of its local blocks ([`Mat::from_block_rows`]).
+#[derive(Debug, Clone, Copy)]
+pub struct BlockRows<'a> {
+    /// Local block rows `0..owned` are this rank's.
+    pub owned: usize,
+    /// Global number of this rank's first row: its rows are `first..first + owned`.
+    pub first: usize,
+    /// Block rows over all ranks.
+    pub total: usize,
+    /// Global number of each local block row and column; `None` is the identity (one rank).
+    pub global: Option<&'a [usize]>,
+}
+
+impl BlockRows<'_> {
+    /// All of `a` on one rank.
+    pub fn whole(a: &BlockCsr) -> Self {
+        BlockRows {
+            owned: a.block_rows(),
+            first: 0,
+            total: a.block_rows(),
+            global: None,
+        }
+    }
+}
+
 impl Drop for Mat {
     fn drop(&mut self) {
         if running() {
@@ -309,29 +335,60 @@ impl Mat {
     }
 
     fn from_block_csr_marked(a: &BlockCsr, spd: bool) -> Result<Mat, PetscError> {
-        let (bs, rows) = (a.bs, a.block_rows());
+        Mat::from_block_rows(a, &BlockRows::whole(a), spd)
+    }
+
+    /// The distributed form of [`Mat::from_block_csr`] (MPIAIJ on several ranks): this rank
+    /// contributes block rows `0..rows.owned` of `a`, as global rows `rows.first..`, with every
+    /// local block column renumbered through `rows.global`. Preallocation is exact, split into
+    /// the blocks whose columns this rank owns and the rest.
+    pub fn from_block_rows(a: &BlockCsr, rows: &BlockRows, spd: bool) -> Result<Mat, PetscError> {
+        let bs = a.bs;
         if bs == 0 || a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() * bs * bs
         {
             return Err(PetscError::wrapper(
                 "malformed block matrix (block size, row_ptr or values length)",
             ));
         }
-        let n = petsc_int(rows * bs, "matrix rows")?;
-        let mut diagonal = Vec::with_capacity(rows);
-        let mut upper = Vec::with_capacity(rows);
-        check_columns(a)?;
-        for i in 0..rows {
-            let cols = a.row_cols(i);
-            diagonal.push(petsc_int(cols.len(), "blocks per row")?);
-            upper.push(petsc_int(
-                cols.iter().filter(|&&c| c as usize >= i).count(),
-                "blocks per row",
-            )?);
+        let local_cols = rows.global.map_or(a.block_rows(), <[usize]>::len);
+        if rows.owned > a.block_rows() || rows.first + rows.owned > rows.total {
+            return Err(PetscError::wrapper(format!(
+                "{} owned block rows from {} of {} global rows do not fit a matrix of {} block rows",
+                rows.owned,
+                rows.first,
+                rows.total,
+                a.block_rows()
+            )));
         }
+        check_columns(a, local_cols)?;
+        let global = |c: usize| rows.global.map_or(c, |g| g[c]);
+        let mine = rows.first..rows.first + rows.owned;
+        let (mut diagonal, mut off) = (vec![], vec![]);
+        let (mut diagonal_upper, mut off_upper) = (vec![], vec![]);
+        for i in 0..rows.owned {
+            let gi = global(i);
+            let (mut d, mut o, mut du, mut ou) = (0usize, 0usize, 0usize, 0usize);
+            for &c in a.row_cols(i) {
+                let gc = global(c as usize);
+                if mine.contains(&gc) {
+                    d += 1;
+                    du += (gc >= gi) as usize;
+                } else {
+                    o += 1;
+                    ou += (gc > gi) as usize;
+                }
+            }
+            diagonal.push(petsc_int(d, "blocks per row")?);
+            off.push(petsc_int(o, "blocks per row")?);
+            diagonal_upper.push(petsc_int(du, "blocks per row")?);
+            off_upper.push(petsc_int(ou, "blocks per row")?);
+        }
+        let n_local = petsc_int(rows.owned * bs, "matrix rows")?;
+        let n = petsc_int(rows.total * bs, "matrix rows")?;
         let m = Mat::create()?;
-        // SAFETY: m is a fresh Mat; the count arrays have one entry per block row.
+        // SAFETY: m is a fresh Mat; the count arrays have one entry per owned block row.
         unsafe {
-            check(ffi::MatSetSizes(m.0, n, n, n, n))?;
+            check(ffi::MatSetSizes(m.0, n_local, n_local, n, n))?;
             check(ffi::MatSetBlockSize(m.0, petsc_int(bs, "block size")?))?;
             check(ffi::MatSetType(m.0, ffi::MATAIJ.as_ptr() as _))?;
             check(ffi::MatSetFromOptions(m.0))?;
@@ -339,9 +396,9 @@ impl Mat {
                 m.0,
                 bs as ffi::PetscInt,
                 diagonal.as_ptr(),
-                ptr::null(),
-                upper.as_ptr(),
-                ptr::null(),
+                off.as_ptr(),
+                diagonal_upper.as_ptr(),
+                off_upper.as_ptr(),
             ))?;
             check(ffi::MatSetOption(
                 m.0,
@@ -359,9 +416,11 @@ impl Mat {
         }
         let mut cols: Vec<ffi::PetscInt> = Vec::new();
         let mut values: Vec<f64> = Vec::new();
-        for i in 0..rows {
+        for i in 0..rows.owned {
             cols.clear();
-            cols.extend(a.row_cols(i).iter().map(|&c| c as ffi::PetscInt));
+            for &c in a.row_cols(i) {
+                cols.push(petsc_int(global(c as usize), "block column")?);
+            }
             // MatSetValuesBlocked takes the block row as one row-major bs × (blocks·bs) array:
             // scalar row r holds row r of every block in turn, not block after block.
             let blocks = a.row_values(i);
@@ -371,7 +430,7 @@ impl Mat {
                     values.extend_from_slice(&block[r * bs..(r + 1) * bs]);
                 }
             }
-            let row = i as ffi::PetscInt;
+            let row = petsc_int(global(i), "block row")?;
             // SAFETY: `cols` has `cols.len()` block columns and `values` bs·bs values per block.
             check(unsafe {
                 ffi::MatSetValuesBlocked(
@@ -538,7 +597,7 @@ impl Vector {
         Ok(n as usize)
     }
 
-    /// Copies `values` into the vector (lengths must match).
+    /// Copies `values` into this rank's part of the vector (lengths must match).
     pub fn copy_from(&mut self, values: &[f64]) -> Result<(), PetscError> {
         self.expect_len(values.len())?;
         let mut data: *mut ffi::PetscScalar = ptr::null_mut();
@@ -552,7 +611,7 @@ impl Vector {
         }
     }
 
-    /// Copies the vector into `out` (lengths must match).
+    /// Copies this rank's part of the vector into `out` (lengths must match).
     pub fn copy_to(&self, out: &mut [f64]) -> Result<(), PetscError> {
         self.expect_len(out.len())?;
         let mut data: *const ffi::PetscScalar = ptr::null();
@@ -566,8 +625,30 @@ impl Vector {
         }
     }
 
+    /// Length of this rank's part (the whole length on one rank).
+    pub fn local_size(&self) -> Result<usize, PetscError> {
+        let mut n: ffi::PetscInt = 0;
+        // SAFETY: valid Vec and out-pointer.
+        check(unsafe { ffi::VecGetLocalSize(self.0, &mut n) })?;
+        Ok(n as usize)
+    }
+
+    /// `‖v‖₂` over all ranks.
+    pub fn norm(&self) -> Result<f64, PetscError> {
+        let mut r: ffi::PetscReal = 0.0;
+        // SAFETY: valid Vec and out-pointer.
+        check(unsafe { ffi::VecNorm(self.0, ffi::NormType::NORM_2, &mut r) })?;
+        Ok(r)
+    }
+
+    /// `self = b − self` (`VecAYPX` with α = −1).
+    pub fn subtract_from(&mut self, b: &Vector) -> Result<(), PetscError> {
+        // SAFETY: valid Vecs of the same layout (PETSc checks).
+        check(unsafe { ffi::VecAYPX(self.0, -1.0, b.0) })
+    }
+
     fn expect_len(&self, n: usize) -> Result<(), PetscError> {
-        let len = self.size()?;
+        let len = self.local_size()?;
         if len != n {
             return Err(PetscError::wrapper(format!(
                 "vector length {len} does not match slice length {n}"

@@ -1,10 +1,17 @@
-//! Particle exchange across real MPI ranks (issue 17): `mpirun -n 2` runs [`rank_body`] of this
-//! test binary as two processes, over the MPI that PETSc runs on.
+//! The distributed layer across real MPI ranks (issue 17): `mpirun -n 2` runs [`rank_body`] of
+//! this test binary as two processes, over the MPI that PETSc runs on. On `bubble_rise` (2D)
+//! and `bubble_rise_3d`, each rank:
 //!
-//! Each rank builds the shipped scene's particles, keeps a deliberately wrong share (every
-//! other particle), and migrates. Then it must own exactly what the decomposition gives it,
-//! with every field intact, and its ghosts must be exactly `Decomposition::ghosts`. The
-//! particles then move and the box is cut anew (a rebalance), and the same must hold again.
+//! 1. builds the scene's particles, keeps a deliberately wrong share (every other particle)
+//!    and migrates: it must own exactly what the decomposition gives it, every field intact,
+//!    and its ghosts must be exactly `Decomposition::ghosts`;
+//! 2. runs the density stage on its own particles and exchanges the ghosts' values: ε, nᵃ
+//!    and G equal the serial ones;
+//! 3. numbers its velocity rows: a bijection over the ranks, ghosts carrying their owner's;
+//! 4. assembles the velocity system on its particles: its owned rows are the serial rows, and
+//!    PETSc solves them as one MPIAIJ matrix to the native CG's serial answer;
+//! 5. moves its particles and migrates under a new cut (a rebalance): step 1 holds again.
+//!
 //! The counts summed over ranks equal the scene's at every stage.
 #![cfg(feature = "petsc")]
 
@@ -17,14 +24,19 @@ use mphflow::particles::neighbours::{BoxGeometry, NeighborLists};
 use mphflow::particles::Particles;
 use mphflow::scene::fill::{fill, to_vector};
 use mphflow::scene::Scene;
+use mphflow::solver::config::{PetscSettings, Preconditioner};
+use mphflow::solver::native_cg::NativeCg;
+use mphflow::solver::petsc::{BlockRows, PetscKsp};
+use mphflow::solver::{LinearSolver, SolverSettings};
 use mphflow::step::{material_table, scene_kernels};
+use mphflow::system::{assemble_velocity_system, SystemTerms};
 use std::path::Path;
 use std::process::Command;
 
 const RANKS: usize = 2;
 
 #[test]
-fn two_ranks_exchange_particles_as_the_decomposition_says() {
+fn two_ranks_split_the_scene_and_solve_it_as_one_rank_does() {
     let out = Command::new("mpirun")
         .args(["--allow-run-as-root", "--oversubscribe", "-n"])
         .arg(RANKS.to_string())
@@ -40,7 +52,7 @@ fn two_ranks_exchange_particles_as_the_decomposition_says() {
     );
     assert!(out.status.success(), "mpirun failed:\n{text}");
     for r in 0..RANKS {
-        let line = format!("rank {r} of {RANKS}: exchange checks passed");
+        let line = format!("rank {r} of {RANKS}: all checks passed");
         assert!(text.contains(&line), "no `{line}` in:\n{text}");
     }
 }
@@ -142,6 +154,133 @@ fn check_densities<const D: usize>(
     );
 }
 
+/// A made-up intermediate velocity, the same function of position on every rank.
+fn u_star<const D: usize>(p: &Particles<D>) -> Vec<mphflow::Vector<D>> {
+    p.x[..p.n_fluid]
+        .iter()
+        .map(|x| mphflow::Vector::<D>::from_fn(|k, _| (3.0 * x[k] + 2.0 * x[D - 1 - k]).sin()))
+        .collect()
+}
+
+/// The velocity system assembled on each rank's particles has, in its owned rows, the serial
+/// system's rows; solved by PETSc as one MPIAIJ matrix over both ranks (GMRES + BoomerAMG to
+/// rtol 1e-10), it gives the native CG's serial answer.
+fn check_solve<const D: usize>(
+    world: &MpiWorld,
+    local: &LocalParticles<D>,
+    all: &Particles<D>,
+    scene: &Scene,
+) {
+    let k = scene_kernels(scene);
+    let mats = material_table(scene, &k);
+    let g = BoxGeometry::<D> {
+        min: to_vector(&scene.domain.min),
+        max: to_vector(&scene.domain.max),
+        periodic: std::array::from_fn(|a| scene.periodic(a)),
+    };
+    let terms = SystemTerms {
+        viscosity: true,
+        walls: all.n_wall() > 0,
+    };
+    let system = |p: &Particles<D>, ghosts: Option<&LocalParticles<D>>| {
+        let mut nl = NeighborLists::<D>::default();
+        nl.build(&g, &p.x, k.r_max);
+        let mut eps = vec![];
+        densities::volumetric_strain(&k, &nl, &mut eps);
+        if let Some(l) = ghosts {
+            l.ghost_values(world, &mut eps, 1).unwrap();
+        }
+        assemble_velocity_system(&k, &nl, p, &mats, &eps, &u_star(p), scene.dt, terms)
+    };
+    let serial = system(all, None);
+    let mine = system(&local.particles, Some(local));
+    let n = local.fluid_numbering(world).unwrap();
+    let (a, b) = (&serial.matrix, &mine.matrix);
+    let scale = a.values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for i in 0..n.owned {
+        let si = local.id[i] as usize;
+        let cols: Vec<u32> = b
+            .row_cols(i)
+            .iter()
+            .map(|&c| local.id[c as usize] as u32)
+            .collect();
+        let mut order: Vec<usize> = (0..cols.len()).collect();
+        order.sort_by_key(|&m| cols[m]);
+        let sorted: Vec<u32> = order.iter().map(|&m| cols[m]).collect();
+        assert_eq!(sorted, a.row_cols(si), "row of id {si}: the serial columns");
+        let bb = D * D;
+        for (m, &o) in order.iter().enumerate() {
+            let (x, y) = (
+                &b.row_values(i)[o * bb..(o + 1) * bb],
+                &a.row_values(si)[m * bb..(m + 1) * bb],
+            );
+            for (x, y) in x.iter().zip(y) {
+                assert!(
+                    (x - y).abs() <= 1e-12 * scale,
+                    "row of id {si}: {x} against {y}"
+                );
+            }
+        }
+        for c in 0..D {
+            let (x, y) = (mine.rhs[D * i + c], serial.rhs[D * si + c]);
+            assert!(
+                (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                "rhs of id {si}: {x} against {y}"
+            );
+        }
+    }
+    // the serial answer, by the native CG
+    let tight = SolverSettings {
+        rtol: 1e-13,
+        max_iterations: 100_000,
+    };
+    let mut expect = vec![0.0; serial.unknowns()];
+    let report = NativeCg::new(tight, Preconditioner::BlockJacobi)
+        .solve(&serial, &mut expect)
+        .unwrap();
+    assert!(report.converged, "{report:?}");
+    // the distributed answer, by PETSc over both ranks
+    let settings = SolverSettings {
+        rtol: 1e-10,
+        max_iterations: 10_000,
+    };
+    let mut ksp = PetscKsp::new(&settings, &PetscSettings::default()).unwrap();
+    let rows = BlockRows {
+        owned: n.owned,
+        first: n.first,
+        total: n.total,
+        global: Some(&n.row),
+    };
+    let mut got = vec![0.0; D * n.owned];
+    let report = ksp.solve_block_rows(&mine, &rows, &mut got).unwrap();
+    assert!(
+        report.converged && report.relative_residual <= 1e-10,
+        "{report:?}"
+    );
+    let big = expect.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let mut worst = 0.0f64;
+    for i in 0..n.owned {
+        let si = local.id[i] as usize;
+        for c in 0..D {
+            worst = worst.max((got[D * i + c] - expect[D * si + c]).abs());
+        }
+    }
+    assert!(
+        worst <= 1e-6 * big,
+        "rank {}: distributed solve differs by {worst:e} (max |u| {big:e}, {} iterations)",
+        world.rank(),
+        report.iterations
+    );
+    println!(
+        "rank {}: {}D solve over {} ranks, {} iterations, worst difference {:.1e} of max |u|",
+        world.rank(),
+        D,
+        world.size(),
+        report.iterations,
+        worst / big
+    );
+}
+
 /// Rows `0..N` are numbered once each over the ranks, owned ones contiguously, and a ghost
 /// carries its owner's number.
 fn check_numbering<const D: usize>(world: &MpiWorld, local: &LocalParticles<D>, n_fluid: usize) {
@@ -208,6 +347,7 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
     check_share(&local, &all, &d, rank, reach);
     check_densities(world, &local, &all, scene);
     check_numbering(world, &local, all.n_fluid);
+    check_solve(world, &local, &all, scene);
 
     // every rank moves its own particles the same way; the box is then cut anew
     let shift = |x: &mut mphflow::Vector<D>, id: u64| {
@@ -227,7 +367,7 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
 }
 
 #[test]
-#[ignore = "the body of two_ranks_exchange_particles_as_the_decomposition_says, run by mpirun (it passes on one rank too)"]
+#[ignore = "the body of two_ranks_split_the_scene_and_solve_it_as_one_rank_does, run by mpirun (it passes on one rank too)"]
 fn rank_body() {
     let world = MpiWorld::start(&["-no_signal_handler".to_string()]).unwrap();
     let cases = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases");
@@ -239,7 +379,7 @@ fn rank_body() {
     assert!(comm::any(&world, world.rank() == 0).unwrap());
     assert!(!comm::any(&world, false).unwrap());
     println!(
-        "rank {} of {}: exchange checks passed",
+        "rank {} of {}: all checks passed",
         world.rank(),
         world.size()
     );
