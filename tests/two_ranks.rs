@@ -15,6 +15,7 @@
 //! The counts summed over ranks equal the scene's at every stage.
 #![cfg(feature = "petsc")]
 
+use mphflow::parallel::assemble::local_velocity_system;
 use mphflow::parallel::comm::{self, Communicator};
 use mphflow::parallel::exchange::LocalParticles;
 use mphflow::parallel::mpi::MpiWorld;
@@ -182,18 +183,16 @@ fn check_solve<const D: usize>(
         viscosity: true,
         walls: all.n_wall() > 0,
     };
-    let system = |p: &Particles<D>, ghosts: Option<&LocalParticles<D>>| {
+    let serial = {
         let mut nl = NeighborLists::<D>::default();
-        nl.build(&g, &p.x, k.r_max);
+        nl.build(&g, &all.x, k.r_max);
         let mut eps = vec![];
         densities::volumetric_strain(&k, &nl, &mut eps);
-        if let Some(l) = ghosts {
-            l.ghost_values(world, &mut eps, 1).unwrap();
-        }
-        assemble_velocity_system(&k, &nl, p, &mats, &eps, &u_star(p), scene.dt, terms)
+        assemble_velocity_system(&k, &nl, all, &mats, &eps, &u_star(all), scene.dt, terms)
     };
-    let serial = system(all, None);
-    let mine = system(&local.particles, Some(local));
+    let p = &local.particles;
+    let mine =
+        local_velocity_system(world, local, &g, &k, &mats, &u_star(p), scene.dt, terms).unwrap();
     let n = local.fluid_numbering(world).unwrap();
     let (a, b) = (&serial.matrix, &mine.matrix);
     let scale = a.values.iter().fold(0.0f64, |m, v| m.max(v.abs()));

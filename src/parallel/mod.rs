@@ -12,10 +12,14 @@
 //!   `petsc`) `mpi::MpiWorld` over the MPI that PETSc runs on.
 //! * [`exchange`]: the particles a rank holds ([`exchange::LocalParticles`]: its own and its
 //!   ghosts, by global id), migration and the ghost refresh over a communicator.
+//! * [`assemble`]: the velocity system of one rank's particles, whose owned rows are the
+//!   serial system's; `PetscKsp::solve_block_rows` solves them over all ranks as one MPIAIJ
+//!   matrix.
 //!
-//! The distributed step (assembly into MPIAIJ, output, faults) builds on these; until it lands,
+//! The distributed step (the time loop over these, output, faults) builds on them; until it lands,
 //! `mphflow run` refuses to start as more than one rank.
 
+pub mod assemble;
 pub mod comm;
 pub mod exchange;
 pub mod halo;
