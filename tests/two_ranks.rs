@@ -16,6 +16,7 @@
 #![cfg(feature = "petsc")]
 
 use mphflow::parallel::assemble::local_velocity_system;
+use mphflow::parallel::cg::block_jacobi_cg;
 use mphflow::parallel::comm::{self, Communicator};
 use mphflow::parallel::exchange::LocalParticles;
 use mphflow::parallel::mpi::MpiWorld;
@@ -234,10 +235,10 @@ fn check_solve<const D: usize>(
         max_iterations: 100_000,
     };
     let mut expect = vec![0.0; serial.unknowns()];
-    let report = NativeCg::new(tight, Preconditioner::BlockJacobi)
+    let serial_cg = NativeCg::new(tight.clone(), Preconditioner::BlockJacobi)
         .solve(&serial, &mut expect)
         .unwrap();
-    assert!(report.converged, "{report:?}");
+    assert!(serial_cg.converged, "{serial_cg:?}");
     // the distributed answer, by PETSc over both ranks
     let settings = SolverSettings {
         rtol: 1e-10,
@@ -270,13 +271,39 @@ fn check_solve<const D: usize>(
         world.rank(),
         report.iterations
     );
+    // the native block-Jacobi CG over the ranks, to the serial CG's tolerance
+    let mut cg = vec![0.0; D * n.owned];
+    let distributed = block_jacobi_cg(world, local, &mine, &mut cg, &tight).unwrap();
+    assert!(distributed.converged, "{distributed:?}");
+    // the same iteration in exact arithmetic: only the order of additions differs
+    assert!(
+        distributed.iterations.abs_diff(serial_cg.iterations) <= 2,
+        "{} iterations over the ranks against {} serial",
+        distributed.iterations,
+        serial_cg.iterations
+    );
+    let mut worst_cg = 0.0f64;
+    for i in 0..n.owned {
+        let si = local.id[i] as usize;
+        for c in 0..D {
+            worst_cg = worst_cg.max((cg[D * i + c] - expect[D * si + c]).abs());
+        }
+    }
+    assert!(
+        worst_cg <= 1e-9 * big,
+        "rank {}: distributed CG differs by {worst_cg:e}",
+        world.rank()
+    );
     println!(
-        "rank {}: {}D solve over {} ranks, {} iterations, worst difference {:.1e} of max |u|",
+        "rank {}: {}D over {} ranks: PETSc {} iterations, worst {:.1e} of max |u|; CG {} iterations (serial {}), worst {:.1e}",
         world.rank(),
         D,
         world.size(),
         report.iterations,
-        worst / big
+        worst / big,
+        distributed.iterations,
+        serial_cg.iterations,
+        worst_cg / big
     );
 }
 

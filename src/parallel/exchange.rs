@@ -178,39 +178,42 @@ impl<const D: usize> LocalParticles<D> {
         Ok(())
     }
 
-    /// Copies each owned particle's `width` values in `values` (`width` per local particle,
-    /// local order) to the ranks that hold it as a ghost: the exchange of ε, nᵃ and G after the
-    /// density stage. Uses the routes of the last [`Self::refresh_ghosts`].
+    /// Copies each owned particle's `width` values in `values` to the ranks that hold it as a
+    /// ghost: the exchange of ε, nᵃ and G after the density stage. `values` holds `width`
+    /// values per local particle, or per local fluid particle (`[0, n_fluid)`: the velocity
+    /// unknowns), in local order. Uses the routes of the last [`Self::refresh_ghosts`].
     pub fn ghost_values(
         &self,
         comm: &dyn Communicator,
         values: &mut [f64],
         width: usize,
     ) -> Result<(), ExchangeError> {
-        assert_eq!(
-            values.len(),
-            width * self.id.len(),
-            "width values per particle"
+        let n = values.len() / width.max(1);
+        assert!(
+            values.len() == width * n && (n == self.id.len() || n == self.particles.n_fluid),
+            "width values per particle, or per fluid particle"
         );
         let plan = self.plan.as_ref().ok_or(ExchangeError::NoGhostRoutes)?;
+        // a fluid-only vector skips the walls on both sides: wall or fluid is the particle's own
         let mut to: Vec<Vec<f64>> = vec![vec![]; comm.size()];
         for (rank, list) in &plan.sends {
-            for &i in list {
+            for &i in list.iter().filter(|&&i| i < n) {
                 to[*rank].extend_from_slice(&values[i * width..(i + 1) * width]);
             }
         }
         let got = exchange_f64(comm, &to, width)?.concat();
-        if got.len() != width * plan.arrivals.len() {
+        let arrivals: Vec<usize> = plan.arrivals.iter().copied().filter(|&i| i < n).collect();
+        if got.len() != width * arrivals.len() {
             return Err(ExchangeError::Comm(super::comm::CommError {
                 call: "MPI_Alltoallv",
                 message: format!(
                     "{} ghost values arrived for {} ghosts of width {width}",
                     got.len(),
-                    plan.arrivals.len()
+                    arrivals.len()
                 ),
             }));
         }
-        for (k, &i) in plan.arrivals.iter().enumerate() {
+        for (k, &i) in arrivals.iter().enumerate() {
             values[i * width..(i + 1) * width].copy_from_slice(&got[k * width..(k + 1) * width]);
         }
         Ok(())

@@ -15,11 +15,14 @@
 //! * [`assemble`]: the velocity system of one rank's particles, whose owned rows are the
 //!   serial system's; `PetscKsp::solve_block_rows` solves them over all ranks as one MPIAIJ
 //!   matrix.
+//! * [`cg`]: the native block-Jacobi CG over ranks, on the same rows (dot products folded in
+//!   rank order).
 //!
 //! The distributed step (the time loop over these, output, faults) builds on them; until it lands,
 //! `mphflow run` refuses to start as more than one rank.
 
 pub mod assemble;
+pub mod cg;
 pub mod comm;
 pub mod exchange;
 pub mod halo;
