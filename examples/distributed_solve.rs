@@ -19,13 +19,12 @@ use mphflow::parallel::comm::{self, Communicator};
 use mphflow::parallel::exchange::LocalParticles;
 use mphflow::parallel::mpi::MpiWorld;
 use mphflow::parallel::partition::{CellBisection, Partitioner};
-use mphflow::particles::neighbours::BoxGeometry;
 use mphflow::scene::fill::{fill, to_vector};
 use mphflow::scene::Scene;
 use mphflow::solver::config::PetscSettings;
-use mphflow::solver::petsc::{BlockRows, PetscKsp};
+use mphflow::solver::petsc::PetscKsp;
 use mphflow::solver::{split_petsc_args, SolverSettings};
-use mphflow::step::{material_table, scene_kernels};
+use mphflow::step::{box_geometry, material_table, scene_kernels};
 use mphflow::system::SystemTerms;
 use std::path::Path;
 use std::time::Instant;
@@ -41,11 +40,7 @@ fn slowest(world: &MpiWorld, seconds: f64) -> anyhow::Result<f64> {
 
 fn run<const D: usize>(world: &MpiWorld, scene: &Scene, repeat: usize) -> anyhow::Result<()> {
     let all = fill::<D>(scene);
-    let geometry = BoxGeometry::<D> {
-        min: to_vector(&scene.domain.min),
-        max: to_vector(&scene.domain.max),
-        periodic: std::array::from_fn(|k| scene.periodic(k)),
-    };
+    let geometry = box_geometry::<D>(scene);
     let k = scene_kernels(scene);
     let mats = material_table(scene, &k);
     let d = CellBisection { cell: k.r_max }.partition(&geometry, &all.x, world.size());
@@ -78,12 +73,7 @@ fn run<const D: usize>(world: &MpiWorld, scene: &Scene, repeat: usize) -> anyhow
             world, &local, &geometry, &k, &mats, &u_star, scene.dt, terms,
         )?;
         assembly = assembly.min(slowest(world, t.elapsed().as_secs_f64())?);
-        let rows = BlockRows {
-            owned: numbering.owned,
-            first: numbering.first,
-            total: numbering.total,
-            global: Some(&numbering.row),
-        };
+        let rows = numbering.block_rows();
         let mut x = vec![0.0; D * numbering.owned];
         let t = Instant::now();
         let report = ksp.solve_block_rows(&system, &rows, &mut x)?;

@@ -8,18 +8,14 @@
 //! `cargo run --release --example halo_fraction -- SCENE.toml [--set KEY=VALUE].. RANKS..`
 
 use mphflow::parallel::partition::{CellBisection, Partitioner};
-use mphflow::particles::neighbours::BoxGeometry;
-use mphflow::scene::fill::{fill, to_vector};
+use mphflow::scene::fill::fill;
 use mphflow::scene::Scene;
+use mphflow::step::box_geometry;
 use std::path::Path;
 
 fn table<const D: usize>(scene: &Scene, ranks: &[usize]) {
     let p = fill::<D>(scene);
-    let g = BoxGeometry::<D> {
-        min: to_vector(&scene.domain.min),
-        max: to_vector(&scene.domain.max),
-        periodic: std::array::from_fn(|k| scene.periodic(k)),
-    };
+    let g = box_geometry::<D>(scene);
     let r_max = scene.r_max();
     let part = CellBisection { cell: r_max };
     println!(

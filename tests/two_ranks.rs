@@ -22,15 +22,16 @@ use mphflow::parallel::exchange::LocalParticles;
 use mphflow::parallel::mpi::MpiWorld;
 use mphflow::parallel::partition::{CellBisection, Decomposition, Partitioner};
 use mphflow::particles::densities;
+use mphflow::particles::kernel::Kernels;
 use mphflow::particles::neighbours::{BoxGeometry, NeighborLists};
-use mphflow::particles::Particles;
-use mphflow::scene::fill::{fill, to_vector};
+use mphflow::particles::{MaterialTable, Particles};
+use mphflow::scene::fill::fill;
 use mphflow::scene::Scene;
 use mphflow::solver::config::{PetscSettings, Preconditioner};
 use mphflow::solver::native_cg::NativeCg;
-use mphflow::solver::petsc::{BlockRows, PetscKsp};
+use mphflow::solver::petsc::PetscKsp;
 use mphflow::solver::{LinearSolver, SolverSettings};
-use mphflow::step::{material_table, scene_kernels};
+use mphflow::step::{box_geometry, material_table, scene_kernels};
 use mphflow::system::{assemble_velocity_system, SystemTerms};
 use std::path::Path;
 use std::process::Command;
@@ -57,6 +58,14 @@ fn two_ranks_split_the_scene_and_solve_it_as_one_rank_does() {
         let line = format!("rank {r} of {RANKS}: all checks passed");
         assert!(text.contains(&line), "no `{line}` in:\n{text}");
     }
+}
+
+/// What every check of one scene shares.
+struct Case<'a, const D: usize> {
+    scene: &'a Scene,
+    kernels: Kernels,
+    materials: MaterialTable,
+    geometry: BoxGeometry<D>,
 }
 
 /// Checks that `local` holds exactly the particles `d` gives `rank` (owned) and its halo
@@ -109,21 +118,15 @@ fn check_densities<const D: usize>(
     world: &MpiWorld,
     local: &LocalParticles<D>,
     all: &Particles<D>,
-    scene: &Scene,
+    c: &Case<D>,
 ) {
-    let k = scene_kernels(scene);
-    let mats = material_table(scene, &k);
-    let g = BoxGeometry::<D> {
-        min: to_vector(&scene.domain.min),
-        max: to_vector(&scene.domain.max),
-        periodic: std::array::from_fn(|a| scene.periodic(a)),
-    };
+    let (k, mats, g) = (&c.kernels, &c.materials, &c.geometry);
     let stage = |p: &Particles<D>| {
         let mut nl = NeighborLists::<D>::default();
-        nl.build(&g, &p.x, k.r_max);
+        nl.build(g, &p.x, k.r_max);
         let (mut eps, mut na, mut grad) = (vec![], vec![], vec![]);
-        densities::volumetric_strain(&k, &nl, &mut eps);
-        densities::surface_densities(&k, &nl, &p.type_id, &mats, &mut na, &mut grad);
+        densities::volumetric_strain(k, &nl, &mut eps);
+        densities::surface_densities(k, &nl, &p.type_id, mats, &mut na, &mut grad);
         // one row per particle: ε, nᵃ, G
         (0..p.len())
             .flat_map(|i| {
@@ -171,29 +174,23 @@ fn check_solve<const D: usize>(
     world: &MpiWorld,
     local: &LocalParticles<D>,
     all: &Particles<D>,
-    scene: &Scene,
+    c: &Case<D>,
 ) {
-    let k = scene_kernels(scene);
-    let mats = material_table(scene, &k);
-    let g = BoxGeometry::<D> {
-        min: to_vector(&scene.domain.min),
-        max: to_vector(&scene.domain.max),
-        periodic: std::array::from_fn(|a| scene.periodic(a)),
-    };
+    let dt = c.scene.dt;
+    let (k, mats, g) = (&c.kernels, &c.materials, &c.geometry);
     let terms = SystemTerms {
         viscosity: true,
         walls: all.n_wall() > 0,
     };
     let serial = {
         let mut nl = NeighborLists::<D>::default();
-        nl.build(&g, &all.x, k.r_max);
+        nl.build(g, &all.x, k.r_max);
         let mut eps = vec![];
-        densities::volumetric_strain(&k, &nl, &mut eps);
-        assemble_velocity_system(&k, &nl, all, &mats, &eps, &u_star(all), scene.dt, terms)
+        densities::volumetric_strain(k, &nl, &mut eps);
+        assemble_velocity_system(k, &nl, all, mats, &eps, &u_star(all), dt, terms)
     };
     let p = &local.particles;
-    let mine =
-        local_velocity_system(world, local, &g, &k, &mats, &u_star(p), scene.dt, terms).unwrap();
+    let mine = local_velocity_system(world, local, g, k, mats, &u_star(p), dt, terms).unwrap();
     let n = local.fluid_numbering(world).unwrap();
     let (a, b) = (&serial.matrix, &mine.matrix);
     let scale = a.values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -245,12 +242,7 @@ fn check_solve<const D: usize>(
         max_iterations: 10_000,
     };
     let mut ksp = PetscKsp::new(&settings, &PetscSettings::default()).unwrap();
-    let rows = BlockRows {
-        owned: n.owned,
-        first: n.first,
-        total: n.total,
-        global: Some(&n.row),
-    };
+    let rows = n.block_rows();
     let mut got = vec![0.0; D * n.owned];
     let report = ksp.solve_block_rows(&mine, &rows, &mut got).unwrap();
     assert!(
@@ -258,13 +250,18 @@ fn check_solve<const D: usize>(
         "{report:?}"
     );
     let big = expect.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let mut worst = 0.0f64;
-    for i in 0..n.owned {
-        let si = local.id[i] as usize;
-        for c in 0..D {
-            worst = worst.max((got[D * i + c] - expect[D * si + c]).abs());
+    // the largest difference of this rank's owned unknowns from the serial answer of their ids
+    let worst_of = |answer: &[f64]| {
+        let mut worst = 0.0f64;
+        for i in 0..n.owned {
+            let si = local.id[i] as usize;
+            for c in 0..D {
+                worst = worst.max((answer[D * i + c] - expect[D * si + c]).abs());
+            }
         }
-    }
+        worst
+    };
+    let worst = worst_of(&got);
     assert!(
         worst <= 1e-6 * big,
         "rank {}: distributed solve differs by {worst:e} (max |u| {big:e}, {} iterations)",
@@ -282,13 +279,7 @@ fn check_solve<const D: usize>(
         distributed.iterations,
         serial_cg.iterations
     );
-    let mut worst_cg = 0.0f64;
-    for i in 0..n.owned {
-        let si = local.id[i] as usize;
-        for c in 0..D {
-            worst_cg = worst_cg.max((cg[D * i + c] - expect[D * si + c]).abs());
-        }
-    }
+    let worst_cg = worst_of(&cg);
     assert!(
         worst_cg <= 1e-9 * big,
         "rank {}: distributed CG differs by {worst_cg:e}",
@@ -352,11 +343,14 @@ fn check_numbering<const D: usize>(world: &MpiWorld, local: &LocalParticles<D>, 
 fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
     let (rank, size) = (world.rank(), world.size());
     let mut all = fill::<D>(scene);
-    let g = BoxGeometry::<D> {
-        min: to_vector(&scene.domain.min),
-        max: to_vector(&scene.domain.max),
-        periodic: std::array::from_fn(|k| scene.periodic(k)),
+    let kernels = scene_kernels(scene);
+    let case = Case {
+        scene,
+        materials: material_table(scene, &kernels),
+        kernels,
+        geometry: box_geometry::<D>(scene),
     };
+    let g = case.geometry;
     let reach = scene.r_max();
     let part = CellBisection { cell: reach };
     let d = part.partition(&g, &all.x, size);
@@ -371,9 +365,9 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
     assert_eq!(total(&local), all.len(), "migration conserves the count");
     local.refresh_ghosts(world, &d, reach).unwrap();
     check_share(&local, &all, &d, rank, reach);
-    check_densities(world, &local, &all, scene);
+    check_densities(world, &local, &all, &case);
     check_numbering(world, &local, all.n_fluid);
-    check_solve(world, &local, &all, scene);
+    check_solve(world, &local, &all, &case);
 
     // every rank moves its own particles the same way; the box is then cut anew
     let shift = |x: &mut mphflow::Vector<D>, id: u64| {

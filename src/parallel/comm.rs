@@ -98,34 +98,23 @@ fn same_length<T>(parts: &[Vec<T>], len: usize, call: &'static str) -> Result<()
     }
 }
 
-/// Element-wise sum over ranks of `values`, added in rank order: the same bits on every rank.
-pub fn sum(comm: &dyn Communicator, values: &[f64]) -> Result<Vec<f64>, CommError> {
-    let parts: Vec<Vec<f64>> = comm
-        .all_gather(&f64_bytes(values))?
-        .iter()
-        .map(|b| bytes_f64(b))
-        .collect();
-    same_length(&parts, values.len(), "MPI_Allgatherv (sum)")?;
-    let mut out = parts[0].clone();
-    for p in &parts[1..] {
-        for (o, v) in out.iter_mut().zip(p) {
-            *o += v;
-        }
-    }
-    Ok(out)
-}
+/// How values of one type travel: to bytes and back.
+type Codec<T> = (fn(&[T]) -> Vec<u8>, fn(&[u8]) -> Vec<T>);
 
-fn fold_u64(
+/// Gathers every rank's `values` and folds them element-wise with `f`, rank 0 first.
+fn fold<T: Copy>(
     comm: &dyn Communicator,
-    values: &[u64],
-    f: fn(u64, u64) -> u64,
-) -> Result<Vec<u64>, CommError> {
-    let parts: Vec<Vec<u64>> = comm
-        .all_gather(&u64_bytes(values))?
+    values: &[T],
+    (encode, decode): Codec<T>,
+    f: fn(T, T) -> T,
+    call: &'static str,
+) -> Result<Vec<T>, CommError> {
+    let parts: Vec<Vec<T>> = comm
+        .all_gather(&encode(values))?
         .iter()
-        .map(|b| bytes_u64(b))
+        .map(|b| decode(b))
         .collect();
-    same_length(&parts, values.len(), "MPI_Allgatherv (min/max)")?;
+    same_length(&parts, values.len(), call)?;
     let mut out = parts[0].clone();
     for p in &parts[1..] {
         for (o, v) in out.iter_mut().zip(p) {
@@ -133,6 +122,27 @@ fn fold_u64(
         }
     }
     Ok(out)
+}
+
+/// Element-wise sum over ranks of `values`, added in rank order: the same bits on every rank.
+pub fn sum(comm: &dyn Communicator, values: &[f64]) -> Result<Vec<f64>, CommError> {
+    let codec = (
+        f64_bytes as fn(&[f64]) -> Vec<u8>,
+        bytes_f64 as fn(&[u8]) -> Vec<f64>,
+    );
+    fold(comm, values, codec, |a, b| a + b, "MPI_Allgatherv (sum)")
+}
+
+fn fold_u64(
+    comm: &dyn Communicator,
+    values: &[u64],
+    f: fn(u64, u64) -> u64,
+) -> Result<Vec<u64>, CommError> {
+    let codec = (
+        u64_bytes as fn(&[u64]) -> Vec<u8>,
+        bytes_u64 as fn(&[u8]) -> Vec<u64>,
+    );
+    fold(comm, values, codec, f, "MPI_Allgatherv (min/max)")
 }
 
 /// Every rank's `value`, in rank order.

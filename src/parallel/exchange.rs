@@ -74,6 +74,19 @@ pub struct FluidNumbering {
     pub row: Vec<usize>,
 }
 
+#[cfg(feature = "petsc")]
+impl FluidNumbering {
+    /// The rows this rank puts into a distributed PETSc matrix.
+    pub fn block_rows(&self) -> crate::solver::petsc::BlockRows<'_> {
+        crate::solver::petsc::BlockRows {
+            owned: self.owned,
+            first: self.first,
+            total: self.total,
+            global: Some(&self.row),
+        }
+    }
+}
+
 /// Values per particle record.
 pub const fn record_width(d: usize) -> usize {
     4 * d + 4
@@ -416,11 +429,17 @@ mod tests {
         assert_eq!(split.particles.wall_frame[0], all.wall_frame[1]);
     }
 
-    #[test]
-    fn one_rank_migrates_nothing_and_has_no_ghosts() {
+    /// The line's particles, all owned by the one rank of its decomposition.
+    fn one_rank() -> (Decomposition<2>, LocalParticles<2>) {
         let (all, g) = line();
         let d = CellBisection { cell: 0.1 }.partition(&g, &all.x, 1);
-        let mut local = LocalParticles::own_share(&all, 2, &d, 0);
+        let local = LocalParticles::own_share(&all, 2, &d, 0);
+        (d, local)
+    }
+
+    #[test]
+    fn one_rank_migrates_nothing_and_has_no_ghosts() {
+        let (d, mut local) = one_rank();
         local.particles.x[3].x = 0.99;
         local.migrate(&SingleProcess, &d).unwrap();
         local.refresh_ghosts(&SingleProcess, &d, 0.2).unwrap();
@@ -431,9 +450,7 @@ mod tests {
 
     #[test]
     fn ghost_values_need_routes_and_one_rank_numbers_its_fluid_in_order() {
-        let (all, g) = line();
-        let d = CellBisection { cell: 0.1 }.partition(&g, &all.x, 1);
-        let mut local = LocalParticles::own_share(&all, 2, &d, 0);
+        let (d, mut local) = one_rank();
         let mut v = vec![1.0; 50];
         let e = local.ghost_values(&SingleProcess, &mut v, 1).unwrap_err();
         assert!(matches!(e, ExchangeError::NoGhostRoutes), "{e}");
@@ -452,9 +469,7 @@ mod tests {
 
     #[test]
     fn a_particle_that_left_the_box_is_an_error() {
-        let (all, g) = line();
-        let d = CellBisection { cell: 0.1 }.partition(&g, &all.x, 1);
-        let mut local = LocalParticles::own_share(&all, 2, &d, 0);
+        let (d, mut local) = one_rank();
         local.particles.x[7].y = 1.5;
         let e = local.migrate(&SingleProcess, &d).unwrap_err();
         assert!(e.to_string().contains("particle 7"), "{e}");

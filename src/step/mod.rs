@@ -45,8 +45,8 @@ mod measures;
 mod setup;
 
 pub use errors::{StepError, MAX_LISTED};
-pub use setup::{active_effect_names, material_table, scene_kernels};
-use setup::{active_names, box_geometry};
+use setup::active_names;
+pub use setup::{active_effect_names, box_geometry, material_table, scene_kernels};
 
 /// Everything a step reads that a restart must restore bit for bit (method.md §2 "State", plus
 /// the moving-wall centres of §6 and the summed energy flows of §7).

@@ -25,7 +25,7 @@ pub fn active_effect_names(scene: &Scene) -> Vec<&'static str> {
 }
 
 /// The scene's box as the neighbour search sees it.
-pub(super) fn box_geometry<const D: usize>(scene: &Scene) -> BoxGeometry<D> {
+pub fn box_geometry<const D: usize>(scene: &Scene) -> BoxGeometry<D> {
     BoxGeometry {
         min: to_vector(&scene.domain.min),
         max: to_vector(&scene.domain.max),
