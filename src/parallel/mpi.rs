@@ -18,14 +18,10 @@ pub struct MpiWorld {
 }
 
 fn check(code: c_int, call: &'static str) -> Result<(), CommError> {
-    if code == 0 {
-        Ok(())
-    } else {
-        Err(CommError {
-            call,
-            message: format!("MPI error code {code}"),
-        })
-    }
+    petsc::check_mpi(code, call).map_err(|e| CommError {
+        call,
+        message: format!("MPI error code {}", e.code),
+    })
 }
 
 fn datatype(t: ffi::PetscDataType) -> Result<ffi::MPI_Datatype, CommError> {

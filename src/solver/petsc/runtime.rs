@@ -96,7 +96,8 @@ pub(crate) fn check(code: ffi::PetscErrorCode) -> Result<(), PetscError> {
     Err(PetscError { code, message })
 }
 
-fn check_mpi(code: c_int, call: &str) -> Result<(), PetscError> {
+/// Turns an MPI return code into a `Result` naming the call.
+pub(crate) fn check_mpi(code: c_int, call: &str) -> Result<(), PetscError> {
     if code == 0 {
         Ok(())
     } else {
