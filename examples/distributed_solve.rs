@@ -2,7 +2,8 @@
 //! (issue 17, `docs/scaling.md`): the first measurement of what a second rank buys before the
 //! distributed time loop exists. Each rank takes its share of the scene's initial particles
 //! (cell bisection, `R_max` halo), assembles its rows (`parallel::assemble`) and PETSc solves
-//! them as one MPIAIJ matrix (GMRES + BoomerAMG unless options say otherwise). The intermediate
+//! them as one MPIAIJ matrix: the velocity formulation (`--formulation velocity`) under GMRES +
+//! BoomerAMG unless options say otherwise. The intermediate
 //! velocity is the scene's initial one plus `dt g` where the scene has gravity, so the system
 //! is the first step's up to the explicit forces.
 //!
