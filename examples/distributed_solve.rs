@@ -15,6 +15,7 @@
 //! Prints, from rank 0, the slowest rank's assembly and solve seconds (the minimum over the
 //! repeats), the iterations and the true relative residual.
 
+use mphflow::effects::ActiveEffects;
 use mphflow::parallel::assemble::local_velocity_system;
 use mphflow::parallel::comm::{self, Communicator};
 use mphflow::parallel::exchange::LocalParticles;
@@ -22,7 +23,6 @@ use mphflow::parallel::mpi::MpiWorld;
 use mphflow::parallel::partition::{CellBisection, Partitioner};
 use mphflow::scene::fill::{fill, to_vector};
 use mphflow::scene::Scene;
-use mphflow::solver::config::PetscSettings;
 use mphflow::solver::petsc::PetscKsp;
 use mphflow::solver::{split_petsc_args, SolverSettings};
 use mphflow::step::{box_geometry, material_table, scene_kernels};
@@ -49,23 +49,23 @@ fn run<const D: usize>(world: &MpiWorld, scene: &Scene, repeat: usize) -> anyhow
     local.refresh_ghosts(world, &d, k.r_max)?;
     let numbering = local.fluid_numbering(world)?;
     let gravity: mphflow::Vector<D> = scene
-        .gravity
-        .as_ref()
-        .map_or(mphflow::Vector::<D>::zeros(), |g| to_vector(g));
+        .active_gravity()
+        .map_or(mphflow::Vector::<D>::zeros(), to_vector);
     let p = &local.particles;
     let u_star: Vec<_> = p.u[..p.n_fluid]
         .iter()
         .map(|u| u + scene.dt * gravity)
         .collect();
+    let effects = ActiveEffects::of(scene);
     let terms = SystemTerms {
-        viscosity: true,
-        walls: all.n_wall() > 0,
+        viscosity: effects.viscosity,
+        walls: effects.walls,
     };
     let settings = SolverSettings {
         rtol: scene.solver.rtol,
         max_iterations: scene.solver.max_iterations,
     };
-    let mut ksp = PetscKsp::new(&settings, &PetscSettings::default())?;
+    let mut ksp = PetscKsp::new(&settings, &scene.solver.petsc)?;
     let (mut assembly, mut solve) = (f64::INFINITY, f64::INFINITY);
     let mut last = None;
     for _ in 0..repeat {

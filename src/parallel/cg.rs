@@ -3,7 +3,8 @@
 //! `‖r‖₂ < rtol ‖b‖₂` on the unpreconditioned residual (method.md §3.5).
 //!
 //! * **Dot products** add each rank's partial sum in rank order ([`comm::sum`]), so every rank
-//!   takes the same step lengths and stops at the same iteration.
+//!   takes the same step lengths and stops at the same iteration. `r · z` and `‖r‖` share one
+//!   reduction: two per iteration, not three.
 //! * **The product** `A p` of the owned rows needs `p` at the ghosts: their entries come from
 //!   their owners ([`LocalParticles::ghost_values`]) before each product.
 //!
@@ -15,10 +16,20 @@ use super::exchange::{ExchangeError, LocalParticles};
 use crate::solver::{SolveReport, SolverSettings};
 use crate::system::VelocitySystem;
 
+/// This rank's part of `a · b`.
+fn partial(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
 /// Σ over ranks of `a · b` (this rank's owned entries).
 fn dot(comm: &dyn Communicator, a: &[f64], b: &[f64]) -> Result<f64, ExchangeError> {
-    let local: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    Ok(comm::sum(comm, &[local])?[0])
+    Ok(comm::sum(comm, &[partial(a, b)])?[0])
+}
+
+/// `(r · z, ‖r‖)` over ranks in one reduction.
+fn rz_and_norm(comm: &dyn Communicator, r: &[f64], z: &[f64]) -> Result<(f64, f64), ExchangeError> {
+    let s = comm::sum(comm, &[partial(r, z), partial(r, r)])?;
+    Ok((s[0], s[1].sqrt()))
 }
 
 /// Solves the owned rows `0..local.n_owned_fluid()` of `sys`; `x` holds this rank's owned
@@ -97,8 +108,7 @@ pub fn block_jacobi_cg<const D: usize>(
         .for_each(|(r, (b, q))| *r = b - q);
     precondition(&r, &mut z);
     let mut p = z.clone();
-    let mut rz = dot(comm, &r, &z)?;
-    let mut r_norm = dot(comm, &r, &r)?.sqrt();
+    let (mut rz, mut r_norm) = rz_and_norm(comm, &r, &z)?;
     let mut k = 0;
     while r_norm >= settings.rtol * b_norm && k < settings.max_iterations {
         product(&p, &mut q)?;
@@ -106,11 +116,10 @@ pub fn block_jacobi_cg<const D: usize>(
         x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
         r.iter_mut().zip(&q).for_each(|(r, q)| *r -= alpha * q);
         precondition(&r, &mut z);
-        let rz_next = dot(comm, &r, &z)?;
+        let (rz_next, norm) = rz_and_norm(comm, &r, &z)?;
         let beta = rz_next / rz;
-        rz = rz_next;
+        (rz, r_norm) = (rz_next, norm);
         p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + beta * *p);
-        r_norm = dot(comm, &r, &r)?.sqrt();
         k += 1;
     }
     Ok(report(k, r_norm / b_norm, r_norm < settings.rtol * b_norm))

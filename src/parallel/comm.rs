@@ -16,6 +16,12 @@
 
 use thiserror::Error;
 
+impl From<CommError> for crate::solver::SolverError {
+    fn from(e: CommError) -> Self {
+        crate::solver::SolverError::Backend(e.to_string())
+    }
+}
+
 /// A failed collective.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 #[error("MPI {call} failed: {message}")]
@@ -126,10 +132,7 @@ fn fold<T: Copy>(
 
 /// Element-wise sum over ranks of `values`, added in rank order: the same bits on every rank.
 pub fn sum(comm: &dyn Communicator, values: &[f64]) -> Result<Vec<f64>, CommError> {
-    let codec = (
-        f64_bytes as fn(&[f64]) -> Vec<u8>,
-        bytes_f64 as fn(&[u8]) -> Vec<f64>,
-    );
+    let codec: Codec<f64> = (f64_bytes, bytes_f64);
     fold(comm, values, codec, |a, b| a + b, "MPI_Allgatherv (sum)")
 }
 
@@ -138,10 +141,7 @@ fn fold_u64(
     values: &[u64],
     f: fn(u64, u64) -> u64,
 ) -> Result<Vec<u64>, CommError> {
-    let codec = (
-        u64_bytes as fn(&[u64]) -> Vec<u8>,
-        bytes_u64 as fn(&[u8]) -> Vec<u64>,
-    );
+    let codec: Codec<u64> = (u64_bytes, bytes_u64);
     fold(comm, values, codec, f, "MPI_Allgatherv (min/max)")
 }
 

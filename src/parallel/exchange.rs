@@ -239,20 +239,20 @@ impl<const D: usize> LocalParticles<D> {
         &self,
         comm: &dyn Communicator,
     ) -> Result<FluidNumbering, ExchangeError> {
-        let counts = super::comm::gather_u64(comm, self.n_owned_fluid() as u64)?;
+        let owned = self.n_owned_fluid();
+        let counts = super::comm::gather_u64(comm, owned as u64)?;
         let first = counts[..comm.rank()].iter().sum::<u64>() as usize;
         let total = counts.iter().sum::<u64>() as usize;
-        // owned fluid come first in the layout; ghosts and walls get theirs from the owner
-        let mut row: Vec<f64> = (0..self.id.len()).map(|i| (first + i) as f64).collect();
+        // owned fluid come first in the layout; the ghost fluid get theirs from the owner
+        let mut row: Vec<f64> = (0..self.particles.n_fluid)
+            .map(|i| (first + i) as f64)
+            .collect();
         self.ghost_values(comm, &mut row, 1)?;
         Ok(FluidNumbering {
             first,
-            owned: self.n_owned_fluid(),
+            owned,
             total,
-            row: row[..self.particles.n_fluid]
-                .iter()
-                .map(|&r| r as usize)
-                .collect(),
+            row: row.iter().map(|&r| r as usize).collect(),
         })
     }
 

@@ -1,7 +1,7 @@
 //! [`Communicator`] over the MPI that PETSc runs on (`PETSC_COMM_WORLD`), feature `petsc`.
 //!
-//! Each collective is two MPI calls: the counts (`MPI_Allgather` / `MPI_Alltoall` of one `int`
-//! per rank), then the bytes (`MPI_Allgatherv` / `MPI_Alltoallv` of `MPI_CHAR`). The datatypes
+//! Each collective is two MPI calls: the counts (`MPI_Allgather` / `MPI_Alltoall` of one
+//! `PetscInt` per rank), then the bytes (`MPI_Allgatherv` / `MPI_Alltoallv` of `MPI_CHAR`). The datatypes
 //! come from `PetscDataTypeToMPIDataType`, so no MPI implementation's macros are needed. Every
 //! return code is checked.
 
@@ -13,6 +13,7 @@ use std::ffi::{c_int, c_void};
 pub struct MpiWorld {
     rank: usize,
     size: usize,
+    /// `MPI` datatype of `PetscInt`: the counts travel as `PetscInt`s.
     int: ffi::MPI_Datatype,
     byte: ffi::MPI_Datatype,
 }
@@ -33,6 +34,16 @@ fn datatype(t: ffi::PetscDataType) -> Result<ffi::MPI_Datatype, CommError> {
         "PetscDataTypeToMPIDataType",
     )?;
     Ok(d)
+}
+
+/// Counts as they travel (`PetscInt`, which `PETSC_INT` describes whatever its width) and back.
+fn as_petsc(counts: &[c_int]) -> Vec<ffi::PetscInt> {
+    counts.iter().map(|&c| c as ffi::PetscInt).collect()
+}
+
+fn from_petsc(counts: &[ffi::PetscInt]) -> Vec<c_int> {
+    // every count was a c_int on the rank that sent it
+    counts.iter().map(|&c| c as c_int).collect()
 }
 
 /// A byte count as MPI's `int`, or an error naming the limit.
@@ -86,16 +97,14 @@ impl MpiWorld {
         check(
             unsafe { ffi::MPI_Comm_rank(ffi::PETSC_COMM_WORLD, &mut rank) },
             "MPI_Comm_rank",
-        )
-        .map_err(|e| crate::solver::SolverError::Backend(e.to_string()))?;
+        )?;
         let types = || -> Result<_, CommError> {
             Ok((
                 datatype(ffi::PetscDataType::PETSC_INT)?,
                 datatype(ffi::PetscDataType::PETSC_CHAR)?,
             ))
         };
-        let (int, byte) =
-            types().map_err(|e| crate::solver::SolverError::Backend(e.to_string()))?;
+        let (int, byte) = types()?;
         Ok(MpiWorld {
             rank: rank as usize,
             size,
@@ -117,16 +126,17 @@ impl Communicator for MpiWorld {
     fn all_gather(&self, bytes: &[u8]) -> Result<Vec<Vec<u8>>, CommError> {
         const CALL: &str = "MPI_Allgatherv";
         let mine = count(bytes.len(), CALL)?;
-        let mut counts: Vec<c_int> = vec![0; self.size];
-        // SAFETY: PETSC_COMM_WORLD is valid; one int goes out and `size` ints come back into
-        // `counts`, which holds `size`.
+        let out = as_petsc(&[mine]);
+        let mut counts_in: Vec<ffi::PetscInt> = vec![0; self.size];
+        // SAFETY: PETSC_COMM_WORLD is valid; one PetscInt goes out and `size` come back into
+        // `counts_in`, which holds `size`.
         check(
             unsafe {
                 ffi::MPI_Allgather(
-                    (&mine as *const c_int).cast::<c_void>(),
+                    out.as_ptr().cast::<c_void>(),
                     1,
                     self.int,
-                    counts.as_mut_ptr().cast::<c_void>(),
+                    counts_in.as_mut_ptr().cast::<c_void>(),
                     1,
                     self.int,
                     ffi::PETSC_COMM_WORLD,
@@ -134,6 +144,7 @@ impl Communicator for MpiWorld {
             },
             "MPI_Allgather",
         )?;
+        let counts = from_petsc(&counts_in);
         let displs = displacements(&counts, CALL)?;
         let total: usize = counts.iter().map(|&c| c as usize).sum();
         let mut flat = buffer(total);
@@ -163,15 +174,16 @@ impl Communicator for MpiWorld {
             .iter()
             .map(|b| count(b.len(), CALL))
             .collect::<Result<Vec<_>, _>>()?;
-        let mut recv_counts: Vec<c_int> = vec![0; self.size];
-        // SAFETY: `size` ints go out and `size` come back, one per rank.
+        let out = as_petsc(&send_counts);
+        let mut counts_in: Vec<ffi::PetscInt> = vec![0; self.size];
+        // SAFETY: `size` PetscInts go out and `size` come back, one per rank.
         check(
             unsafe {
                 ffi::MPI_Alltoall(
-                    send_counts.as_ptr().cast::<c_void>(),
+                    out.as_ptr().cast::<c_void>(),
                     1,
                     self.int,
-                    recv_counts.as_mut_ptr().cast::<c_void>(),
+                    counts_in.as_mut_ptr().cast::<c_void>(),
                     1,
                     self.int,
                     ffi::PETSC_COMM_WORLD,
@@ -179,6 +191,7 @@ impl Communicator for MpiWorld {
             },
             "MPI_Alltoall",
         )?;
+        let recv_counts = from_petsc(&counts_in);
         let mut send = buffer(0);
         to.iter().for_each(|b| send.extend_from_slice(b));
         let send_displs = displacements(&send_counts, CALL)?;
