@@ -262,6 +262,15 @@ fn check_mixed_eliminates<const D: usize>(text: &str) {
     mixed.scaled_guess(&u, &mut y);
     let mut ky = vec![0.0; y.len()];
     mixed.matrix.mul_vec(&y, &mut ky);
+    // the Krylov operator's product (u rows in dim × dim blocks, rebuilt into step 1's
+    // buffers) is the scalar matrix's, up to the order of the C columns' sum
+    let mut fast = vec![0.0; y.len()];
+    mixed.mul_vec(&y, &mut fast);
+    let product = gap(&fast, &ky);
+    assert!(
+        product < 1e-14,
+        "{D}D: MixedSystem::mul_vec off by {product:e}"
+    );
     let r_mixed: Vec<f64> = (0..mixed.n_u)
         .map(|k| (mixed.rhs[k] - ky[k]) / mixed.scale[k])
         .collect();

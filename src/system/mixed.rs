@@ -56,6 +56,29 @@ pub struct MixedSystem {
     pub schur: BlockCsr,
     /// Particle index of each pressure unknown.
     pub particle: Vec<u32>,
+    /// The u block `Dₛ (M + K) Dₛ` of `matrix` again, in `dim × dim` blocks (the velocity
+    /// system's layout), for [`MixedSystem::mul_vec`]: the product is bound by memory
+    /// bandwidth, and blocks take a quarter (2D) to a third (3D) fewer bytes than scalar rows.
+    u_block: BlockCsr,
+    /// The `C` columns of the u rows again, `Dₛ C Dₛ` by fluid particle: particle `i`'s
+    /// entries are `c_ptr[i]..c_ptr[i + 1]`, each a pressure unknown `c_col` and `dim` values
+    /// in `c_val`. Stored apart from the blocks so that the product streams through both
+    /// (read from the tails of the scalar rows they cost as much as the blocks themselves).
+    c_ptr: Vec<usize>,
+    c_col: Vec<u32>,
+    c_val: Vec<f64>,
+}
+
+/// `buf` cut into consecutive rows of the given lengths, for a parallel fill.
+fn split_rows(buf: &mut [f64], lengths: impl Iterator<Item = usize>) -> Vec<&mut [f64]> {
+    let mut rows = Vec::with_capacity(lengths.size_hint().0);
+    let mut rest = buf;
+    for len in lengths {
+        let (row, after) = rest.split_at_mut(len);
+        rows.push(row);
+        rest = after;
+    }
+    rows
 }
 
 impl MixedSystem {
@@ -203,6 +226,104 @@ impl MixedSystem {
             }
         }
         self.particle.clone_from(&coupling.particle);
+        let ub = &mut self.u_block;
+        ub.bs = d;
+        ub.row_ptr.clone_from(&a.row_ptr);
+        ub.col_idx.clone_from(&a.col_idx);
+        ub.values.resize(a.values.len(), 0.0);
+        let rows = split_rows(&mut ub.values, (0..nf).map(|i| a.row_cols(i).len() * b2));
+        self.c_ptr.clone_from(&coupling.c_ptr);
+        self.c_col.clone_from(&coupling.c_col);
+        self.c_val.resize(coupling.c_val.len(), 0.0);
+        let c_rows = split_rows(
+            &mut self.c_val,
+            coupling.c_ptr.windows(2).map(|w| (w[1] - w[0]) * d),
+        );
+        c_rows.into_par_iter().enumerate().for_each(|(i, out)| {
+            let lo = coupling.c_ptr[i];
+            for (e, o) in out.chunks_mut(d).enumerate() {
+                let q = n_u + coupling.c_col[lo + e] as usize;
+                for (r, o) in o.iter_mut().enumerate() {
+                    *o = sc[d * i + r] * coupling.c_val[(lo + e) * d + r] * sc[q];
+                }
+            }
+        });
+        rows.into_par_iter().enumerate().for_each(|(i, out)| {
+            for ((o, blk), &j) in out
+                .chunks_mut(b2)
+                .zip(a.row_values(i).chunks(b2))
+                .zip(a.row_cols(i))
+            {
+                let j = j as usize;
+                for r in 0..d {
+                    for c in 0..d {
+                        o[r * d + c] = sc[d * i + r] * blk[r * d + c] * sc[d * j + c];
+                    }
+                }
+            }
+        });
+    }
+
+    /// `y = 𝒜 x` for the scaled system: the u rows from the blocks of `Dₛ (M + K) Dₛ` plus
+    /// their `C` columns, the q rows from `matrix`. Equal to `matrix.mul_vec` up to round-off.
+    pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
+        assert_eq!(
+            x.len(),
+            self.unknowns(),
+            "mixed product: x has the wrong length"
+        );
+        assert_eq!(
+            y.len(),
+            self.unknowns(),
+            "mixed product: y has the wrong length"
+        );
+        let (yu, yq) = y.split_at_mut(self.n_u);
+        match self.dim {
+            2 => self.mul_u_rows::<2>(x, yu),
+            3 => self.mul_u_rows::<3>(x, yu),
+            d => panic!("dimension {d} is not supported (2 or 3)"),
+        }
+        let m = &self.matrix;
+        yq.par_iter_mut()
+            .enumerate()
+            .with_min_len(512)
+            .for_each(|(q, yi)| {
+                let row = self.n_u + q;
+                let (lo, hi) = (m.row_ptr[row], m.row_ptr[row + 1]);
+                *yi = m.col_idx[lo..hi]
+                    .iter()
+                    .zip(&m.values[lo..hi])
+                    .map(|(&c, &v)| v * x[c as usize])
+                    .sum();
+            });
+    }
+
+    fn mul_u_rows<const B: usize>(&self, x: &[f64], yu: &mut [f64]) {
+        let ub = &self.u_block;
+        yu.par_chunks_mut(B)
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, yi)| {
+                let mut acc = [0.0; B];
+                let (lo, hi) = (ub.row_ptr[i], ub.row_ptr[i + 1]);
+                for p in lo..hi {
+                    let j = ub.col_idx[p] as usize;
+                    let blk = &ub.values[p * B * B..(p + 1) * B * B];
+                    let xj = &x[j * B..(j + 1) * B];
+                    for r in 0..B {
+                        for c in 0..B {
+                            acc[r] += blk[r * B + c] * xj[c];
+                        }
+                    }
+                }
+                for p in self.c_ptr[i]..self.c_ptr[i + 1] {
+                    let xq = x[self.n_u + self.c_col[p] as usize];
+                    for (r, acc) in acc.iter_mut().enumerate() {
+                        *acc += self.c_val[p * B + r] * xq;
+                    }
+                }
+                yi.copy_from_slice(&acc);
+            });
     }
 
     /// Unknowns in all, `n_u + n_q`.
@@ -250,7 +371,7 @@ impl MixedSystem {
     /// `‖Dₛ(b − 𝒜 x)‖ / ‖Dₛ b‖` for the scaled unknowns `y` (0 when both vanish).
     pub fn relative_residual(&self, y: &[f64]) -> f64 {
         let mut ay = vec![0.0; self.unknowns()];
-        self.matrix.mul_vec(y, &mut ay);
+        self.mul_vec(y, &mut ay);
         let r2: f64 = ay.iter().zip(&self.rhs).map(|(a, b)| (b - a).powi(2)).sum();
         let b2: f64 = self.rhs.iter().map(|b| b * b).sum();
         if b2 > 0.0 {

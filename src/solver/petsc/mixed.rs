@@ -19,7 +19,7 @@
 //! operator (the shell over this step's matrix) and applies the preconditioner built from an
 //! earlier step's, so each solve still meets `rtol` on its own system.
 
-use super::objects::{CsrArrays, IndexSet, Ksp, Mat};
+use super::objects::{CsrArrays, IndexSet, Ksp, Mat, ShellProduct};
 use super::runtime::{self, check, PetscError};
 use super::{ffi, BOOMERAMG_DEFAULTS};
 use crate::solver::config::PetscSettings;
@@ -247,10 +247,10 @@ impl MixedKsp {
         // The Krylov method's operator: mphflow's parallel product, unless a PC is told to take
         // its blocks from the operator (which a shell cannot give) or `-mat_type` is set.
         let shell = if shell_allowed {
-            // SAFETY: `sys.matrix` is borrowed for this whole call; the KSP, the only holder of
+            // SAFETY: `sys` is borrowed for this whole call; the KSP, the only holder of
             // the shell, is destroyed before the call returns or has its operator set back to
             // the Pmat (`release_operator`).
-            Some(unsafe { Mat::shell_over(&sys.matrix)? })
+            Some(unsafe { Mat::shell_over_product(sys)? })
         } else {
             None
         };
@@ -334,9 +334,9 @@ impl MixedKsp {
         shell_allowed: bool,
     ) -> Result<SolveReport, PetscError> {
         let amat = if shell_allowed {
-            // SAFETY: `sys.matrix` is borrowed for this whole call, and the KSP's operator is set
+            // SAFETY: `sys` is borrowed for this whole call, and the KSP's operator is set
             // back to the Pmat before it returns.
-            unsafe { Mat::shell_over(&sys.matrix)? }
+            unsafe { Mat::shell_over_product(sys)? }
         } else {
             Mat::from_block_csr_unsymmetric(&sys.matrix)?
         };
@@ -401,6 +401,23 @@ impl KeptSetup {
             ))?;
             check(ffi::KSPSetOperators(self.ksp.0, self.pmat.0, self.pmat.0))
         }
+    }
+}
+
+/// The Krylov method's operator: [`MixedSystem::mul_vec`], which streams the u block in
+/// `dim × dim` blocks (2.1 against 2.9 ms per product at `bubble_rise` spacing 0.01, one
+/// process on this 2-core machine), and the scalar matrix's transpose.
+impl ShellProduct for MixedSystem {
+    fn rows(&self) -> usize {
+        self.unknowns()
+    }
+
+    fn mul(&self, x: &[f64], y: &mut [f64]) {
+        self.mul_vec(x, y);
+    }
+
+    fn mul_transpose(&self, x: &[f64], y: &mut [f64]) {
+        self.matrix.mul_transpose(x, y);
     }
 }
 

@@ -116,12 +116,43 @@ impl CsrArrays {
     }
 }
 
+/// What a [`Mat::shell_over`] operator multiplies with: a square matrix of `rows()` rows.
+pub trait ShellProduct {
+    /// Rows (and columns).
+    fn rows(&self) -> usize;
+    /// `y = A x`.
+    fn mul(&self, x: &[f64], y: &mut [f64]);
+    /// `y = Aᵀ x`.
+    fn mul_transpose(&self, x: &[f64], y: &mut [f64]);
+}
+
+/// A scalar matrix (block size 1; [`Mat::shell_over`] refuses others): the parallel
+/// [`BlockCsr::mul_vec`], and a serial scatter for the transpose.
+impl ShellProduct for BlockCsr {
+    fn rows(&self) -> usize {
+        self.block_rows()
+    }
+
+    fn mul(&self, x: &[f64], y: &mut [f64]) {
+        self.mul_vec(x, y);
+    }
+
+    fn mul_transpose(&self, x: &[f64], y: &mut [f64]) {
+        y.fill(0.0);
+        for (i, &xi) in x.iter().enumerate() {
+            for (&c, &v) in self.row_cols(i).iter().zip(self.row_values(i)) {
+                y[c as usize] += v * xi;
+            }
+        }
+    }
+}
+
 /// `y = A x` or `y = Aᵀ x` for a [`Mat::shell_over`] matrix; a panic becomes a PETSc error.
 ///
 /// # Safety
-/// `m` is a shell Mat made by [`Mat::shell_over`] (its context a live scalar [`BlockCsr`]); `x`
-/// and `y` are distinct Vecs of its size (PETSc checks both before calling).
-unsafe fn shell_product(
+/// `m` is a shell Mat made by [`Mat::shell_over`] with a live `T` as its context; `x` and `y`
+/// are distinct Vecs of its size (PETSc checks both before calling).
+unsafe fn shell_product<T: ShellProduct>(
     m: ffi::Mat,
     x: ffi::Vec,
     y: ffi::Vec,
@@ -136,8 +167,8 @@ unsafe fn shell_product(
             if code != 0 {
                 return code;
             }
-            let a = &*(ctx as *const BlockCsr);
-            let n = a.block_rows();
+            let a = &*(ctx as *const T);
+            let n = a.rows();
             let code = ffi::VecGetArrayRead(x, &mut xp);
             if code != 0 {
                 return code;
@@ -156,14 +187,9 @@ unsafe fn shell_product(
                 )
             };
             if transpose {
-                ys.fill(0.0);
-                for (i, &xi) in xs.iter().enumerate() {
-                    for (&c, &v) in a.row_cols(i).iter().zip(a.row_values(i)) {
-                        ys[c as usize] += v * xi;
-                    }
-                }
+                a.mul_transpose(xs, ys);
             } else {
-                a.mul_vec(xs, ys);
+                a.mul(xs, ys);
             }
             let code = ffi::VecRestoreArray(y, &mut yp);
             let code2 = ffi::VecRestoreArrayRead(x, &mut xp);
@@ -178,18 +204,22 @@ unsafe fn shell_product(
         .unwrap_or(ffi::PETSC_ERR_LIB as ffi::PetscErrorCode)
 }
 
-unsafe extern "C" fn shell_mult(m: ffi::Mat, x: ffi::Vec, y: ffi::Vec) -> ffi::PetscErrorCode {
-    // SAFETY: PETSc calls this only as the MatMult of a `shell_over` Mat.
-    unsafe { shell_product(m, x, y, false) }
-}
-
-unsafe extern "C" fn shell_mult_transpose(
+unsafe extern "C" fn shell_mult<T: ShellProduct>(
     m: ffi::Mat,
     x: ffi::Vec,
     y: ffi::Vec,
 ) -> ffi::PetscErrorCode {
-    // SAFETY: PETSc calls this only as the MatMultTranspose of a `shell_over` Mat.
-    unsafe { shell_product(m, x, y, true) }
+    // SAFETY: PETSc calls this only as the MatMult of a `shell_over::<T>` Mat.
+    unsafe { shell_product::<T>(m, x, y, false) }
+}
+
+unsafe extern "C" fn shell_mult_transpose<T: ShellProduct>(
+    m: ffi::Mat,
+    x: ffi::Vec,
+    y: ffi::Vec,
+) -> ffi::PetscErrorCode {
+    // SAFETY: PETSc calls this only as the MatMultTranspose of a `shell_over::<T>` Mat.
+    unsafe { shell_product::<T>(m, x, y, true) }
 }
 
 /// Which block rows of a [`BlockCsr`] one rank puts into a distributed Mat, and the global
@@ -267,11 +297,12 @@ impl Mat {
         Ok(m)
     }
 
-    /// A `shell` Mat whose products are mphflow's own, over the scalar (block size 1) matrix `a`:
-    /// `MatMult` is the parallel [`BlockCsr::mul_vec`], `MatMultTranspose` a serial scatter (for
-    /// the Krylov methods that need it). PETSc's `seqaij` product runs on one thread; in 3D
-    /// (`bubble_rise_3d`) the outer products of the mixed solve took about 0.8 s per step there.
-    /// Preconditioners are built from a separate assembled Pmat.
+    /// A `shell` Mat whose products are mphflow's own ([`ShellProduct`]), over the scalar
+    /// (block size 1) matrix `a`: `MatMult` is the parallel [`BlockCsr::mul_vec`],
+    /// `MatMultTranspose` a serial scatter (for the Krylov methods that need it). PETSc's
+    /// `seqaij` product runs on one thread; in 3D (`bubble_rise_3d`) the outer products of the
+    /// mixed solve took about 0.8 s per step there. Preconditioners are built from a separate
+    /// assembled Pmat.
     ///
     /// # Safety
     /// PETSc keeps a pointer to `a`: `a` must stay alive and unchanged until every object that
@@ -283,8 +314,17 @@ impl Mat {
                 a.bs
             )));
         }
+        // SAFETY: the caller's contract.
+        unsafe { Self::shell_over_product(a) }
+    }
+
+    /// A `shell` Mat over any [`ShellProduct`].
+    ///
+    /// # Safety
+    /// As [`Mat::shell_over`]: `a` must outlive every object that holds the returned Mat.
+    pub unsafe fn shell_over_product<T: ShellProduct>(a: &T) -> Result<Mat, PetscError> {
         ensure_running()?;
-        let n = petsc_int(a.block_rows(), "matrix rows")?;
+        let n = petsc_int(a.rows(), "matrix rows")?;
         let mut m = Mat(ptr::null_mut());
         // SAFETY: valid communicator and out-pointer; the context is `a`, which the caller keeps
         // alive (see above); the callbacks have MatMult's and MatMultTranspose's signature.
@@ -295,15 +335,15 @@ impl Mat {
                 n,
                 n,
                 n,
-                a as *const BlockCsr as *mut std::ffi::c_void,
+                a as *const T as *mut std::ffi::c_void,
                 &mut m.0,
             ))?;
             type MultFn = unsafe extern "C" fn(ffi::Mat, ffi::Vec, ffi::Vec) -> ffi::PetscErrorCode;
             let ops: [(ffi::MatOperation, MultFn); 2] = [
-                (ffi::MatOperation::MATOP_MULT, shell_mult),
+                (ffi::MatOperation::MATOP_MULT, shell_mult::<T>),
                 (
                     ffi::MatOperation::MATOP_MULT_TRANSPOSE,
-                    shell_mult_transpose,
+                    shell_mult_transpose::<T>,
                 ),
             ];
             for (op, f) in ops {
