@@ -2,7 +2,8 @@
 //! nests and counts, plots are written.
 
 use mphflow::output::{
-    plot_series, read_vtu, write_vtu, FieldData, PointField, PvdWriter, Timings, VtuWriter,
+    plot_series, read_frame, read_pvtu, read_vtu, write_pvtu, write_vtu, FieldData, PointField,
+    PvdWriter, Timings, VtuWriter,
 };
 use quick_xml::events::Event;
 use std::io::ErrorKind;
@@ -95,6 +96,78 @@ fn vtu_2d_frame_round_trips_exactly() {
     // No temporary file is left next to the frame.
     let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
     assert_eq!(files.len(), 1);
+}
+
+/// A parallel frame (issue 17): two pieces of 3 and 4 points under one `.pvtu` index read back
+/// as one frame of 7 points, in piece order, with the cells renumbered; the index declares what
+/// VTK's `PUnstructuredGrid` reader needs; a missing piece or array is an error naming it.
+#[test]
+fn pvtu_frame_joins_its_pieces_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("frame_000010")).unwrap();
+    let points: Vec<[f64; 3]> = (0..7).map(|i| [i as f64, 0.5 * i as f64, 0.0]).collect();
+    let velocity: Vec<f64> = (0..21).map(|k| k as f64 * 0.25 - 1.0).collect();
+    let rank: Vec<i32> = vec![0, 0, 0, 1, 1, 1, 1];
+    let mut sources = vec![];
+    for (n, (lo, hi)) in [(0, 3), (3, 7)].into_iter().enumerate() {
+        let source = format!("frame_000010/piece_{n}.vtu");
+        write_vtu(
+            &dir.path().join(&source),
+            &points[lo..hi],
+            &[
+                PointField::f64("velocity", 3, &velocity[3 * lo..3 * hi]),
+                PointField::i32("rank", 1, &rank[lo..hi]),
+            ],
+        )
+        .unwrap();
+        sources.push(source);
+    }
+    let index = dir.path().join("frame_000010.pvtu");
+    let declared = [
+        PointField::f64("velocity", 3, &[]),
+        PointField::i32("rank", 1, &[]),
+    ];
+    write_pvtu(&index, &sources, &declared).unwrap();
+    let data = read_pvtu(&index).unwrap();
+    assert_eq!(data.points, points);
+    assert_eq!(data.connectivity, (0..7).collect::<Vec<i64>>());
+    assert_eq!(data.offsets, (1..=7).collect::<Vec<i64>>());
+    assert_eq!(data.types, vec![1u8; 7]);
+    assert_eq!(data.field("velocity").unwrap().values, FieldData::F64(velocity));
+    assert_eq!(data.field("rank").unwrap().values, FieldData::I32(rank));
+    assert_eq!(read_frame(&index).unwrap(), data, "read_frame dispatches on .pvtu");
+    let xml = std::fs::read_to_string(&index).unwrap();
+    let els = elements(&xml);
+    let root = &els[0];
+    assert_eq!(attr(&root.1, "type"), Some("PUnstructuredGrid"));
+    assert_eq!(attr(&root.1, "byte_order"), Some("LittleEndian"));
+    let names: Vec<&str> = els.iter().map(|e| e.0.as_str()).collect();
+    for needed in ["PUnstructuredGrid", "PPointData", "PPoints", "PDataArray", "Piece"] {
+        assert!(names.contains(&needed), "{needed} missing from {names:?}");
+    }
+    let pieces: Vec<&str> = els
+        .iter()
+        .filter(|e| e.0 == "Piece")
+        .filter_map(|e| attr(&e.1, "Source"))
+        .collect();
+    assert_eq!(pieces, sources);
+    // a piece gone: the error names it
+    std::fs::remove_file(dir.path().join(&sources[1])).unwrap();
+    let err = read_pvtu(&index).unwrap_err().to_string();
+    assert!(err.contains("piece 1") && err.contains("piece_1.vtu"), "{err}");
+    // a piece without a declared array: named too
+    write_vtu(
+        &dir.path().join(&sources[1]),
+        &points[3..],
+        &[PointField::f64("velocity", 3, &[0.0; 12])],
+    )
+    .unwrap();
+    let err = read_pvtu(&index).unwrap_err().to_string();
+    assert!(err.contains("no array rank"), "{err}");
+    // a .vtu is not an index
+    let err = read_pvtu(&dir.path().join(&sources[0])).unwrap_err().to_string();
+    assert!(err.contains("not a PUnstructuredGrid"), "{err}");
+    assert!(write_pvtu(&index, &[], &declared).is_err(), "no pieces");
 }
 
 #[test]

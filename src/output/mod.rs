@@ -25,7 +25,8 @@ pub use pvd::{read_pvd, PvdWriter};
 pub use run_plot::{plot_energy, plot_run, RunPlotError};
 pub use timing::{Stopwatch, Timings};
 pub use vtu::{
-    read_vtu, write_vtu, FieldData, FieldValues, PointField, VtuData, VtuField, VtuWriter,
+    read_frame, read_pvtu, read_vtu, write_pvtu, write_vtu, FieldData, FieldValues, PointField,
+    VtuData, VtuField, VtuWriter,
 };
 
 use std::fs::{self, File};

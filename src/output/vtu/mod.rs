@@ -8,9 +8,13 @@
 //!
 //! * [`writer`]: [`write_vtu`] and [`VtuWriter`] (buffers reused from frame to frame).
 //! * [`reader`]: [`read_vtu`], which reads frames back.
+//! * [`parallel`]: `.pvtu` frames of several MPI ranks, [`write_pvtu`] and [`read_pvtu`];
+//!   [`read_frame`] reads either kind.
 
+pub mod parallel;
 pub mod reader;
 pub mod writer;
 
+pub use parallel::{read_frame, read_pvtu, write_pvtu};
 pub use reader::{read_vtu, FieldData, VtuData, VtuField};
 pub use writer::{write_vtu, FieldValues, PointField, VtuWriter};
