@@ -133,16 +133,29 @@ fn pvtu_frame_joins_its_pieces_in_order() {
     assert_eq!(data.connectivity, (0..7).collect::<Vec<i64>>());
     assert_eq!(data.offsets, (1..=7).collect::<Vec<i64>>());
     assert_eq!(data.types, vec![1u8; 7]);
-    assert_eq!(data.field("velocity").unwrap().values, FieldData::F64(velocity));
+    assert_eq!(
+        data.field("velocity").unwrap().values,
+        FieldData::F64(velocity)
+    );
     assert_eq!(data.field("rank").unwrap().values, FieldData::I32(rank));
-    assert_eq!(read_frame(&index).unwrap(), data, "read_frame dispatches on .pvtu");
+    assert_eq!(
+        read_frame(&index).unwrap(),
+        data,
+        "read_frame dispatches on .pvtu"
+    );
     let xml = std::fs::read_to_string(&index).unwrap();
     let els = elements(&xml);
     let root = &els[0];
     assert_eq!(attr(&root.1, "type"), Some("PUnstructuredGrid"));
     assert_eq!(attr(&root.1, "byte_order"), Some("LittleEndian"));
     let names: Vec<&str> = els.iter().map(|e| e.0.as_str()).collect();
-    for needed in ["PUnstructuredGrid", "PPointData", "PPoints", "PDataArray", "Piece"] {
+    for needed in [
+        "PUnstructuredGrid",
+        "PPointData",
+        "PPoints",
+        "PDataArray",
+        "Piece",
+    ] {
         assert!(names.contains(&needed), "{needed} missing from {names:?}");
     }
     let pieces: Vec<&str> = els
@@ -154,7 +167,10 @@ fn pvtu_frame_joins_its_pieces_in_order() {
     // a piece gone: the error names it
     std::fs::remove_file(dir.path().join(&sources[1])).unwrap();
     let err = read_pvtu(&index).unwrap_err().to_string();
-    assert!(err.contains("piece 1") && err.contains("piece_1.vtu"), "{err}");
+    assert!(
+        err.contains("piece 1") && err.contains("piece_1.vtu"),
+        "{err}"
+    );
     // a piece without a declared array: named too
     write_vtu(
         &dir.path().join(&sources[1]),
@@ -165,7 +181,9 @@ fn pvtu_frame_joins_its_pieces_in_order() {
     let err = read_pvtu(&index).unwrap_err().to_string();
     assert!(err.contains("no array rank"), "{err}");
     // a .vtu is not an index
-    let err = read_pvtu(&dir.path().join(&sources[0])).unwrap_err().to_string();
+    let err = read_pvtu(&dir.path().join(&sources[0]))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("not a PUnstructuredGrid"), "{err}");
     assert!(write_pvtu(&index, &[], &declared).is_err(), "no pieces");
 }

@@ -13,6 +13,10 @@
 //! 5. moves its particles and migrates under a new cut (a rebalance): step 1 holds again.
 //!
 //! The counts summed over ranks equal the scene's at every stage.
+//!
+//! Then whole time steps (`Simulation::distributed`, [`check_distributed_steps`]): 20 steps
+//! of `bubble_rise` on both ranks against one process, with the native CG over ranks and with
+//! PETSc's KSP on the MPIAIJ matrix.
 #![cfg(feature = "petsc")]
 
 use mphflow::parallel::assemble::local_velocity_system;
@@ -21,6 +25,7 @@ use mphflow::parallel::comm::{self, Communicator};
 use mphflow::parallel::exchange::LocalParticles;
 use mphflow::parallel::mpi::MpiWorld;
 use mphflow::parallel::partition::{CellBisection, Decomposition, Partitioner};
+use mphflow::parallel::step::{RankShare, RankSolver};
 use mphflow::particles::densities;
 use mphflow::particles::kernel::Kernels;
 use mphflow::particles::neighbours::{BoxGeometry, NeighborLists};
@@ -32,6 +37,7 @@ use mphflow::solver::native_cg::NativeCg;
 use mphflow::solver::petsc::PetscKsp;
 use mphflow::solver::{LinearSolver, SolverSettings};
 use mphflow::step::{box_geometry, material_table, scene_kernels};
+use mphflow::step::{Simulation, SimulationOptions};
 use mphflow::system::{assemble_velocity_system, SystemTerms};
 use std::path::Path;
 use std::process::Command;
@@ -386,6 +392,85 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
     check_share(&local, &all, &moved, rank, reach);
 }
 
+/// Issue 17's "same answers": `steps` steps of `scene` on the ranks, with the native CG over
+/// ranks and with PETSc (GMRES + BoomerAMG on the MPIAIJ matrix), both at rtol 1e-10, against
+/// one process's run with the native CG at rtol 1e-10 (each rank runs it too). Every owned
+/// fluid particle ends within 1e-6 spacing of the serial one with its global id, and the fluid
+/// count summed over ranks is the scene's after every step.
+fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, steps: usize) {
+    let settings = SolverSettings {
+        rtol: 1e-10,
+        max_iterations: 50_000,
+    };
+    let cg = || -> Box<dyn LinearSolver> {
+        Box::new(NativeCg::new(settings.clone(), Preconditioner::BlockJacobi))
+    };
+    let mut serial = Simulation::<D>::new(scene.clone(), cg(), SimulationOptions::default());
+    for _ in 0..steps {
+        serial.step().unwrap();
+    }
+    let n_fluid = serial.particles.n_fluid;
+    let spacing = scene.spacing;
+    let petsc = PetscSettings::default();
+    let solver = |name: &str| match name {
+        "native CG" => RankSolver::NativeCg(settings.clone()),
+        _ => RankSolver::Petsc(Box::new(PetscKsp::new(&settings, &petsc).unwrap())),
+    };
+    for name in ["native CG", "PETSc"] {
+        let share = RankShare::<D>::new(
+            Box::new(world.clone()),
+            box_geometry(scene),
+            scene.r_max(),
+            scene.phases.len(),
+            solver(name),
+        );
+        let mut sim = Simulation::<D>::distributed(
+            scene.clone(),
+            cg(),
+            SimulationOptions::default(),
+            Box::new(share),
+        )
+        .unwrap();
+        for step in 1..=steps {
+            let record = sim.step().unwrap();
+            assert!(
+                record.solve.converged,
+                "{name}, step {step}: {:?}",
+                record.solve
+            );
+            let owned = sim.distribution().unwrap().owned_fluid() as u64;
+            let total = comm::gather_u64(world, owned).unwrap().iter().sum::<u64>();
+            assert_eq!(total as usize, n_fluid, "{name}, step {step}: fluid count");
+        }
+        let dist = sim.distribution().unwrap();
+        let ids = dist.global_ids();
+        let mut worst = 0.0f64;
+        for (x, &id) in sim.particles.x.iter().zip(ids).take(dist.owned_fluid()) {
+            worst = worst.max((x - serial.particles.x[id as usize]).norm());
+        }
+        let mut each = vec![0.0; world.size()];
+        each[world.rank()] = worst;
+        let worst = comm::sum(world, &each)
+            .unwrap()
+            .into_iter()
+            .fold(0.0, f64::max);
+        println!(
+            "rank {}: {D}D {name}, {steps} steps: positions within {:.2e} spacing of one process",
+            world.rank(),
+            worst / spacing
+        );
+        // issue 17's bound; the native CG over ranks does the serial arithmetic but for the
+        // order of its dot products' sums (3e-14 spacing measured), so it is held to 1e-9:
+        // skipping the ghosts' density exchange moved positions by 1.6e-5 spacing
+        let bound = if name == "native CG" { 1e-9 } else { 1e-6 };
+        assert!(
+            worst < bound * spacing,
+            "{D}D {name}: a position is {:.2e} spacing off the serial run",
+            worst / spacing
+        );
+    }
+}
+
 #[test]
 #[ignore = "the body of two_ranks_split_the_scene_and_solve_it_as_one_rank_does, run by mpirun (it passes on one rank too)"]
 fn rank_body() {
@@ -395,6 +480,7 @@ fn rank_body() {
     exchange_on::<2>(&world, &two);
     let three = Scene::load(&cases.join("bubble_rise_3d.toml"), &["spacing=0.05".into()]).unwrap();
     exchange_on::<3>(&world, &three);
+    check_distributed_steps::<2>(&world, &two, 20);
     // the stop flag: rank 0 alone raises it, and every rank sees it
     assert!(comm::any(&world, world.rank() == 0).unwrap());
     assert!(!comm::any(&world, false).unwrap());

@@ -18,8 +18,11 @@
 //! * [`cg`]: the native block-Jacobi CG over ranks, on the same rows (dot products folded in
 //!   rank order).
 //!
-//! The distributed step (the time loop over these, output, faults) builds on them; until it lands,
-//! `mphflow run` refuses to start as more than one rank.
+//! * [`step`]: [`step::RankShare`], one rank's part in a distributed time step
+//!   ([`crate::step::Simulation::distributed`]).
+//!
+//! Output, diagnostics reduced over ranks and faults agreed between them are still to come;
+//! until they land, `mphflow run` refuses to start as more than one rank.
 
 pub mod assemble;
 pub mod cg;
@@ -29,3 +32,4 @@ pub mod halo;
 #[cfg(feature = "petsc")]
 pub mod mpi;
 pub mod partition;
+pub mod step;

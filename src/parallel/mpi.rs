@@ -9,7 +9,9 @@ use super::comm::{CommError, Communicator};
 use crate::solver::petsc::{self, ffi};
 use std::ffi::{c_int, c_void};
 
-/// `PETSC_COMM_WORLD`: every rank `mpirun` started.
+/// `PETSC_COMM_WORLD`: every rank `mpirun` started. A clone is another handle on the same
+/// communicator.
+#[derive(Clone)]
 pub struct MpiWorld {
     rank: usize,
     size: usize,

@@ -12,7 +12,7 @@ pub mod neighbours;
 use crate::Vector;
 
 /// Positions, velocities and types of all particles.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Particles<const D: usize> {
     /// Positions (wrapped into the box on periodic axes).
     pub x: Vec<Vector<D>>,

@@ -43,12 +43,23 @@ impl<const D: usize> Simulation<D> {
             lap(&mut stages, e.stage());
         }
         self.check_inside(step)?;
+        if let Some(dist) = &mut self.distribution {
+            dist.redistribute(&mut self.particles)
+                .map_err(|message| StepError::Distribution { step, message })?;
+            self.masses = self.fluid_masses();
+            lap(&mut stages, "exchange/particles");
+        }
+        let nf = self.particles.n_fluid;
         // 6.–7. neighbours, densities
         self.neighbors
             .build(&self.geometry, &self.particles.x, self.list_radius());
         lap(&mut stages, "neighbour_search");
         self.update_densities();
         lap(&mut stages, "densities");
+        if self.distribution.is_some() {
+            self.exchange_densities()?;
+            lap(&mut stages, "exchange/densities");
+        }
         // 9.–11. explicit forces
         self.forces.clear();
         self.forces.resize(nf, Vector::<D>::zeros());
@@ -151,6 +162,8 @@ impl<const D: usize> Simulation<D> {
             self.mixed
                 .velocities(&self.mixed_solution, &mut self.solution);
             r
+        } else if let Some(dist) = &mut self.distribution {
+            dist.solve(&self.system, &mut self.solution)
         } else {
             self.solver.solve(&self.system, &mut self.solution)
         };

@@ -36,6 +36,9 @@ pub enum StepError {
         /// Fluid particles with the largest residual `|b - A U|` (at most [`MAX_LISTED`]).
         particles: Vec<usize>,
     },
+    /// The exchange between ranks of a distributed step failed.
+    #[error("step {step}: exchange between MPI ranks: {message}")]
+    Distribution { step: usize, message: String },
     /// The solver backend failed.
     #[error("step {step}: {error}")]
     Solver {
@@ -69,6 +72,7 @@ impl StepError {
             StepError::LeftDomain { step, .. }
             | StepError::NonFinite { step, .. }
             | StepError::NotConverged { step, .. }
+            | StepError::Distribution { step, .. }
             | StepError::Solver { step, .. } => *step,
         }
     }
@@ -80,6 +84,7 @@ impl StepError {
             | StepError::NonFinite { particles, .. }
             | StepError::NotConverged { particles, .. }
             | StepError::Solver { particles, .. } => particles,
+            StepError::Distribution { .. } => &[],
         }
     }
 }

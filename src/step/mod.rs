@@ -40,10 +40,12 @@ macro_rules! step_state {
 }
 
 mod advance;
+pub mod distribution;
 mod errors;
 mod measures;
 mod setup;
 
+pub use distribution::StepDistribution;
 pub use errors::{StepError, MAX_LISTED};
 use setup::active_names;
 pub use setup::{active_effect_names, box_geometry, material_table, scene_kernels};
@@ -123,6 +125,8 @@ pub struct Simulation<const D: usize> {
     mixed_solution: Vec<f64>,
     /// `A U` scratch of the energy flows.
     product: Vec<f64>,
+    /// This rank's part in a distributed run ([`Simulation::distributed`]); `None` on one rank.
+    distribution: Option<Box<dyn StepDistribution<D>>>,
 }
 
 impl<const D: usize> Simulation<D> {
@@ -171,9 +175,83 @@ impl<const D: usize> Simulation<D> {
             mixed: MixedSystem::default(),
             mixed_solution: vec![],
             product: vec![],
+            distribution: None,
         };
         sim.refresh_neighbors_and_densities();
         sim
+    }
+
+    /// The simulation of one MPI rank's share of the scene (issue 17; [`distribution`]): every
+    /// rank fills the whole scene, keeps its share with ghosts, and steps it with the others.
+    /// `solver` only tells the step which system to assemble; `dist` solves it. Refuses, by
+    /// name, what the distributed step does not do yet: the mixed formulation and the
+    /// assembled-coupling-free solvers (pressure-Schur), moving walls, periodic axes.
+    pub fn distributed(
+        scene: Scene,
+        solver: Box<dyn LinearSolver>,
+        options: SimulationOptions,
+        mut dist: Box<dyn StepDistribution<D>>,
+    ) -> Result<Self, String> {
+        if solver.solves_mixed() || solver.takes_implicit_coupling() {
+            return Err(format!(
+                "the distributed step solves the velocity formulation with an assembled C Λ Cᵀ; the {} solver wants the mixed or pressure-Schur form: set [solver] formulation = \"velocity\" (PETSc) or preconditioner = \"block-jacobi\" (native)",
+                solver.name()
+            ));
+        }
+        let mut sim = Simulation::new(scene, solver, options);
+        if sim.effects.wall_motion {
+            return Err("the distributed step does not move walls yet: run a scene with moving walls on one rank".into());
+        }
+        if sim.effects.periodic_wrap {
+            return Err(
+                "the distributed step has no periodic axes yet: run a periodic scene on one rank"
+                    .into(),
+            );
+        }
+        sim.particles = dist.share(&sim.particles)?;
+        sim.masses = sim.fluid_masses();
+        sim.distribution = Some(dist);
+        sim.refresh_neighbors_and_densities();
+        sim.exchange_densities().map_err(|e| e.to_string())?;
+        Ok(sim)
+    }
+
+    /// This rank's part in a distributed run, if it is one.
+    pub fn distribution(&self) -> Option<&dyn StepDistribution<D>> {
+        self.distribution.as_deref()
+    }
+
+    /// Each fluid particle's mass `ρ V`.
+    fn fluid_masses(&self) -> Vec<f64> {
+        let p = &self.particles;
+        p.type_id[..p.n_fluid]
+            .iter()
+            .map(|t| self.materials.density[*t as usize] * self.kernels.volume)
+            .collect()
+    }
+
+    /// The ghosts' `ε`, `ε_P`, `nᵃ` and `G` from their owners (a distributed step only).
+    fn exchange_densities(&mut self) -> Result<(), StepError> {
+        let Some(dist) = &self.distribution else {
+            return Ok(());
+        };
+        let fail = |message: String| StepError::Distribution {
+            step: self.step + 1,
+            message,
+        };
+        dist.exchange(&mut self.strain, 1).map_err(fail)?;
+        if !self.strain_p.is_empty() {
+            dist.exchange(&mut self.strain_p, 1).map_err(fail)?;
+        }
+        if !self.n_a.is_empty() {
+            dist.exchange(&mut self.n_a, 1).map_err(fail)?;
+            let mut flat: Vec<f64> = self.grad.iter().flat_map(|g| g.iter().copied()).collect();
+            dist.exchange(&mut flat, D).map_err(fail)?;
+            for (g, v) in self.grad.iter_mut().zip(flat.chunks_exact(D)) {
+                *g = Vector::<D>::from_column_slice(v);
+            }
+        }
+        Ok(())
     }
 
     /// Copies the state a step reads into `into` (reusing its buffers).

@@ -25,7 +25,10 @@ pub fn write_pvtu(path: &Path, sources: &[String], fields: &[PointField]) -> io:
     if sources.is_empty() {
         return Err(io::Error::new(
             io::ErrorKind::InvalidInput,
-            format!("{}: a parallel frame needs at least one piece", path.display()),
+            format!(
+                "{}: a parallel frame needs at least one piece",
+                path.display()
+            ),
         ));
     }
     write_atomic(path, |w| {
@@ -66,9 +69,14 @@ pub fn write_pvtu(path: &Path, sources: &[String], fields: &[PointField]) -> io:
     })
 }
 
-/// The pieces a `.pvtu` index names, resolved against its folder, and the point arrays it
-/// declares (name, components).
-fn read_index(path: &Path) -> io::Result<(Vec<PathBuf>, Vec<(String, usize)>)> {
+/// A `.pvtu` index: its pieces, resolved against its folder, and the point arrays it declares
+/// (name, components).
+struct Index {
+    sources: Vec<PathBuf>,
+    arrays: Vec<(String, usize)>,
+}
+
+fn read_index(path: &Path) -> io::Result<Index> {
     let xml = std::fs::read_to_string(path)?;
     let mut reader = quick_xml::Reader::from_str(&xml);
     reader.config_mut().trim_text(true);
@@ -132,7 +140,7 @@ fn read_index(path: &Path) -> io::Result<(Vec<PathBuf>, Vec<(String, usize)>)> {
     if sources.is_empty() {
         return Err(bad_data(path, "names no Piece"));
     }
-    Ok((sources, arrays))
+    Ok(Index { sources, arrays })
 }
 
 /// Reads a `.pvtu` frame: its pieces' points, cells and point arrays joined in piece order
@@ -140,7 +148,7 @@ fn read_index(path: &Path) -> io::Result<(Vec<PathBuf>, Vec<(String, usize)>)> {
 /// index declares, with the declared components; a missing or unreadable piece is an error
 /// that names it.
 pub fn read_pvtu(path: &Path) -> io::Result<VtuData> {
-    let (sources, arrays) = read_index(path)?;
+    let Index { sources, arrays } = read_index(path)?;
     let mut joined = VtuData::default();
     for (n, source) in sources.iter().enumerate() {
         let piece = read_vtu(source).map_err(|e| {

@@ -1,0 +1,50 @@
+//! The hooks by which one step runs on one MPI rank's share of a scene (issue 17).
+//!
+//! With a [`StepDistribution`] ([`super::Simulation::distributed`]), the simulation's particles
+//! are the rank's own and its ghosts, fluid first (`[owned fluid | ghost fluid | owned walls |
+//! ghost walls]`, `crate::parallel::exchange`). Every stage of the serial step runs on them
+//! unchanged; the distribution steps in at three points:
+//!
+//! 1. after convection and before the neighbour search: migration and the ghost refresh
+//!    ([`StepDistribution::redistribute`]);
+//! 2. after the density stage: the ghosts' `ε` (and `ε_P`, `nᵃ`, `G`) from their owners
+//!    ([`StepDistribution::exchange`]), so that every owned particle's forces and matrix rows
+//!    are the serial step's;
+//! 3. the solve: the owned rows over all ranks, then the ghosts' velocities from their owners
+//!    ([`StepDistribution::solve`]).
+//!
+//! The ghosts' own rows and forces are computed too and never used (their neighbourhoods are
+//! cut at the halo). Every method is collective: each rank calls it at the same point of the
+//! same step.
+//!
+//! Decisions (this first distributed step): the velocity formulation only, without moving or
+//! periodic walls ([`super::Simulation::distributed`] refuses the rest by name). The step's
+//! diagnostics row is this rank's particles', ghosts included, and not yet reduced over ranks:
+//! the run command does not start under MPI until it is.
+
+use crate::particles::Particles;
+use crate::solver::{SolveReport, SolverError};
+use crate::system::VelocitySystem;
+
+/// What a distributed step asks of the layer that splits the scene across ranks
+/// (`crate::parallel::RankShare`). Every method is collective.
+pub trait StepDistribution<const D: usize> {
+    /// This rank's particles at the start: its share of the whole scene `all` (which every rank
+    /// builds alike), with its ghosts.
+    fn share(&mut self, all: &Particles<D>) -> Result<Particles<D>, String>;
+    /// Migrates the owned particles that left this rank's region and refreshes the ghosts;
+    /// replaces `particles` by the new layout.
+    fn redistribute(&mut self, particles: &mut Particles<D>) -> Result<(), String>;
+    /// Copies the owned particles' `width` values in `values` (per local particle, or per local
+    /// fluid particle) to the ranks that hold them as ghosts.
+    fn exchange(&self, values: &mut [f64], width: usize) -> Result<(), String>;
+    /// Solves the owned rows of the rank-local `system` over all ranks. `x` holds `D` values
+    /// per local fluid particle: the initial guess, then the answer, the ghosts' from their
+    /// owners.
+    fn solve(&mut self, system: &VelocitySystem, x: &mut [f64])
+        -> Result<SolveReport, SolverError>;
+    /// Owned fluid particles: they come first in the layout.
+    fn owned_fluid(&self) -> usize;
+    /// Each local particle's global id (its index in the scene's initial particle list).
+    fn global_ids(&self) -> &[u64];
+}
