@@ -395,8 +395,9 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
 /// Issue 17's "same answers": `steps` steps of `scene` on the ranks, with the native CG over
 /// ranks and with PETSc (GMRES + BoomerAMG on the MPIAIJ matrix), both at rtol 1e-10, against
 /// one process's run with the native CG at rtol 1e-10 (each rank runs it too). Every owned
-/// fluid particle ends within 1e-6 spacing of the serial one with its global id, and the fluid
-/// count summed over ranks is the scene's after every step.
+/// fluid particle ends within 1e-6 spacing of the serial one with its global id, the fluid
+/// count summed over ranks is the scene's after every step, and the step's H, kinetic and
+/// gravity energy (reduced over ranks) are the serial ones to 1e-9, its largest speed to 1e-6.
 fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, steps: usize) {
     let settings = SolverSettings {
         rtol: 1e-10,
@@ -406,9 +407,7 @@ fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, step
         Box::new(NativeCg::new(settings.clone(), Preconditioner::BlockJacobi))
     };
     let mut serial = Simulation::<D>::new(scene.clone(), cg(), SimulationOptions::default());
-    for _ in 0..steps {
-        serial.step().unwrap();
-    }
+    let serial_records: Vec<_> = (0..steps).map(|_| serial.step().unwrap()).collect();
     let n_fluid = serial.particles.n_fluid;
     let spacing = scene.spacing;
     let petsc = PetscSettings::default();
@@ -431,6 +430,7 @@ fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, step
             Box::new(share),
         )
         .unwrap();
+        let mut h_worst = 0.0f64;
         for step in 1..=steps {
             let record = sim.step().unwrap();
             assert!(
@@ -441,6 +441,23 @@ fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, step
             let owned = sim.distribution().unwrap().owned_fluid() as u64;
             let total = comm::gather_u64(world, owned).unwrap().iter().sum::<u64>();
             assert_eq!(total as usize, n_fluid, "{name}, step {step}: fluid count");
+            // the diagnostics are the whole scene's, reduced over ranks
+            let one = &serial_records[step - 1];
+            // one particle's speed follows the solve's tolerance (PETSc's GMRES against the
+            // serial CG: 2e-9 measured), the sums over particles are far tighter
+            for (what, got, want, bound) in [
+                ("H", record.total_h, one.total_h, 1e-9),
+                ("kinetic", record.kinetic, one.kinetic, 1e-9),
+                ("gravity", record.gravity, one.gravity, 1e-9),
+                ("max speed", record.max_speed, one.max_speed, 1e-6),
+            ] {
+                let off = (got - want).abs() / want.abs().max(1e-300);
+                h_worst = h_worst.max(if what == "H" { off } else { 0.0 });
+                assert!(
+                    off < bound,
+                    "{name}, step {step}: {what} {got:e} against {want:e} on one process"
+                );
+            }
         }
         let dist = sim.distribution().unwrap();
         let ids = dist.global_ids();
@@ -455,7 +472,7 @@ fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, step
             .into_iter()
             .fold(0.0, f64::max);
         println!(
-            "rank {}: {D}D {name}, {steps} steps: positions within {:.2e} spacing of one process",
+            "rank {}: {D}D {name}, {steps} steps: positions within {:.2e} spacing of one process, H within {h_worst:.2e}",
             world.rank(),
             worst / spacing
         );

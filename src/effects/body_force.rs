@@ -68,7 +68,13 @@ impl<const D: usize> super::Effect<D> for BodyForce<D> {
     }
     fn energy(&self, s: &super::StepState<D>) -> f64 {
         let p = s.particles;
-        self.potential(&p.type_id, &p.x_unwrapped, p.n_fluid)
+        if s.ghost.is_none() {
+            return self.potential(&p.type_id, &p.x_unwrapped, p.n_fluid);
+        }
+        -(0..p.n_fluid)
+            .filter(|&i| s.counts(i))
+            .map(|i| self.per_type[p.type_id[i] as usize].dot(&p.x_unwrapped[i]))
+            .sum::<f64>()
     }
 }
 

@@ -86,9 +86,13 @@ pub fn own_kernel_energy<const D: usize>(
     mats: &MaterialTable,
     strain_e: &[f64],
     strain_p: &[f64],
+    ghost: Option<&[bool]>,
 ) -> f64 {
     let v = k.volume;
     crate::reduce::sum(strain_e.len(), |i| {
+        if ghost.is_some_and(|g| g[i]) {
+            return 0.0;
+        }
         let kappa = mats.bulk_modulus[p.type_id[i] as usize];
         let ee = strain_e[i];
         let stab = if k.stabiliser > 0.0 {
@@ -251,12 +255,16 @@ impl<const D: usize> super::Effect<D> for ElasticForce {
     fn energy(&self, s: &super::StepState<D>) -> f64 {
         let (p, m, e) = (s.particles, s.materials, s.strain);
         if self.explicit {
-            own_kernel_energy(s.kernels, p, m, e, s.strain_p)
+            own_kernel_energy(s.kernels, p, m, e, s.strain_p, s.ghost)
         } else {
             let v = s.kernels.volume;
             let (t, k) = (&p.type_id, &m.bulk_modulus);
             crate::reduce::sum(e.len(), |i| {
-                0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
+                if s.counts(i) {
+                    0.5 * k[t[i] as usize] * e[i].max(0.0).powi(2) * v
+                } else {
+                    0.0
+                }
             })
         }
     }

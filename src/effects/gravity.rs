@@ -41,6 +41,18 @@ impl<const D: usize> super::Effect<D> for Gravity<D> {
         Some(super::EnergyColumn::GravityPotential)
     }
     fn energy(&self, s: &super::StepState<D>) -> f64 {
-        self.potential(s.masses, &s.particles.x_unwrapped)
+        if s.ghost.is_none() {
+            return self.potential(s.masses, &s.particles.x_unwrapped);
+        }
+        let x = &s.particles.x_unwrapped;
+        -(0..s.masses.len())
+            .map(|i| {
+                if s.counts(i) {
+                    s.masses[i] * self.g.dot(&x[i])
+                } else {
+                    0.0
+                }
+            })
+            .sum::<f64>()
     }
 }

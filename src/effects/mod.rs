@@ -48,6 +48,17 @@ pub struct StepState<'a, const D: usize> {
     pub n_a: &'a [f64],
     /// `G` (surface tension only, else empty).
     pub grad: &'a [Vector<D>],
+    /// In a distributed step, which particles are ghosts (another rank owns them, and counts
+    /// their energy); `None` on one rank.
+    pub ghost: Option<&'a [bool]>,
+}
+
+impl<const D: usize> StepState<'_, D> {
+    /// Whether particle `i`'s energy is counted here: it is not a ghost.
+    #[inline]
+    pub fn counts(&self, i: usize) -> bool {
+        self.ghost.is_none_or(|g| !g[i])
+    }
 }
 
 /// The `diagnostics.csv` energy column an effect's potential energy belongs to (method.md §7).

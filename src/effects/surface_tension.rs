@@ -90,10 +90,14 @@ impl SurfaceTension {
         types: &[u16],
         n_a: &[f64],
         grad: &[Vector<D>],
+        ghost: Option<&[bool]>,
     ) -> f64 {
         let l = k.spacing;
         let v = k.volume;
         crate::reduce::sum(types.len(), |i| {
+            if ghost.is_some_and(|g| g[i]) {
+                return 0.0;
+            }
             let t = types[i] as usize;
             let dn = (n_a[i] - k.n0a).min(0.0);
             (mats.cof_a[t] * dn * dn + mats.a[t] * grad[i].norm_squared()) * v / (2.0 * l)
@@ -118,6 +122,6 @@ impl<const D: usize> super::Effect<D> for SurfaceTension {
     }
     fn energy(&self, s: &super::StepState<D>) -> f64 {
         let types = &s.particles.type_id;
-        SurfaceTension::energy(s.kernels, s.materials, types, s.n_a, s.grad)
+        SurfaceTension::energy(s.kernels, s.materials, types, s.n_a, s.grad, s.ghost)
     }
 }

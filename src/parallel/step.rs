@@ -163,4 +163,23 @@ impl<const D: usize> StepDistribution<D> for RankShare<D> {
     fn global_ids(&self) -> &[u64] {
         self.local.as_ref().map_or(&[], |l| &l.id)
     }
+
+    fn ghosts(&self) -> &[bool] {
+        self.local.as_ref().map_or(&[], |l| &l.ghost)
+    }
+
+    fn sum(&self, values: &[f64]) -> Result<Vec<f64>, String> {
+        super::comm::sum(&*self.comm, values).map_err(|e| e.to_string())
+    }
+
+    fn max(&self, value: f64) -> Result<f64, String> {
+        let gathered = self
+            .comm
+            .all_gather(&value.to_le_bytes())
+            .map_err(|e| e.to_string())?;
+        Ok(gathered
+            .iter()
+            .filter_map(|b| b.as_slice().try_into().ok().map(f64::from_le_bytes))
+            .fold(f64::NEG_INFINITY, f64::max))
+    }
 }

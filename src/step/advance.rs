@@ -252,9 +252,44 @@ impl<const D: usize> Simulation<D> {
             solve: report,
             stage_seconds: vec![],
         };
+        let record = self
+            .reduce_over_ranks(record)
+            .map_err(|message| StepError::Distribution { step, message })?;
         lap(&mut stages, "diagnostics");
         Ok(StepRecord {
             stage_seconds: stages,
+            ..record
+        })
+    }
+
+    /// A distributed step's diagnostics over all ranks: each rank's sums of its own particles
+    /// added in rank order, the largest speed of any rank. The energy flows stay this rank's
+    /// (not yet reduced: the ghosts' rows and bulk terms are in them). One rank: unchanged.
+    fn reduce_over_ranks(&self, record: StepRecord) -> Result<StepRecord, String> {
+        let Some(dist) = &self.distribution else {
+            return Ok(record);
+        };
+        let mut sums = vec![
+            record.kinetic,
+            record.elastic,
+            record.surface,
+            record.gravity,
+            record.total_h,
+        ];
+        sums.extend(&record.momentum);
+        sums.extend(&record.angular_momentum);
+        let total = dist.sum(&sums)?;
+        let (scalars, rest) = total.split_at(5);
+        let (momentum, angular) = rest.split_at(record.momentum.len());
+        Ok(StepRecord {
+            kinetic: scalars[0],
+            elastic: scalars[1],
+            surface: scalars[2],
+            gravity: scalars[3],
+            total_h: scalars[4],
+            momentum: momentum.to_vec(),
+            angular_momentum: angular.to_vec(),
+            max_speed: dist.max(record.max_speed)?,
             ..record
         })
     }

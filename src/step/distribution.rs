@@ -47,4 +47,10 @@ pub trait StepDistribution<const D: usize> {
     fn owned_fluid(&self) -> usize;
     /// Each local particle's global id (its index in the scene's initial particle list).
     fn global_ids(&self) -> &[u64];
+    /// Whether each local particle is a ghost.
+    fn ghosts(&self) -> &[bool];
+    /// Each rank's `values` summed in rank order, on every rank.
+    fn sum(&self, values: &[f64]) -> Result<Vec<f64>, String>;
+    /// The largest `value` of all ranks, on every rank.
+    fn max(&self, value: f64) -> Result<f64, String>;
 }

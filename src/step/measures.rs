@@ -9,10 +9,18 @@ use crate::Vector;
 use rayon::prelude::*;
 
 impl<const D: usize> Simulation<D> {
-    /// Kinetic energy `Σ ½ m |u|²` of the fluid.
+    /// Kinetic energy `Σ ½ m |u|²` of the fluid (this rank's own in a distributed step).
     pub fn kinetic_energy(&self) -> f64 {
         let (u, m) = (&self.particles.u, &self.masses);
-        reduce::sum(self.particles.n_fluid, |i| 0.5 * m[i] * u[i].norm_squared())
+        reduce::sum(self.counted_fluid(), |i| 0.5 * m[i] * u[i].norm_squared())
+    }
+
+    /// The fluid particles the measures sum over: all of them, or in a distributed step this
+    /// rank's own (they come first).
+    fn counted_fluid(&self) -> usize {
+        self.distribution
+            .as_ref()
+            .map_or(self.particles.n_fluid, |d| d.owned_fluid())
     }
 
     /// Fluid masses.
@@ -67,7 +75,7 @@ impl<const D: usize> Simulation<D> {
 
     /// Fluid linear momentum `Σ m u`.
     pub fn momentum(&self) -> Vector<D> {
-        let nf = self.particles.n_fluid;
+        let nf = self.counted_fluid();
         self.particles.u[..nf]
             .iter()
             .zip(&self.masses)
@@ -79,7 +87,7 @@ impl<const D: usize> Simulation<D> {
     pub fn angular_momentum(&self) -> Vec<f64> {
         let p = &self.particles;
         let mut l = [0.0; 3];
-        for i in 0..p.n_fluid {
+        for i in 0..self.counted_fluid() {
             let (x, u, m) = (&p.x_unwrapped[i], &p.u[i], self.masses[i]);
             if D == 2 {
                 l[2] += m * (x[0] * u[1] - x[1] * u[0]);
@@ -98,7 +106,7 @@ impl<const D: usize> Simulation<D> {
 
     /// Largest fluid speed.
     pub fn max_speed(&self) -> f64 {
-        let nf = self.particles.n_fluid;
+        let nf = self.counted_fluid();
         self.particles.u[..nf]
             .par_iter()
             .map(|u| u.norm())

@@ -35,6 +35,7 @@ macro_rules! step_state {
             strain_p: &$s.strain_p,
             n_a: &$s.n_a,
             grad: &$s.grad,
+            ghost: $s.distribution.as_ref().map(|d| d.ghosts()),
         }
     };
 }
@@ -201,6 +202,9 @@ impl<const D: usize> Simulation<D> {
         let mut sim = Simulation::new(scene, solver, options);
         if sim.effects.wall_motion {
             return Err("the distributed step does not move walls yet: run a scene with moving walls on one rank".into());
+        }
+        if sim.effects.repulsive_core {
+            return Err("the distributed step has no repulsive core yet: run a scene with [method] core on one rank".into());
         }
         if sim.effects.periodic_wrap {
             return Err(
