@@ -15,8 +15,8 @@
 //! The counts summed over ranks equal the scene's at every stage.
 //!
 //! Then whole time steps (`Simulation::distributed`, [`check_distributed_steps`]): 20 steps
-//! of `bubble_rise` on both ranks against one process, with the native CG over ranks and with
-//! PETSc's KSP on the MPIAIJ matrix.
+//! of `bubble_rise` and of `bubble_rise_3d` on both ranks against one process, with the native
+//! CG over ranks and with PETSc's KSP on the MPIAIJ matrix.
 #![cfg(feature = "petsc")]
 
 use mphflow::parallel::assemble::local_velocity_system;
@@ -398,7 +398,12 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
 /// fluid particle ends within 1e-6 spacing of the serial one with its global id, the fluid
 /// count summed over ranks is the scene's after every step, and the step's H, kinetic and
 /// gravity energy (reduced over ranks) are the serial ones to 1e-9, its largest speed to 1e-6.
-fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, steps: usize) {
+fn check_distributed_steps<const D: usize>(
+    world: &MpiWorld,
+    scene: &Scene,
+    steps: usize,
+    solvers: &[&str],
+) {
     let settings = SolverSettings {
         rtol: 1e-10,
         max_iterations: 50_000,
@@ -415,7 +420,7 @@ fn check_distributed_steps<const D: usize>(world: &MpiWorld, scene: &Scene, step
         "native CG" => RankSolver::NativeCg(settings.clone()),
         _ => RankSolver::Petsc(Box::new(PetscKsp::new(&settings, &petsc).unwrap())),
     };
-    for name in ["native CG", "PETSc"] {
+    for &name in solvers {
         let share = RankShare::<D>::new(
             Box::new(world.clone()),
             box_geometry(scene),
@@ -497,7 +502,8 @@ fn rank_body() {
     exchange_on::<2>(&world, &two);
     let three = Scene::load(&cases.join("bubble_rise_3d.toml"), &["spacing=0.05".into()]).unwrap();
     exchange_on::<3>(&world, &three);
-    check_distributed_steps::<2>(&world, &two, 20);
+    check_distributed_steps::<2>(&world, &two, 20, &["native CG", "PETSc"]);
+    check_distributed_steps::<3>(&world, &three, 20, &["native CG", "PETSc"]);
     // the stop flag: rank 0 alone raises it, and every rank sees it
     assert!(comm::any(&world, world.rank() == 0).unwrap());
     assert!(!comm::any(&world, false).unwrap());
