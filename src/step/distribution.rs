@@ -18,16 +18,19 @@
 //! same step.
 //!
 //! Decisions (this first distributed step): the velocity formulation only, without moving or
-//! periodic walls ([`super::Simulation::distributed`] refuses the rest by name). The step's
-//! diagnostics row is this rank's particles', ghosts included, and not yet reduced over ranks:
-//! the run command does not start under MPI until it is.
+//! periodic walls or the repulsive core ([`super::Simulation::distributed`] refuses the rest by
+//! name). The step's diagnostics row is the whole scene's: energies, momenta and H summed over
+//! each rank's own particles ([`crate::effects::StepState::ghost`]) and added in rank order,
+//! the largest speed of any rank. Its energy flows are still this rank's, ghost rows included;
+//! the run command does not start under MPI until they, output and checkpoints are done.
+//! Particles named in a [`super::StepError`] are this rank's local indices.
 
 use crate::particles::Particles;
 use crate::solver::{SolveReport, SolverError};
 use crate::system::VelocitySystem;
 
 /// What a distributed step asks of the layer that splits the scene across ranks
-/// (`crate::parallel::RankShare`). Every method is collective.
+/// (`crate::parallel::step::RankShare`). Every method is collective.
 pub trait StepDistribution<const D: usize> {
     /// This rank's particles at the start: its share of the whole scene `all` (which every rank
     /// builds alike), with its ghosts.
