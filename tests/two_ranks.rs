@@ -397,7 +397,8 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
 /// one process's run with the native CG at rtol 1e-10 (each rank runs it too). Every owned
 /// fluid particle ends within 1e-6 spacing of the serial one with its global id, the fluid
 /// count summed over ranks is the scene's after every step, and the step's H, kinetic and
-/// gravity energy (reduced over ranks) are the serial ones to 1e-9, its largest speed to 1e-6.
+/// gravity energy (reduced over ranks) are the serial ones to 1e-9, its largest speed and its
+/// viscous, bulk and damping energy flows to 1e-6.
 fn check_distributed_steps<const D: usize>(
     world: &MpiWorld,
     scene: &Scene,
@@ -455,6 +456,25 @@ fn check_distributed_steps<const D: usize>(
                 ("kinetic", record.kinetic, one.kinetic, 1e-9),
                 ("gravity", record.gravity, one.gravity, 1e-9),
                 ("max speed", record.max_speed, one.max_speed, 1e-6),
+                // the flows are differences (UᵀKU = UᵀAU − UᵀMU − Σλ(CᵀU)²): held looser
+                (
+                    "viscous flow",
+                    record.step_flows.viscous,
+                    one.step_flows.viscous,
+                    1e-6,
+                ),
+                (
+                    "bulk flow",
+                    record.step_flows.bulk,
+                    one.step_flows.bulk,
+                    1e-6,
+                ),
+                (
+                    "damping",
+                    record.step_flows.damping,
+                    one.step_flows.damping,
+                    1e-6,
+                ),
             ] {
                 let off = (got - want).abs() / want.abs().max(1e-300);
                 h_worst = h_worst.max(if what == "H" { off } else { 0.0 });

@@ -4,7 +4,7 @@ use super::errors::{largest_residuals, non_finite_rows};
 use super::{Simulation, StepError};
 use crate::diagnostics::StepRecord;
 use crate::solver::SolverError;
-use crate::system::{step_energy_flows, Coupling};
+use crate::system::{counted_energy_flows, Coupling};
 use crate::Vector;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -213,7 +213,7 @@ impl<const D: usize> Simulation<D> {
             });
         }
         // method.md §7 balance terms, while p.u still holds u^n
-        let mut step_flows = step_energy_flows(
+        let mut step_flows = counted_energy_flows(
             &self.kernels,
             &self.neighbors,
             &self.particles,
@@ -224,9 +224,18 @@ impl<const D: usize> Simulation<D> {
             dt,
             self.effects.wall_motion,
             &mut self.product,
+            self.distribution.as_ref().map(|d| d.ghosts()),
         );
         for e in &self.pipeline {
             e.adjust_flows(&step_state!(self), &self.solution, dt, &mut step_flows);
+        }
+        if let Some(dist) = &self.distribution {
+            let f = &mut step_flows;
+            let total = dist
+                .sum(&[f.viscous, f.bulk, f.damping, f.wall_work, f.residual_work])
+                .map_err(|message| StepError::Distribution { step, message })?;
+            [f.viscous, f.bulk, f.damping, f.wall_work, f.residual_work] =
+                [total[0], total[1], total[2], total[3], total[4]];
         }
         lap(&mut stages, "energy_flows");
         for (i, u) in self.particles.u[..nf].iter_mut().enumerate() {
@@ -263,8 +272,8 @@ impl<const D: usize> Simulation<D> {
     }
 
     /// A distributed step's diagnostics over all ranks: each rank's sums of its own particles
-    /// added in rank order, the largest speed of any rank. The energy flows stay this rank's
-    /// (not yet reduced: the ghosts' rows and bulk terms are in them). One rank: unchanged.
+    /// added in rank order, the largest speed of any rank (the energy flows are added where
+    /// they are computed, before they accumulate). One rank: unchanged.
     fn reduce_over_ranks(&self, record: StepRecord) -> Result<StepRecord, String> {
         let Some(dist) = &self.distribution else {
             return Ok(record);

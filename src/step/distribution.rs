@@ -21,8 +21,9 @@
 //! periodic walls or the repulsive core ([`super::Simulation::distributed`] refuses the rest by
 //! name). The step's diagnostics row is the whole scene's: energies, momenta and H summed over
 //! each rank's own particles ([`crate::effects::StepState::ghost`]) and added in rank order,
-//! the largest speed of any rank. Its energy flows are still this rank's, ghost rows included;
-//! the run command does not start under MPI until they, output and checkpoints are done.
+//! the largest speed of any rank; the energy flows alike, over each rank's own rows and pressure
+//! carriers ([`crate::system::counted_energy_flows`]). The run command does not start under MPI
+//! until output, checkpoints and faults are distributed too.
 //! Particles named in a [`super::StepError`] are this rank's local indices.
 
 use crate::particles::Particles;

@@ -82,6 +82,7 @@ impl PressureWeight {
 /// `D_k = Σ_j g_kj e_kj·(u_k - u_j)` over all particles (method.md §3.1), `d^w_k` its
 /// wall-velocity part and `(CᵀU)_k = D_k - d^w_k` its fluid part (method.md §3.2). Wall
 /// particles without a fluid neighbour take no part (they exchange no energy with the fluid).
+#[allow(clippy::too_many_arguments)]
 fn bulk_terms<const D: usize>(
     k: &Kernels,
     nl: &NeighborLists<D>,
@@ -90,13 +91,14 @@ fn bulk_terms<const D: usize>(
     u_new: &[f64],
     walls_move: bool,
     metric: &super::DivergenceMetric,
+    ghost: Option<&[bool]>,
 ) -> (f64, f64, f64) {
     let nf = p.n_fluid;
     let weight = PressureWeight::new(k);
     let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
     let [bulk, wall_bulk, fluid_bulk] = reduce::sums(p.len(), |kk| {
         let lam = mats.bulk_viscosity[p.type_id[kk] as usize];
-        if lam == 0.0 {
+        if lam == 0.0 || ghost.is_some_and(|g| g[kk]) {
             return [0.0; 3];
         }
         let is_wall = kk >= nf;
@@ -158,12 +160,37 @@ pub fn step_energy_flows<const D: usize>(
     walls_move: bool,
     scratch: &mut Vec<f64>,
 ) -> EnergyFlows {
+    counted_energy_flows(
+        k, nl, p, mats, masses, sys, u_new, dt, walls_move, scratch, None,
+    )
+}
+
+/// [`step_energy_flows`] over the particles that are not `ghost` (a distributed step: this
+/// rank's own rows and pressure carriers, whose terms are the serial ones; `None`: all).
+#[allow(clippy::too_many_arguments)]
+pub fn counted_energy_flows<const D: usize>(
+    k: &Kernels,
+    nl: &NeighborLists<D>,
+    p: &Particles<D>,
+    mats: &MaterialTable,
+    masses: &[f64],
+    sys: &VelocitySystem,
+    u_new: &[f64],
+    dt: f64,
+    walls_move: bool,
+    scratch: &mut Vec<f64>,
+    ghost: Option<&[bool]>,
+) -> EnergyFlows {
     let nf = p.n_fluid;
     let dtv = dt * k.volume;
     let fluid_new = |i: usize| Vector::<D>::from_fn(|r, _| u_new[i * D + r]);
+    let skip = |i: usize| ghost.is_some_and(|g| g[i]);
 
     // ½ Σ m |U - u^n|² and Uᵀ M U with M = diag(ρ/Δt) as assembled (method.md §3.2)
     let [damping, u_m_u] = reduce::sums(nf, |i| {
+        if skip(i) {
+            return [0.0; 2];
+        }
         let rho = mats.density[p.type_id[i] as usize];
         let ui = fluid_new(i);
         [
@@ -177,9 +204,15 @@ pub fn step_energy_flows<const D: usize>(
     scratch.resize(u_new.len(), 0.0);
     sys.apply(u_new, scratch);
     let au = &scratch[..];
-    let [u_a_u, u_b] = reduce::sums(u_new.len(), |i| [au[i] * u_new[i], sys.rhs[i] * u_new[i]]);
+    let [u_a_u, u_b] = reduce::sums(u_new.len(), |i| {
+        if skip(i / D) {
+            return [0.0; 2];
+        }
+        [au[i] * u_new[i], sys.rhs[i] * u_new[i]]
+    });
 
-    let (bulk, wall_bulk, u_cc_u) = bulk_terms(k, nl, p, mats, u_new, walls_move, &sys.divergence);
+    let (bulk, wall_bulk, u_cc_u) =
+        bulk_terms(k, nl, p, mats, u_new, walls_move, &sys.divergence, ghost);
     // Uᵀ K U of the assembled matrix
     let u_k_u = u_a_u - u_m_u - u_cc_u;
 
@@ -187,6 +220,9 @@ pub fn step_energy_flows<const D: usize>(
     let (w_k_w, u_k_w) = if walls_move {
         let factor = k.viscous_coefficient;
         let [ww, uw] = reduce::sums(nf, |i| {
+            if skip(i) {
+                return [0.0; 2];
+            }
             let (ui, ti) = (fluid_new(i), p.type_id[i]);
             let (mut ww, mut uw) = (0.0, 0.0);
             for e in nl.within(i, k.r_v) {

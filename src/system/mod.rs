@@ -14,7 +14,9 @@ pub use assembly::{
 
 pub use block_csr::{BlockCsr, RowSlots};
 pub use divergence::DivergenceMetric;
-pub use energy_flows::{pairwise_energy_flows, step_energy_flows, EnergyFlows};
+pub use energy_flows::{
+    counted_energy_flows, pairwise_energy_flows, step_energy_flows, EnergyFlows,
+};
 pub use mixed::MixedSystem;
 pub use pressure_coupling::PressureCoupling;
 use rayon::prelude::*;
