@@ -27,6 +27,9 @@ pub mod column {
     pub const SOLVER_REASON: &str = "solver_reason";
     pub const KSP_TYPE: &str = "ksp_type";
     pub const PC_TYPE: &str = "pc_type";
+    /// A distributed run's fewest and most particles owned by one rank (issue 17).
+    pub const RANK_PARTICLES_MIN: &str = "rank_particles_min";
+    pub const RANK_PARTICLES_MAX: &str = "rank_particles_max";
     /// Prefix of the wall-time columns, one per active stage (`seconds_assembly_viscosity`).
     pub const SECONDS_PREFIX: &str = "seconds_";
 
@@ -114,6 +117,9 @@ pub struct StepRecord {
     pub max_speed: f64,
     /// The linear solve.
     pub solve: SolveReport,
+    /// A distributed run's fewest and most particles (fluid and wall) owned by one rank; `None`
+    /// on one process.
+    pub rank_particles: Option<[u64; 2]>,
     /// Wall seconds per active stage, in pipeline order.
     pub stage_seconds: Vec<(&'static str, f64)>,
 }
@@ -137,7 +143,8 @@ impl StepRecord {
 /// (`total_h + dissipated_viscous + dissipated_bulk + damping_numerical - wall_work`, constant for κ = σ = 0 up to
 /// `residual_work`); then `momentum_x`.., `angular_momentum_z` (or `_x`, `_y`, `_z` in 3D),
 /// `max_speed`, `solver_iterations`, `solver_inner_iterations`, `solver_relative_residual`, `solver_reason`, `ksp_type`,
-/// `pc_type`, and `seconds_<stage>` per active stage.
+/// `pc_type`, in a distributed run `rank_particles_min` and `rank_particles_max`, and
+/// `seconds_<stage>` per active stage.
 pub struct DiagnosticsWriter {
     csv: csv::Writer<std::fs::File>,
     header_written: bool,
@@ -243,6 +250,11 @@ impl DiagnosticsWriter {
                 h.extend((0..3).map(column::angular_momentum));
             }
             h.extend(column::SOLVER.iter().map(|s| s.to_string()));
+            if r.rank_particles.is_some() {
+                h.extend(
+                    [column::RANK_PARTICLES_MIN, column::RANK_PARTICLES_MAX].map(String::from),
+                );
+            }
             h.extend(r.stage_seconds.iter().map(|(n, _)| column::seconds(n)));
             self.csv.write_record(&h)?;
             self.header_written = true;
@@ -281,6 +293,9 @@ impl DiagnosticsWriter {
         row.push(r.solve.reason.clone());
         row.push(r.solve.method.clone());
         row.push(r.solve.preconditioner.clone());
+        if let Some(counts) = r.rank_particles {
+            row.extend(counts.map(|c| c.to_string()));
+        }
         row.extend(r.stage_seconds.iter().map(|(_, s)| format!("{s:.6e}")));
         self.csv.write_record(&row)?;
         self.csv.flush()

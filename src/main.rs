@@ -16,15 +16,6 @@ struct Cli {
     command: Command,
 }
 
-/// Ranks of an MPI launch (`mpirun -n N`), from the launcher's environment.
-fn mpi_launch_size() -> usize {
-    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]
-        .iter()
-        .filter_map(|v| std::env::var(v).ok()?.parse().ok())
-        .max()
-        .unwrap_or(1)
-}
-
 /// Exit status of a run stopped at a fault of a step (after its checkpoint and frame).
 const EXIT_FAULT: u8 = 3;
 
@@ -32,7 +23,7 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     let (clap_args, petsc_options) = mphflow::solver::split_petsc_args(args);
     let cli = Cli::parse_from(clap_args);
-    if let Some(why) = cli.command.refuse_mpi(mpi_launch_size()) {
+    if let Some(why) = cli.command.refuse_mpi(mphflow::commands::mpi_launch_size()) {
         eprintln!("mphflow: error: {why}");
         return ExitCode::from(2);
     }
@@ -49,11 +40,23 @@ fn main() -> ExitCode {
     match cli.command.execute(petsc_options) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            // under mpirun, rank 0 reports what every rank agreed on; the others exit quietly
+            // with the same status
+            let step = e.downcast_ref::<mphflow::step::StepError>();
+            let agreed = mphflow::commands::run::ranks::failure_was_agreed()
+                || matches!(step, Some(mphflow::step::StepError::OnRank { .. }))
+                || e.downcast_ref::<mphflow::commands::run::Interrupted>()
+                    .is_some();
+            let quiet = agreed && mphflow::commands::mpi_launch_rank() > 0;
             if let Some(i) = e.downcast_ref::<mphflow::commands::run::Interrupted>() {
-                eprintln!("mphflow: {e:#}");
+                if !quiet {
+                    eprintln!("mphflow: {e:#}");
+                }
                 return ExitCode::from(128 + i.signal.clamp(0, 127) as u8);
             }
-            eprintln!("mphflow: error: {e:#}");
+            if !quiet {
+                eprintln!("mphflow: error: {e:#}");
+            }
             if e.downcast_ref::<mphflow::step::StepError>().is_some() {
                 return ExitCode::from(EXIT_FAULT);
             }

@@ -535,3 +535,339 @@ fn rank_body() {
     // every rank must finalise MPI, or mpirun reports the job as failed
     mphflow::solver::petsc::finalize().unwrap();
 }
+
+/// `mphflow run` of `bubble_rise` at spacing 0.02 for 50 steps (native CG, rtol 1e-10), as the
+/// CLI tests run it, with frames at steps 25 and 50.
+const RUN_ARGS: [&str; 13] = [
+    "--set",
+    "spacing=0.02",
+    "--end-time",
+    "0.005",
+    "--solver",
+    "native",
+    "--set",
+    "solver.rtol=1e-10",
+    "--set",
+    "solver.max_iterations=50000",
+    "--set",
+    "output.interval=0.0025",
+    "-q",
+];
+
+fn refs(a: &[String]) -> Vec<&str> {
+    a.iter().map(String::as_str).collect()
+}
+
+fn mphflow() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mphflow"))
+}
+
+/// `mphflow ARGS` under `mpirun -n 2`.
+fn on_two_ranks(args: &[&str]) -> Command {
+    let mut c = Command::new("mpirun");
+    c.args(["--allow-run-as-root", "--oversubscribe", "-n", "2"])
+        .arg(env!("CARGO_BIN_EXE_mphflow"))
+        .args(args);
+    c
+}
+
+fn scene_path() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("cases/bubble_rise.toml")
+        .display()
+        .to_string()
+}
+
+/// How long one CLI run of these tests may take before it counts as hung (a rank left
+/// waiting in a collective the others skipped): it is stopped and the test fails.
+const DEADLINE_S: u64 = 600;
+
+/// `child`'s output, or a failed test once it has run [`DEADLINE_S`] (mpirun then gets
+/// SIGTERM, which stops its ranks, and SIGKILL 10 s later).
+fn within_deadline(child: std::process::Child) -> std::process::Output {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let pid = child.id() as i32;
+    let done = Arc::new(AtomicBool::new(false));
+    let hung = Arc::new(AtomicBool::new(false));
+    let (d, h) = (done.clone(), hung.clone());
+    std::thread::spawn(move || {
+        let t0 = std::time::Instant::now();
+        while !d.load(Ordering::SeqCst) {
+            if t0.elapsed().as_secs() >= DEADLINE_S {
+                h.store(true, Ordering::SeqCst);
+                // SAFETY: signals to the child this test started, which has not been reaped
+                // (`done` is still false).
+                unsafe { libc::kill(pid, libc::SIGTERM) };
+                std::thread::sleep(std::time::Duration::from_secs(10));
+                if !d.load(Ordering::SeqCst) {
+                    unsafe { libc::kill(pid, libc::SIGKILL) };
+                }
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    });
+    let out = child.wait_with_output().expect("waiting for the run");
+    done.store(true, Ordering::SeqCst);
+    assert!(
+        !hung.load(Ordering::SeqCst),
+        "the run hung for {DEADLINE_S} s:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn ran(c: &mut Command) -> std::process::Output {
+    let child = c
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("mphflow (and mpirun) start");
+    let out = within_deadline(child);
+    assert!(
+        out.status.success(),
+        "{:?} failed ({}):\n{}",
+        c,
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A column of a run folder's `diagnostics.csv`, and its step column.
+fn column(dir: &Path, name: &str) -> (Vec<usize>, Vec<f64>) {
+    let mut r = csv::Reader::from_path(dir.join("diagnostics.csv")).unwrap();
+    let at = r.headers().unwrap().iter().position(|h| h == name);
+    let at = at.unwrap_or_else(|| panic!("{}: no column {name}", dir.display()));
+    r.records()
+        .map(|row| {
+            let row = row.unwrap();
+            (
+                row[0].parse::<usize>().unwrap(),
+                row[at].parse::<f64>().unwrap(),
+            )
+        })
+        .unzip()
+}
+
+/// The points and velocities of a frame in global-id order: a one-process `.vtu` lists its
+/// particles by id already; a `.pvtu` carries the `id` field.
+fn frame_by_id(path: &Path) -> (Vec<[f64; 3]>, Vec<f64>) {
+    let f = mphflow::output::read_frame(path).unwrap();
+    let mphflow::output::FieldData::F64(u) = &f.field("velocity").unwrap().values else {
+        panic!("velocity is Float64")
+    };
+    let Some(ids) = f.field("id") else {
+        return (f.points.clone(), u.clone());
+    };
+    let mphflow::output::FieldData::I32(ids) = &ids.values else {
+        panic!("id is Int32")
+    };
+    let n = f.points.len();
+    let (mut x, mut v) = (vec![[f64::NAN; 3]; n], vec![f64::NAN; 3 * n]);
+    for (k, &id) in ids.iter().enumerate() {
+        x[id as usize] = f.points[k];
+        v[3 * id as usize..3 * id as usize + 3].copy_from_slice(&u[3 * k..3 * k + 3]);
+    }
+    assert!(x.iter().all(|p| !p[0].is_nan()), "every id appears once");
+    (x, v)
+}
+
+/// Positions of two frames, by id: the largest distance, in units of `spacing`.
+fn worst_distance(a: &[[f64; 3]], b: &[[f64; 3]], spacing: f64) -> f64 {
+    assert_eq!(a.len(), b.len(), "the same particles");
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>().sqrt())
+        .fold(0.0, f64::max)
+        / spacing
+}
+
+/// Issue 17's "same answers" through the CLI: `mpirun -n 2 mphflow run` of 50 steps of
+/// `bubble_rise` against one process (both rtol 1e-10): the `.pvtu` frames (read back with
+/// mphflow's reader) hold every particle once, positions within 1e-6 spacing and velocities
+/// within 1e-6 of the largest; each step's row is there once, H and the kinetic energy within
+/// 1e-9, and the two ranks' particle counts add up to the scene's at every step.
+#[test]
+fn mpirun_run_gives_the_one_process_answers() {
+    let dir = tempfile::tempdir().unwrap();
+    let (one, two) = (dir.path().join("one"), dir.path().join("two"));
+    let scene = scene_path();
+    let with = |out: &Path| {
+        let mut a = vec![scene.as_str(), "--out", out.to_str().unwrap()];
+        a.extend(RUN_ARGS);
+        a.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    ran(mphflow().arg("run").args(with(&one)));
+    let two_args = with(&two);
+    let mut args = vec!["run"];
+    args.extend(two_args.iter().map(String::as_str));
+    ran(&mut on_two_ranks(&args));
+    let pvd = mphflow::output::read_pvd(&two.join("frames.pvd")).unwrap();
+    let files: Vec<&str> = pvd.iter().map(|(_, f)| f.as_str()).collect();
+    assert_eq!(
+        files,
+        [
+            "frame_000000.pvtu",
+            "frame_000025.pvtu",
+            "frame_000050.pvtu"
+        ]
+    );
+    for step in ["000025", "000050"] {
+        let (x1, u1) = frame_by_id(&one.join(format!("frame_{step}.vtu")));
+        let (x2, u2) = frame_by_id(&two.join(format!("frame_{step}.pvtu")));
+        let off = worst_distance(&x1, &x2, 0.02);
+        assert!(off < 1e-6, "step {step}: positions {off:e} spacing apart");
+        let big = u1.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let du = u1
+            .iter()
+            .zip(&u2)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(du <= 1e-6 * big, "step {step}: velocities {du:e} apart");
+    }
+    for name in ["total_h", "kinetic"] {
+        let (s1, v1) = column(&one, name);
+        let (s2, v2) = column(&two, name);
+        assert_eq!(s1, (1..=50).collect::<Vec<_>>());
+        assert_eq!(s2, s1, "each step once");
+        for (a, b) in v1.iter().zip(&v2) {
+            assert!(
+                (a - b).abs() <= 1e-9 * a.abs(),
+                "{name}: {b:e} against {a:e}"
+            );
+        }
+    }
+    let n = frame_by_id(&one.join("frame_000000.vtu")).0.len() as f64;
+    let (_, lo) = column(&two, "rank_particles_min");
+    let (_, hi) = column(&two, "rank_particles_max");
+    for (l, h) in lo.iter().zip(&hi) {
+        assert_eq!(l + h, n, "two ranks own the scene's {n} particles");
+        assert!(*l > 0.25 * n, "each rank owns a fair share: {l} of {n}");
+    }
+}
+
+/// Interrupted and resumed: SIGINT to rank 0 of a 2-rank run (the PID in `run.lock`) stops
+/// both ranks after the same step with status 130 and a checkpoint; `mpirun -n 2 mphflow run
+/// --resume` finishes it. Each step's row is there once, H is the uninterrupted 2-rank run's
+/// within 1e-9 and the last frame's positions within 1e-6 spacing. Resuming it as one process
+/// is refused, naming mpirun.
+#[test]
+fn a_two_rank_run_stopped_by_sigint_resumes_on_two_ranks() {
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, cut) = (dir.path().join("whole"), dir.path().join("cut"));
+    let scene = scene_path();
+    let args_for = |out: &Path| {
+        let mut a = vec![
+            "run".to_string(),
+            scene.clone(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        a.extend(RUN_ARGS.iter().map(|s| s.to_string()));
+        a
+    };
+    let whole_args = args_for(&whole);
+    ran(&mut on_two_ranks(&refs(&whole_args)));
+    let cut_args = args_for(&cut);
+    let child = on_two_ranks(&refs(&cut_args))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let rows = |d: &Path| {
+        std::fs::read_to_string(d.join("diagnostics.csv"))
+            .map(|t| t.lines().count().saturating_sub(1))
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while rows(&cut) < 10 {
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "the run did not reach step 10"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let pid: i32 = std::fs::read_to_string(cut.join("run.lock"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    // SAFETY: sending a signal to a process id read from the run's own lock file.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGINT) }, 0);
+    let stopped = within_deadline(child);
+    let err = String::from_utf8_lossy(&stopped.stderr);
+    assert_eq!(stopped.status.code(), Some(130), "{err}");
+    assert_eq!(
+        err.matches("interrupted by signal 2").count(),
+        1,
+        "rank 0 alone reports it:\n{err}"
+    );
+    let stop = rows(&cut);
+    assert!(stop < 50, "stopped early, after step {stop}");
+    assert!(cut.join(format!("checkpoint_{stop:09}.mphck")).is_file());
+    // one process cannot resume it: the rows have the columns of a distributed launch
+    let one = mphflow()
+        .args(["run", "--resume", cut.to_str().unwrap(), "-q"])
+        .output()
+        .unwrap();
+    assert_eq!(one.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&one.stderr).contains("resume it under mpirun"));
+    ran(&mut on_two_ranks(&[
+        "run",
+        "--resume",
+        cut.to_str().unwrap(),
+        "-q",
+    ]));
+    let (s1, h1) = column(&whole, "total_h");
+    let (s2, h2) = column(&cut, "total_h");
+    assert_eq!(s2, s1, "each step once");
+    for (a, b) in h1.iter().zip(&h2) {
+        assert!((a - b).abs() <= 1e-9 * a.abs(), "H {b:e} against {a:e}");
+    }
+    let (x1, _) = frame_by_id(&whole.join("frame_000050.pvtu"));
+    let (x2, _) = frame_by_id(&cut.join("frame_000050.pvtu"));
+    let off = worst_distance(&x1, &x2, 0.02);
+    assert!(off < 1e-6, "final positions {off:e} spacing apart");
+}
+
+/// A fault stops every rank with the same status (3) and one report: a solve capped at two
+/// iterations fails at step 1; the folder keeps the checkpoint of step 0 and a `.pvtu` frame
+/// with the `offending` field.
+#[test]
+fn a_fault_stops_both_ranks_with_one_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("fault");
+    let scene = scene_path();
+    let out_s = out.display().to_string();
+    let args = [
+        "run",
+        scene.as_str(),
+        "--out",
+        out_s.as_str(),
+        "--set",
+        "spacing=0.04",
+        "--solver",
+        "native",
+        "--set",
+        "solver.max_iterations=2",
+        "-q",
+    ];
+    let r = within_deadline(
+        on_two_ranks(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(3), "{err}");
+    assert_eq!(
+        err.matches("did not converge").count(),
+        1,
+        "one report:\n{err}"
+    );
+    assert!(err.contains("on MPI rank 0 of 2"), "{err}");
+    assert!(out.join("checkpoint_000000000.mphck").is_file());
+    let f = mphflow::output::read_frame(&out.join("frame_000000.pvtu")).unwrap();
+    assert!(f.field("offending").is_some());
+}

@@ -62,6 +62,23 @@ pub enum Command {
     Sweep(sweep::SweepArgs),
 }
 
+/// Ranks of an MPI launch (`mpirun -n N`), from the launcher's environment.
+pub fn mpi_launch_size() -> usize {
+    launch_env(&["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]).unwrap_or(1)
+}
+
+/// This process's rank in an MPI launch (0 without one), from the launcher's environment.
+pub fn mpi_launch_rank() -> usize {
+    launch_env(&["OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK"]).unwrap_or(0)
+}
+
+fn launch_env(names: &[&str]) -> Option<usize> {
+    names
+        .iter()
+        .filter_map(|v| std::env::var(v).ok()?.parse().ok())
+        .max()
+}
+
 /// The subcommands meant to run as several MPI ranks (issue 17); every other one refuses.
 pub const MPI_COMMANDS: [&str; 2] = ["run", "bench"];
 
@@ -80,16 +97,16 @@ impl Command {
         }
     }
 
-    /// Why the command cannot start as `ranks` MPI ranks (`None` for one rank). The commands of
-    /// [`MPI_COMMANDS`] do not split a scene across ranks yet either, and say so.
+    /// Why the command cannot start as `ranks` MPI ranks (`None` for one rank, and for `run`,
+    /// which splits its scene across the ranks). `bench` does not split a scene yet, and says so.
     pub fn refuse_mpi(&self, ranks: usize) -> Option<String> {
-        if ranks <= 1 {
+        let name = self.name();
+        if ranks <= 1 || name == "run" {
             return None;
         }
-        let name = self.name();
         Some(if MPI_COMMANDS.contains(&name) {
             format!(
-                "started as {ranks} MPI ranks; `{name}` does not split a scene across ranks yet (every rank would run the whole scene). Run one process: PETSc solves the velocity system on one rank."
+                "started as {ranks} MPI ranks; `{name}` does not split a scene across ranks yet (every rank would run the whole scene). Run it as one process; `mpirun -n {ranks} mphflow run` splits a scene."
             )
         } else {
             format!(

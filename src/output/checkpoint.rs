@@ -252,6 +252,8 @@ impl Checkpoint {
         state: &SimState<D>,
         petsc_options: &[String],
     ) -> Self {
+        // a distributed run's state is the whole scene's (`Simulation::global_state`)
+        let p = sim.whole_particles().unwrap_or(&sim.particles);
         Checkpoint {
             header: Header {
                 format: "mphflow checkpoint".into(),
@@ -260,7 +262,7 @@ impl Checkpoint {
                 dim: D,
                 step: state.step,
                 n_particles: state.x.len(),
-                n_fluid: sim.particles.n_fluid,
+                n_fluid: p.n_fluid,
                 n_unwrapped: state.x_unwrapped.len(),
                 n_moving_walls: state.wall_centers.len(),
                 scene_hash: scene_hash(&sim.scene),
@@ -274,7 +276,7 @@ impl Checkpoint {
             x: flat(&state.x),
             u: flat(&state.u),
             x_unwrapped: flat(&state.x_unwrapped),
-            type_id: sim.particles.type_id.clone(),
+            type_id: p.type_id.clone(),
             path: PathBuf::new(),
         }
     }

@@ -114,7 +114,10 @@ fn describe_earlier_run(dir: &Path) -> String {
             checkpoints.len()
         ));
     }
-    let frames = frame_files(dir).len();
+    let mut steps: Vec<usize> = frame_files(dir).into_iter().map(|(k, _)| k).collect();
+    steps.sort_unstable();
+    steps.dedup();
+    let frames = steps.len();
     if frames > 0 {
         parts.push(format!("{frames} frames"));
     }
@@ -131,9 +134,27 @@ fn describe_earlier_run(dir: &Path) -> String {
     parts.join(", ")
 }
 
-/// `frame_NNNNNN.vtu` files of a run folder, as `(step, path)`.
+/// The frame files of a run folder, as `(step, path)`: `frame_NNNNNN.vtu` of a one-process
+/// run, and a distributed run's `frame_NNNNNN.pvtu` with its pieces `frame_NNNNNN_rR.vtu`.
 pub fn frame_files(dir: &Path) -> Vec<(usize, PathBuf)> {
-    crate::output::numbered_files(dir, "frame_", ".vtu")
+    let mut files = crate::output::numbered_files(dir, "frame_", ".vtu");
+    files.extend(crate::output::numbered_files(dir, "frame_", ".pvtu"));
+    files.extend(
+        std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| {
+                let name = e.file_name().into_string().ok()?;
+                let (step, rank) = name
+                    .strip_prefix("frame_")?
+                    .strip_suffix(".vtu")?
+                    .split_once("_r")?;
+                rank.parse::<usize>().ok()?;
+                Some((step.parse().ok()?, e.path()))
+            }),
+    );
+    files
 }
 
 #[cfg(unix)]

@@ -45,6 +45,23 @@ pub trait Communicator {
     fn all_to_all(&self, to: &[Vec<u8>]) -> Result<Vec<Vec<u8>>, CommError>;
 }
 
+/// A shared communicator is one: the run loop and the step of an MPI run (issue 17) hold the
+/// same world.
+impl<C: Communicator + ?Sized> Communicator for std::rc::Rc<C> {
+    fn rank(&self) -> usize {
+        (**self).rank()
+    }
+    fn size(&self) -> usize {
+        (**self).size()
+    }
+    fn all_gather(&self, bytes: &[u8]) -> Result<Vec<Vec<u8>>, CommError> {
+        (**self).all_gather(bytes)
+    }
+    fn all_to_all(&self, to: &[Vec<u8>]) -> Result<Vec<Vec<u8>>, CommError> {
+        (**self).all_to_all(to)
+    }
+}
+
 /// One rank: gathering returns the buffer, and the only destination is this rank.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SingleProcess;

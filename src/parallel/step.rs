@@ -31,6 +31,46 @@ pub enum RankSolver {
     Petsc(Box<crate::solver::PetscKsp>),
 }
 
+impl RankSolver {
+    /// The solver of a scene's `[solver]` table for a distributed run. Decisions: the native
+    /// backend is the block-Jacobi CG over ranks (its pressure-Schur form is refused); PETSc
+    /// solves the velocity formulation, which an unset `formulation` means under MPI (the mixed
+    /// form is not distributed yet, and asking for it is refused). PETSc must be running.
+    pub fn for_scene(solver: &crate::solver::config::Solver) -> Result<Self, String> {
+        use crate::solver::config::{Backend, Formulation, Preconditioner};
+        let settings = SolverSettings {
+            rtol: solver.rtol,
+            max_iterations: solver.max_iterations,
+        };
+        match solver.backend {
+            Backend::Native if solver.preconditioner == Preconditioner::PressureSchur => Err(
+                "the native pressure-Schur CG does not run over MPI ranks yet: set [solver] preconditioner = \"block-jacobi\" (--set solver.preconditioner='\"block-jacobi\"'), or run with --solver petsc".into(),
+            ),
+            Backend::Native => Ok(RankSolver::NativeCg(settings)),
+            Backend::Petsc if solver.formulation == Some(Formulation::Mixed) => Err(
+                "the mixed formulation does not run over MPI ranks yet: use --formulation velocity, or run on one process".into(),
+            ),
+            #[cfg(feature = "petsc")]
+            Backend::Petsc => crate::solver::PetscKsp::new(&settings, &solver.petsc)
+                .map(|k| RankSolver::Petsc(Box::new(k)))
+                .map_err(|e| e.to_string()),
+            #[cfg(not(feature = "petsc"))]
+            Backend::Petsc => Err("this mphflow was built without PETSc".into()),
+        }
+    }
+
+    /// What the run's header calls it.
+    pub fn name(&self) -> String {
+        match self {
+            RankSolver::NativeCg(_) => "native block-Jacobi CG over the ranks".into(),
+            #[cfg(feature = "petsc")]
+            RankSolver::Petsc(_) => {
+                "PETSc KSP on the MPIAIJ matrix of all ranks (velocity formulation)".into()
+            }
+        }
+    }
+}
+
 /// One rank's share of the scene and the exchanges of its steps.
 pub struct RankShare<const D: usize> {
     comm: Box<dyn Communicator>,
@@ -172,14 +212,15 @@ impl<const D: usize> StepDistribution<D> for RankShare<D> {
         super::comm::sum(&*self.comm, values).map_err(|e| e.to_string())
     }
 
-    fn max(&self, value: f64) -> Result<f64, String> {
-        let gathered = self
-            .comm
-            .all_gather(&value.to_le_bytes())
-            .map_err(|e| e.to_string())?;
-        Ok(gathered
-            .iter()
-            .filter_map(|b| b.as_slice().try_into().ok().map(f64::from_le_bytes))
-            .fold(f64::NEG_INFINITY, f64::max))
+    fn all_gather(&self, bytes: &[u8]) -> Result<Vec<Vec<u8>>, String> {
+        self.comm.all_gather(bytes).map_err(|e| e.to_string())
+    }
+
+    fn rank(&self) -> usize {
+        self.comm.rank()
+    }
+
+    fn ranks(&self) -> usize {
+        self.comm.size()
     }
 }

@@ -42,7 +42,7 @@ impl<const D: usize> Simulation<D> {
             e.move_particles(&mut self.particles, dt);
             lap(&mut stages, e.stage());
         }
-        self.check_inside(step)?;
+        self.agree(step, self.check_inside(step))?;
         if let Some(dist) = &mut self.distribution {
             dist.redistribute(&mut self.particles)
                 .map_err(|message| StepError::Distribution { step, message })?;
@@ -162,7 +162,19 @@ impl<const D: usize> Simulation<D> {
             self.mixed
                 .velocities(&self.mixed_solution, &mut self.solution);
             r
-        } else if let Some(dist) = &mut self.distribution {
+        } else if self.distribution.is_some() {
+            // a rank with a non-finite system would stop before the solve's collectives
+            let bad = non_finite_rows(&self.system);
+            let finite = match bad.first() {
+                None => Ok(()),
+                Some(&i) => Err(StepError::NonFinite {
+                    step,
+                    what: format!("velocity system row of fluid particle {i}"),
+                    particles: bad,
+                }),
+            };
+            self.agree(step, finite)?;
+            let dist = self.distribution.as_mut().expect("checked above");
             dist.solve(&self.system, &mut self.solution)
         } else {
             self.solver.solve(&self.system, &mut self.solution)
@@ -178,40 +190,11 @@ impl<const D: usize> Simulation<D> {
                 error,
                 particles: vec![],
             },
-        })?;
+        });
+        let report = self.agree(step, report)?;
         lap(&mut stages, "solve");
-        if !report.converged {
-            let limit = self.scene.solver.max_iterations;
-            let hint = if report.reason == "DIVERGED_ITS" && report.iterations < limit {
-                // the KSP stopped below [solver] max_iterations: an option set its own limit
-                format!(
-                    "the solver stopped at an iteration limit of {} set by a PETSc option (-ksp_max_it, below [solver] max_iterations = {limit}): raise or drop that option, loosen rtol, or try another preconditioner",
-                    report.iterations
-                )
-            } else {
-                "raise [solver] max_iterations, loosen rtol, or try another preconditioner".into()
-            };
-            return Err(StepError::NotConverged {
-                step,
-                hint,
-                report: Box::new(report),
-                particles: largest_residuals(&self.system, &self.solution, &mut self.product),
-            });
-        }
-        if self.solution.iter().any(|v| !v.is_finite()) {
-            let particles: Vec<usize> = (0..nf)
-                .filter(|i| {
-                    self.solution[i * D..(i + 1) * D]
-                        .iter()
-                        .any(|v| !v.is_finite())
-                })
-                .collect();
-            return Err(StepError::NonFinite {
-                step,
-                what: format!("velocity of fluid particle {}", particles[0]),
-                particles,
-            });
-        }
+        let checked = self.check_solution(step, &report);
+        self.agree(step, checked)?;
         // method.md §7 balance terms, while p.u still holds u^n
         let mut step_flows = counted_energy_flows(
             &self.kernels,
@@ -259,6 +242,7 @@ impl<const D: usize> Simulation<D> {
             angular_momentum: self.angular_momentum(),
             max_speed: self.max_speed(),
             solve: report,
+            rank_particles: None,
             stage_seconds: vec![],
         };
         let record = self
@@ -272,8 +256,9 @@ impl<const D: usize> Simulation<D> {
     }
 
     /// A distributed step's diagnostics over all ranks: each rank's sums of its own particles
-    /// added in rank order, the largest speed of any rank (the energy flows are added where
-    /// they are computed, before they accumulate). One rank: unchanged.
+    /// added in rank order, the largest speed of any rank, the fewest and most particles a rank
+    /// owns (the energy flows are added where they are computed, before they accumulate). One
+    /// rank: unchanged.
     fn reduce_over_ranks(&self, record: StepRecord) -> Result<StepRecord, String> {
         let Some(dist) = &self.distribution else {
             return Ok(record);
@@ -290,6 +275,20 @@ impl<const D: usize> Simulation<D> {
         let total = dist.sum(&sums)?;
         let (scalars, rest) = total.split_at(5);
         let (momentum, angular) = rest.split_at(record.momentum.len());
+        let owned = dist.ghosts().iter().filter(|g| !**g).count();
+        let every = dist.all_gather(&crate::parallel::comm::f64_bytes(&[
+            record.max_speed,
+            owned as f64,
+        ]))?;
+        let (mut max_speed, mut counts) = (f64::NEG_INFINITY, [u64::MAX, 0]);
+        for b in &every {
+            let v = crate::parallel::comm::bytes_f64(b);
+            let [speed, n] = v[..] else {
+                return Err(format!("a rank sent {} values for 2", v.len()));
+            };
+            max_speed = max_speed.max(speed);
+            counts = [counts[0].min(n as u64), counts[1].max(n as u64)];
+        }
         Ok(StepRecord {
             kinetic: scalars[0],
             elastic: scalars[1],
@@ -298,9 +297,52 @@ impl<const D: usize> Simulation<D> {
             total_h: scalars[4],
             momentum: momentum.to_vec(),
             angular_momentum: angular.to_vec(),
-            max_speed: dist.max(record.max_speed)?,
+            max_speed,
+            rank_particles: Some(counts),
             ..record
         })
+    }
+
+    /// The solve converged and its answer is finite.
+    fn check_solution(
+        &mut self,
+        step: usize,
+        report: &crate::solver::SolveReport,
+    ) -> Result<(), StepError> {
+        let nf = self.particles.n_fluid;
+        if !report.converged {
+            let limit = self.scene.solver.max_iterations;
+            let hint = if report.reason == "DIVERGED_ITS" && report.iterations < limit {
+                // the KSP stopped below [solver] max_iterations: an option set its own limit
+                format!(
+                    "the solver stopped at an iteration limit of {} set by a PETSc option (-ksp_max_it, below [solver] max_iterations = {limit}): raise or drop that option, loosen rtol, or try another preconditioner",
+                    report.iterations
+                )
+            } else {
+                "raise [solver] max_iterations, loosen rtol, or try another preconditioner".into()
+            };
+            return Err(StepError::NotConverged {
+                step,
+                hint,
+                report: Box::new(report.clone()),
+                particles: largest_residuals(&self.system, &self.solution, &mut self.product),
+            });
+        }
+        if self.solution.iter().any(|v| !v.is_finite()) {
+            let particles: Vec<usize> = (0..nf)
+                .filter(|i| {
+                    self.solution[i * D..(i + 1) * D]
+                        .iter()
+                        .any(|v| !v.is_finite())
+                })
+                .collect();
+            return Err(StepError::NonFinite {
+                step,
+                what: format!("velocity of fluid particle {}", particles[0]),
+                particles,
+            });
+        }
+        Ok(())
     }
 
     fn check_inside(&self, step: usize) -> Result<(), StepError> {

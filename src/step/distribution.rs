@@ -24,7 +24,12 @@
 //! the largest speed of any rank; the energy flows alike, over each rank's own rows and pressure
 //! carriers ([`crate::system::counted_energy_flows`]). The run command does not start under MPI
 //! until output, checkpoints and faults are distributed too.
-//! Particles named in a [`super::StepError`] are this rank's local indices.
+//!
+//! **Faults.** A fault found on one rank (a particle out of the box, a non-finite system or
+//! answer, an unconverged solve) is agreed at the point where it is found, before the next
+//! collective, so no rank waits in an exchange the others have left: every rank returns
+//! [`super::StepError::OnRank`] with the message of the lowest rank that failed. Particles
+//! named in it are this rank's local indices, and only the failing rank names any.
 
 use crate::particles::Particles;
 use crate::solver::{SolveReport, SolverError};
@@ -55,6 +60,10 @@ pub trait StepDistribution<const D: usize> {
     fn ghosts(&self) -> &[bool];
     /// Each rank's `values` summed in rank order, on every rank.
     fn sum(&self, values: &[f64]) -> Result<Vec<f64>, String>;
-    /// The largest `value` of all ranks, on every rank.
-    fn max(&self, value: f64) -> Result<f64, String>;
+    /// Every rank's `bytes`, in rank order, on every rank.
+    fn all_gather(&self, bytes: &[u8]) -> Result<Vec<Vec<u8>>, String>;
+    /// This rank, `0..ranks()`.
+    fn rank(&self) -> usize;
+    /// The number of ranks.
+    fn ranks(&self) -> usize;
 }

@@ -39,6 +39,18 @@ pub enum StepError {
     /// The exchange between ranks of a distributed step failed.
     #[error("step {step}: exchange between MPI ranks: {message}")]
     Distribution { step: usize, message: String },
+    /// A fault of one rank of a distributed step, agreed by every rank
+    /// ([`super::StepDistribution`]): each carries the message of the lowest rank that failed.
+    #[error("{message} (on MPI rank {rank} of {ranks})")]
+    OnRank {
+        step: usize,
+        /// The lowest rank that failed.
+        rank: usize,
+        ranks: usize,
+        message: String,
+        /// That rank's local indices of the particles involved (empty on the other ranks).
+        particles: Vec<usize>,
+    },
     /// The solver backend failed.
     #[error("step {step}: {error}")]
     Solver {
@@ -73,6 +85,7 @@ impl StepError {
             | StepError::NonFinite { step, .. }
             | StepError::NotConverged { step, .. }
             | StepError::Distribution { step, .. }
+            | StepError::OnRank { step, .. }
             | StepError::Solver { step, .. } => *step,
         }
     }
@@ -83,6 +96,7 @@ impl StepError {
             StepError::LeftDomain { particles, .. }
             | StepError::NonFinite { particles, .. }
             | StepError::NotConverged { particles, .. }
+            | StepError::OnRank { particles, .. }
             | StepError::Solver { particles, .. } => particles,
             StepError::Distribution { .. } => &[],
         }

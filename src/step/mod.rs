@@ -128,6 +128,19 @@ pub struct Simulation<const D: usize> {
     product: Vec<f64>,
     /// This rank's part in a distributed run ([`Simulation::distributed`]); `None` on one rank.
     distribution: Option<Box<dyn StepDistribution<D>>>,
+    /// The whole scene's particles as filled (a distributed run only).
+    whole: Option<Particles<D>>,
+}
+
+/// Where one rank's particles sit in the whole scene at one moment ([`Simulation::layout`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RankLayout {
+    /// Each local particle's global id.
+    pub ids: Vec<u64>,
+    /// Whether each local particle is a ghost.
+    pub ghost: Vec<bool>,
+    /// Local fluid particles (owned and ghost): they come first.
+    pub n_fluid: usize,
 }
 
 impl<const D: usize> Simulation<D> {
@@ -177,6 +190,7 @@ impl<const D: usize> Simulation<D> {
             mixed_solution: vec![],
             product: vec![],
             distribution: None,
+            whole: None,
         };
         sim.refresh_neighbors_and_densities();
         sim
@@ -191,33 +205,178 @@ impl<const D: usize> Simulation<D> {
         scene: Scene,
         solver: Box<dyn LinearSolver>,
         options: SimulationOptions,
-        mut dist: Box<dyn StepDistribution<D>>,
+        dist: Box<dyn StepDistribution<D>>,
     ) -> Result<Self, String> {
-        if solver.solves_mixed() || solver.takes_implicit_coupling() {
+        Simulation::new(scene, solver, options).distribute(dist)
+    }
+
+    /// [`Simulation::distributed`] from this whole-scene simulation as it stands (a restored
+    /// checkpoint's state included): each rank keeps its share of the current particles.
+    pub fn distribute(mut self, mut dist: Box<dyn StepDistribution<D>>) -> Result<Self, String> {
+        if self.solver.solves_mixed() || self.solver.takes_implicit_coupling() {
             return Err(format!(
                 "the distributed step solves the velocity formulation with an assembled C Λ Cᵀ; the {} solver wants the mixed or pressure-Schur form: set [solver] formulation = \"velocity\" (PETSc) or preconditioner = \"block-jacobi\" (native)",
-                solver.name()
+                self.solver.name()
             ));
         }
-        let mut sim = Simulation::new(scene, solver, options);
-        if sim.effects.wall_motion {
+        if self.effects.wall_motion {
             return Err("the distributed step does not move walls yet: run a scene with moving walls on one rank".into());
         }
-        if sim.effects.repulsive_core {
+        if self.effects.repulsive_core {
             return Err("the distributed step has no repulsive core yet: run a scene with [method] core on one rank".into());
         }
-        if sim.effects.periodic_wrap {
+        if self.effects.periodic_wrap {
             return Err(
                 "the distributed step has no periodic axes yet: run a periodic scene on one rank"
                     .into(),
             );
         }
-        sim.particles = dist.share(&sim.particles)?;
-        sim.masses = sim.fluid_masses();
-        sim.distribution = Some(dist);
-        sim.refresh_neighbors_and_densities();
-        sim.exchange_densities().map_err(|e| e.to_string())?;
-        Ok(sim)
+        let share = dist.share(&self.particles)?;
+        self.whole = Some(std::mem::replace(&mut self.particles, share));
+        self.masses = self.fluid_masses();
+        self.distribution = Some(dist);
+        self.refresh_neighbors_and_densities();
+        self.exchange_densities().map_err(|e| e.to_string())?;
+        Ok(self)
+    }
+
+    /// The whole scene's particles as filled (a distributed run only): the global ids index
+    /// them, and [`Simulation::reshare`] starts from them.
+    pub fn whole_particles(&self) -> Option<&Particles<D>> {
+        self.whole.as_ref()
+    }
+
+    /// Where this rank's particles sit in the whole scene (a distributed run only), to be kept
+    /// beside a [`SimState`] saved by [`Simulation::save_state`] for [`Simulation::global_state`].
+    pub fn layout(&self) -> Option<RankLayout> {
+        let dist = self.distribution.as_ref()?;
+        Some(RankLayout {
+            ids: dist.global_ids().to_vec(),
+            ghost: dist.ghosts().to_vec(),
+            n_fluid: self.particles.n_fluid,
+        })
+    }
+
+    /// The whole scene's state from every rank's `state` (saved with its `layout`): each
+    /// rank's own particles, placed by global id, on every rank. Collective.
+    pub fn global_state(
+        &self,
+        state: &SimState<D>,
+        layout: &RankLayout,
+    ) -> Result<SimState<D>, String> {
+        let (Some(dist), Some(whole)) = (&self.distribution, &self.whole) else {
+            return Ok(state.clone());
+        };
+        // one record per own particle: id, x, u, x_unwrapped (zeros for a wall)
+        let width = 1 + 3 * D;
+        let mut mine = Vec::with_capacity(width * state.x.len());
+        for (k, &id) in layout.ids.iter().enumerate() {
+            if layout.ghost[k] {
+                continue;
+            }
+            mine.push(id as f64);
+            mine.extend(state.x[k].iter());
+            mine.extend(state.u[k].iter());
+            match state.x_unwrapped.get(k).filter(|_| k < layout.n_fluid) {
+                Some(xu) => mine.extend(xu.iter()),
+                None => mine.extend([0.0; D]),
+            }
+        }
+        let every = dist.all_gather(&crate::parallel::comm::f64_bytes(&mine))?;
+        let n = whole.len();
+        let mut global = SimState {
+            x: vec![Vector::<D>::zeros(); n],
+            u: vec![Vector::<D>::zeros(); n],
+            x_unwrapped: vec![Vector::<D>::zeros(); whole.n_fluid],
+            wall_centers: state.wall_centers.clone(),
+            step: state.step,
+            time: state.time,
+            energy_flows: state.energy_flows,
+        };
+        let mut seen = vec![false; n];
+        for bytes in &every {
+            for r in crate::parallel::comm::bytes_f64(bytes).chunks_exact(width) {
+                let id = r[0] as usize;
+                if id >= n || seen[id] {
+                    return Err(format!(
+                        "gathering the state: particle id {id} is out of range or owned twice"
+                    ));
+                }
+                seen[id] = true;
+                global.x[id] = Vector::<D>::from_column_slice(&r[1..1 + D]);
+                global.u[id] = Vector::<D>::from_column_slice(&r[1 + D..1 + 2 * D]);
+                if id < whole.n_fluid {
+                    global.x_unwrapped[id] = Vector::<D>::from_column_slice(&r[1 + 2 * D..]);
+                }
+            }
+        }
+        if let Some(id) = seen.iter().position(|s| !s) {
+            return Err(format!(
+                "gathering the state: no rank owns particle id {id}"
+            ));
+        }
+        Ok(global)
+    }
+
+    /// Restarts a distributed run from a whole-scene state (of [`Simulation::global_state`]):
+    /// the ranks share it anew, as at the start. Collective. One rank: [`Simulation::restore_state`].
+    pub fn reshare(&mut self, s: &SimState<D>) -> Result<(), String> {
+        let Some(whole) = &self.whole else {
+            return self.restore_state(s);
+        };
+        if s.x.len() != whole.len() || s.x_unwrapped.len() != whole.n_fluid {
+            return Err(format!(
+                "the saved state has {} particles ({} unwrapped), the scene fills {} ({})",
+                s.x.len(),
+                s.x_unwrapped.len(),
+                whole.len(),
+                whole.n_fluid
+            ));
+        }
+        let mut all = whole.clone();
+        all.x.clone_from(&s.x);
+        all.u.clone_from(&s.u);
+        all.x_unwrapped.clone_from(&s.x_unwrapped);
+        let dist = self
+            .distribution
+            .as_mut()
+            .ok_or("a distributed run without its distribution")?;
+        self.particles = dist.share(&all)?;
+        self.step = s.step;
+        self.time = s.time;
+        self.energy_flows = s.energy_flows;
+        self.masses = self.fluid_masses();
+        self.refresh_neighbors_and_densities();
+        self.exchange_densities().map_err(|e| e.to_string())
+    }
+
+    /// A fault found on this rank (`local`), agreed with every other rank before the step's
+    /// next collective ([`distribution`], "Faults"). One rank: `local` itself.
+    fn agree<T>(&self, step: usize, local: Result<T, StepError>) -> Result<T, StepError> {
+        let Some(dist) = &self.distribution else {
+            return local;
+        };
+        let message = match &local {
+            Ok(_) => String::new(),
+            Err(e) => e.to_string(),
+        };
+        let every = dist
+            .all_gather(message.as_bytes())
+            .map_err(|message| StepError::Distribution { step, message })?;
+        let Some((rank, first)) = every.iter().enumerate().find(|(_, m)| !m.is_empty()) else {
+            return local;
+        };
+        let particles = match local {
+            Err(e) if rank == dist.rank() => e.particles().to_vec(),
+            _ => vec![],
+        };
+        Err(StepError::OnRank {
+            step,
+            rank,
+            ranks: dist.ranks(),
+            message: String::from_utf8_lossy(first).into_owned(),
+            particles,
+        })
     }
 
     /// This rank's part in a distributed run, if it is one.

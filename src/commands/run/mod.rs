@@ -5,6 +5,7 @@
 //! * [`dump`]: the `--dump-system` writer.
 
 pub mod dump;
+pub mod ranks;
 pub mod run_loop;
 pub mod signals;
 
@@ -109,9 +110,22 @@ fn start_warnings(s: &Scene, name: &Path, strict: bool) -> Result<Vec<String>> {
 }
 
 /// Checks the scene, claims (or locks and resumes) the folder, sets up the solver and runs.
+/// Under `mpirun` ([`super::mpi_launch_size`]), PETSc and MPI start first, rank 0 alone claims
+/// or locks the folder and chooses the checkpoint, and every rank steps its share
+/// ([`ranks`]).
 pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
     let set = a.overrides();
     let out = a.folder();
+    // PETSc's own SIGINT/SIGTERM handler would abort before the checkpoint
+    let with_no_handler = |options: &[String]| {
+        let mut init = options.to_vec();
+        if !init.iter().any(|o| o == "-no_signal_handler") {
+            init.insert(0, "-no_signal_handler".into());
+        }
+        init
+    };
+    let ranks = start_ranks(&with_no_handler(&petsc_options))?;
+    let first = ranks.as_ref().is_none_or(ranks::Ranks::is_first);
     // The scene is checked before the folder is touched; the folder is locked before
     // its checkpoint is chosen, so no other process can change it meanwhile.
     let given = match &a.scene {
@@ -120,15 +134,38 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
     };
     let (folder, s, checkpoint, warnings) = match &a.resume {
         Some(dir) => {
-            if !dir.is_dir() {
-                // the checkpoint module names what is wrong with DIR
-                crate::output::checkpoint::latest(dir)?;
-            }
-            let folder = RunFolder::lock(dir)?;
-            let (ck, warnings) = folder.latest_checkpoint()?;
-            for w in warnings {
-                eprintln!("mphflow: warning: skipping a damaged checkpoint: {w}");
-            }
+            let chosen = (|| {
+                if !first {
+                    return Ok(None);
+                }
+                if !dir.is_dir() {
+                    // the checkpoint module names what is wrong with DIR
+                    crate::output::checkpoint::latest(dir)?;
+                }
+                let folder = RunFolder::lock(dir)?;
+                let (ck, warnings) = folder.latest_checkpoint()?;
+                for w in warnings {
+                    eprintln!("mphflow: warning: skipping a damaged checkpoint: {w}");
+                }
+                Ok(Some((folder, ck)))
+            })();
+            let (folder, ck) = ranks::agreed(ranks.as_ref(), chosen)?.unzip();
+            let ck = match &ranks {
+                // every rank reads the checkpoint rank 0 chose
+                Some(r) => {
+                    let chosen = ck.as_ref().map(|c| c.path.to_string_lossy().into_owned());
+                    let path = r.from_first(chosen.unwrap_or_default().as_bytes())?;
+                    let read = match ck {
+                        Some(ck) => Ok(ck),
+                        None => crate::output::checkpoint::Checkpoint::read(Path::new(
+                            &*String::from_utf8_lossy(&path),
+                        ))
+                        .map_err(Into::into),
+                    };
+                    ranks::agreed(Some(r), read)?
+                }
+                None => ck.expect("one process chooses the checkpoint"),
+            };
             let s = match given {
                 Some(s) => s,
                 None => Scene::from_toml_str(
@@ -144,11 +181,19 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
         None => {
             let s = given.expect("clap requires SCENE without --resume");
             let warnings = start_warnings(&s, a.scene.as_deref().unwrap_or(&out), a.strict)?;
-            (RunFolder::claim_fresh(&out, a.force)?, s, None, warnings)
+            let folder = if first {
+                Some(RunFolder::claim_fresh(&out, a.force))
+            } else {
+                None
+            };
+            let folder = ranks::agreed(ranks.as_ref(), folder.transpose())?;
+            (folder, s, None, warnings)
         }
     };
-    for w in &warnings {
-        eprintln!("mphflow: warning: {w}");
+    if first {
+        for w in &warnings {
+            eprintln!("mphflow: warning: {w}");
+        }
     }
     // a resumed run reuses the first run's PETSc options unless new ones are given
     let petsc_options = match &checkpoint {
@@ -156,31 +201,42 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
         _ => petsc_options,
     };
     let uses_petsc = s.solver.uses_petsc();
-    // PETSc's own SIGINT/SIGTERM handler would abort before the checkpoint
-    let mut petsc_init = petsc_options.clone();
-    if uses_petsc && !petsc_init.iter().any(|o| o == "-no_signal_handler") {
-        petsc_init.insert(0, "-no_signal_handler".into());
-    }
-    let solver = crate::solver::solver_for_scene(
-        &s.solver,
-        if uses_petsc {
-            &petsc_init
-        } else {
-            &petsc_options
-        },
-    )
-    .context("setting up the linear solver")?;
+    let solver = match &ranks {
+        // PETSc runs already; the step's solver only says which system to assemble (the
+        // velocity system), the ranks' solver is built by the run
+        Some(_) => {
+            reuse_checkpoint_options(&petsc_options)?;
+            let settings = crate::solver::SolverSettings {
+                rtol: s.solver.rtol,
+                max_iterations: s.solver.max_iterations,
+            };
+            Box::new(crate::solver::native_cg::NativeCg::new(
+                settings,
+                crate::solver::config::Preconditioner::BlockJacobi,
+            )) as Box<dyn crate::solver::LinearSolver>
+        }
+        None => crate::solver::solver_for_scene(
+            &s.solver,
+            &if uses_petsc {
+                with_no_handler(&petsc_options)
+            } else {
+                petsc_options.clone()
+            },
+        )
+        .context("setting up the linear solver")?,
+    };
     let stop = signals::StopSignals::register(out.clone())?;
     let opts = RunOptions {
         out,
-        progress: !a.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
-        verbose: !a.quiet,
+        progress: first && !a.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        verbose: first && !a.quiet,
         dump_steps: a.dump_system.clone(),
         force: a.force,
         resume: checkpoint,
         stop: Some(stop.flag()),
         petsc_options: petsc_options.clone(),
-        folder: Some(Arc::new(folder)),
+        folder: folder.map(Arc::new),
+        ranks: ranks.clone(),
     };
     let scene_path = a
         .scene
@@ -190,9 +246,57 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
     let result = if a.dump_system.is_empty() {
         run(s, solver, &opts, None)
     } else {
+        anyhow::ensure!(
+            ranks.is_none(),
+            "--dump-system writes one process's system; run it without mpirun"
+        );
         let mut dump = dump::system_dumper(scene_path, uses_petsc, &petsc_options)?;
         run(s, solver, &opts, Some(&mut *dump))
     };
-    super::finish_petsc(uses_petsc || !a.dump_system.is_empty(), a.quiet);
+    super::finish_petsc(
+        uses_petsc || !a.dump_system.is_empty() || ranks.is_some(),
+        a.quiet || !first,
+    );
     result.map(|_| ())
+}
+
+/// The ranks of an `mpirun` launch, with PETSc and MPI started (`init`: PETSc's options);
+/// `None` for one process.
+fn start_ranks(init: &[String]) -> Result<Option<ranks::Ranks>> {
+    let launch = super::mpi_launch_size();
+    if launch <= 1 {
+        return Ok(None);
+    }
+    #[cfg(feature = "petsc")]
+    {
+        let world = crate::parallel::mpi::MpiWorld::start(init)
+            .context("starting MPI (through PETSc) for a distributed run")?;
+        Ok(Some(ranks::Ranks::new(std::rc::Rc::new(world))))
+    }
+    #[cfg(not(feature = "petsc"))]
+    {
+        let _ = init;
+        anyhow::bail!("started as {launch} MPI ranks, but this mphflow was built without PETSc, whose MPI a distributed run uses: build with the default features")
+    }
+}
+
+/// A resumed distributed run's PETSc options from its checkpoint, put in PETSc's database
+/// (MPI started before the checkpoint was read, so they missed PETSc's start). Options already
+/// set from the command line are left alone.
+fn reuse_checkpoint_options(options: &[String]) -> Result<()> {
+    #[cfg(feature = "petsc")]
+    {
+        let mut words = options.iter().peekable();
+        while let Some(name) = words.next() {
+            let value = words
+                .next_if(|w| !w.starts_with('-') || w.parse::<f64>().is_ok())
+                .map(String::as_str);
+            if crate::solver::petsc::option_value(name)?.is_none() {
+                crate::solver::petsc::set_option(name, value)?;
+            }
+        }
+    }
+    #[cfg(not(feature = "petsc"))]
+    let _ = options;
+    Ok(())
 }

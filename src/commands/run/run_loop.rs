@@ -20,14 +20,15 @@
 //! every check (folder, checkpoint, scene, particles, rows) comes before the first write. Nothing
 //! is kept per step in memory.
 
+use super::ranks::{agreed, Ranks};
 use crate::diagnostics::{DiagnosticsWriter, StepRecord};
 use crate::output::checkpoint::{self, Checkpoint};
 use crate::output::run_folder::{self, RunFolder};
 use crate::output::{PointField, PvdWriter, Timings, VtuWriter};
+use crate::parallel::step::{RankShare, RankSolver};
 use crate::scene::Scene;
 use crate::solver::LinearSolver;
-use crate::step::{SimState, Simulation, SimulationOptions, StepError};
-use crate::Vector;
+use crate::step::{RankLayout, SimState, Simulation, SimulationOptions, StepError};
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -55,8 +56,11 @@ pub struct RunOptions {
     /// PETSc command-line options, recorded in checkpoints.
     pub petsc_options: Vec<String>,
     /// The claimed run folder (its lock), if the caller took it before choosing the checkpoint;
-    /// otherwise the run claims `out` itself.
+    /// otherwise the run claims `out` itself (rank 0 of a distributed run only).
     pub folder: Option<Arc<RunFolder>>,
+    /// The MPI ranks of a distributed run (issue 17, [`super::ranks`]); `None` on one process.
+    /// Each rank steps its share of the scene; rank 0 owns the folder.
+    pub ranks: Option<Ranks>,
 }
 
 impl RunOptions {
@@ -72,6 +76,7 @@ impl RunOptions {
             stop: None,
             petsc_options: vec![],
             folder: None,
+            ranks: None,
         }
     }
 }
@@ -134,15 +139,21 @@ pub fn run(
 
 struct FrameWriter {
     vtu: VtuWriter,
-    pvd: PvdWriter,
+    /// The frame collection (rank 0 of a distributed run only).
+    pvd: Option<PvdWriter>,
     dir: PathBuf,
     stem: String,
     frames: usize,
+    /// The time of the newest frame (every rank keeps it).
+    last: Option<f64>,
+    ranks: Option<Ranks>,
 }
 
 impl FrameWriter {
     /// Writes the current state as a frame and lists it in the PVD (once per time). With
     /// `offending`, the frame also gets the point field `offending` (1 for those particles).
+    /// Distributed: every rank writes the piece of its own particles (with point fields `id`,
+    /// the global id, and `rank`), then rank 0 the `.pvtu` index; collective and agreed.
     fn write<const D: usize>(
         &mut self,
         sim: &Simulation<D>,
@@ -150,30 +161,58 @@ impl FrameWriter {
     ) -> Result<PathBuf> {
         let p = &sim.particles;
         let n = p.len();
-        let points: Vec<[f64; 3]> =
-            p.x.iter()
-                .map(|x| [x[0], x[1], if D == 3 { x[2] } else { 0.0 }])
-                .collect();
+        // a distributed run writes its own particles only, never its ghosts
+        let keep: Vec<usize> = match sim.distribution() {
+            Some(d) => (0..n).filter(|&i| !d.ghosts()[i]).collect(),
+            None => (0..n).collect(),
+        };
+        let points: Vec<[f64; 3]> = keep
+            .iter()
+            .map(|&i| [p.x[i][0], p.x[i][1], if D == 3 { p.x[i][2] } else { 0.0 }])
+            .collect();
         let fields = &sim.scene.output.fields;
         let want = |f: &str| fields.iter().any(|x| x == f);
-        let velocity: Vec<f64> =
-            p.u.iter()
-                .flat_map(|u| [u[0], u[1], if D == 3 { u[2] } else { 0.0 }])
-                .collect();
-        let speed: Vec<f64> = p.u.iter().map(Vector::<D>::norm).collect();
+        let velocity: Vec<f64> = keep
+            .iter()
+            .flat_map(|&i| [p.u[i][0], p.u[i][1], if D == 3 { p.u[i][2] } else { 0.0 }])
+            .collect();
+        let speed: Vec<f64> = keep.iter().map(|&i| p.u[i].norm()).collect();
+        let pick = |all: Vec<f64>| -> Vec<f64> { keep.iter().map(|&i| all[i]).collect() };
         let pressure = if want("pressure") {
-            sim.pressure()
+            pick(sim.pressure())
         } else {
             vec![]
         };
-        let types: Vec<i32> = p.type_id.iter().map(|t| *t as i32).collect();
-        let wall: Vec<i32> = (0..n).map(|i| p.is_wall(i) as i32).collect();
+        let strain = if want("strain") {
+            pick(sim.strain.clone())
+        } else {
+            vec![]
+        };
+        let n_a = if want("number_density") && sim.n_a.len() == n {
+            pick(sim.n_a.clone())
+        } else {
+            vec![]
+        };
+        let types: Vec<i32> = keep.iter().map(|&i| p.type_id[i] as i32).collect();
+        let wall: Vec<i32> = keep.iter().map(|&i| p.is_wall(i) as i32).collect();
         let mut marks = vec![0i32; if offending.is_some() { n } else { 0 }];
         for &i in offending.unwrap_or(&[]) {
             if let Some(m) = marks.get_mut(i) {
                 *m = 1;
             }
         }
+        let marks: Vec<i32> = if offending.is_some() {
+            keep.iter().map(|&i| marks[i]).collect()
+        } else {
+            vec![]
+        };
+        let (ids, rank): (Vec<i32>, Vec<i32>) = match (sim.distribution(), &self.ranks) {
+            (Some(d), Some(r)) => (
+                keep.iter().map(|&i| d.global_ids()[i] as i32).collect(),
+                vec![r.rank() as i32; keep.len()],
+            ),
+            _ => (vec![], vec![]),
+        };
         let mut out = vec![];
         if want("velocity") {
             out.push(PointField::f64("velocity", 3, &velocity));
@@ -185,10 +224,10 @@ impl FrameWriter {
             out.push(PointField::f64("pressure", 1, &pressure));
         }
         if want("strain") {
-            out.push(PointField::f64("volumetric_strain", 1, &sim.strain));
+            out.push(PointField::f64("volumetric_strain", 1, &strain));
         }
-        if want("number_density") && sim.n_a.len() == n {
-            out.push(PointField::f64("number_density", 1, &sim.n_a));
+        if !n_a.is_empty() {
+            out.push(PointField::f64("number_density", 1, &n_a));
         }
         if want("type") {
             out.push(PointField::i32("type", 1, &types));
@@ -199,15 +238,49 @@ impl FrameWriter {
         if offending.is_some() {
             out.push(PointField::i32("offending", 1, &marks));
         }
-        let name = format!("{}_{:06}.vtu", self.stem, sim.step);
-        let path = self.dir.join(&name);
-        self.vtu
-            .write(&path, &points, &out)
-            .with_context(|| format!("writing frame {}", path.display()))?;
-        if self.pvd.entries().last().map(|e| e.0) != Some(sim.time) {
-            self.pvd
-                .add(sim.time, &name)
-                .with_context(|| format!("updating {}", self.pvd.path().display()))?;
+        if !ids.is_empty() {
+            out.push(PointField::i32("id", 1, &ids));
+            out.push(PointField::i32("rank", 1, &rank));
+        }
+        let (name, path) = match &self.ranks {
+            None => {
+                let name = format!("{}_{:06}.vtu", self.stem, sim.step);
+                let path = self.dir.join(&name);
+                self.vtu
+                    .write(&path, &points, &out)
+                    .with_context(|| format!("writing frame {}", path.display()))?;
+                (name, path)
+            }
+            Some(r) => {
+                let piece = |k: usize| format!("{}_{:06}_r{k}.vtu", self.stem, sim.step);
+                let mine = self.dir.join(piece(r.rank()));
+                r.agree(
+                    self.vtu
+                        .write(&mine, &points, &out)
+                        .with_context(|| format!("writing frame piece {}", mine.display())),
+                )?;
+                let name = format!("{}_{:06}.pvtu", self.stem, sim.step);
+                let path = self.dir.join(&name);
+                let index = if r.is_first() {
+                    let pieces: Vec<String> = (0..r.size()).map(piece).collect();
+                    crate::output::write_pvtu(&path, &pieces, &out)
+                        .with_context(|| format!("writing frame {}", path.display()))
+                } else {
+                    Ok(())
+                };
+                r.agree(index)?;
+                (name, path)
+            }
+        };
+        if self.last != Some(sim.time) {
+            let listed = match &mut self.pvd {
+                Some(pvd) => pvd
+                    .add(sim.time, &name)
+                    .with_context(|| format!("updating {}", pvd.path().display())),
+                None => Ok(()),
+            };
+            agreed(self.ranks.as_ref(), listed)?;
+            self.last = Some(sim.time);
             self.frames += 1;
         }
         Ok(path)
@@ -215,7 +288,7 @@ impl FrameWriter {
 
     /// Time of the newest frame.
     fn last_time(&self) -> Option<f64> {
-        self.pvd.entries().last().map(|e| e.0)
+        self.last
     }
 }
 
@@ -232,18 +305,36 @@ fn next_mark(interval: f64, time: f64, dt: f64) -> f64 {
     m
 }
 
-/// Writes a checkpoint of `state` and keeps the newest [`checkpoint::KEEP`].
+/// Writes a checkpoint of `state` and keeps the newest [`checkpoint::KEEP`]. Distributed:
+/// `state` is this rank's, saved with `layout`; the whole scene's is gathered and rank 0 writes
+/// it ([`super::ranks`]); collective and agreed.
 fn write_checkpoint<const D: usize>(
     sim: &Simulation<D>,
     state: &SimState<D>,
+    layout: Option<&RankLayout>,
     opts: &RunOptions,
 ) -> Result<PathBuf> {
     let path = checkpoint::checkpoint_path(&opts.out, state.step);
-    Checkpoint::new(sim, state, &opts.petsc_options)
-        .write(&path)
-        .context("writing a checkpoint")?;
-    checkpoint::prune(&opts.out, checkpoint::KEEP, None)
-        .with_context(|| format!("removing old checkpoints in {}", opts.out.display()))?;
+    let whole = match layout {
+        Some(l) => Some(agreed(
+            opts.ranks.as_ref(),
+            sim.global_state(state, l)
+                .map_err(|e| anyhow::anyhow!("gathering the state for a checkpoint: {e}")),
+        )?),
+        None => None,
+    };
+    if opts.ranks.as_ref().is_some_and(|r| !r.is_first()) {
+        agreed(opts.ranks.as_ref(), Ok(()))?;
+        return Ok(path);
+    }
+    let written = (|| {
+        Checkpoint::new(sim, whole.as_ref().unwrap_or(state), &opts.petsc_options)
+            .write(&path)
+            .context("writing a checkpoint")?;
+        checkpoint::prune(&opts.out, checkpoint::KEEP, None)
+            .with_context(|| format!("removing old checkpoints in {}", opts.out.display()))
+    })();
+    agreed(opts.ranks.as_ref(), written)?;
     Ok(path)
 }
 
@@ -260,7 +351,9 @@ struct ResumePlan {
 
 impl ResumePlan {
     /// Reads and checks `out`'s diagnostics and frames against checkpoint `ck`, changing nothing.
-    fn new(out: &Path, ck: &Checkpoint) -> Result<Self> {
+    /// `ranks`: the ranks of this run (1 for one process).
+    fn new(out: &Path, ck: &Checkpoint, ranks: usize) -> Result<Self> {
+        same_launch_kind(&out.join("diagnostics.csv"), ranks)?;
         let csv_keep = DiagnosticsWriter::plan_resume(&out.join("diagnostics.csv"), ck.step())
             .map_err(|e| anyhow::anyhow!("cannot resume diagnostics: {e}"))?;
         let (pvd, dropped) = PvdWriter::resume(out.join("frames.pvd"), ck.time)
@@ -268,7 +361,11 @@ impl ResumePlan {
         // only plain names in the run folder: a hand-edited PVD cannot delete elsewhere
         let mut frames: Vec<PathBuf> = dropped
             .into_iter()
-            .filter(|(_, f)| !f.contains('/') && !f.contains('\\') && f.ends_with(".vtu"))
+            .filter(|(_, f)| {
+                !f.contains('/')
+                    && !f.contains('\\')
+                    && (f.ends_with(".vtu") || f.ends_with(".pvtu"))
+            })
             .map(|(_, f)| out.join(f))
             .collect();
         frames.extend(
@@ -309,6 +406,34 @@ impl ResumePlan {
     }
 }
 
+/// Decision: a checkpoint holds the whole scene, so it restarts on any rank count; but the
+/// rows of `diagnostics.csv` have the columns of their launch (a distributed run adds the
+/// per-rank particle counts and its exchange stages). So a run that ran on several ranks
+/// resumes on any number of ranks above one, and a one-process run on one process.
+fn same_launch_kind(csv: &Path, ranks: usize) -> Result<()> {
+    let header = std::fs::read_to_string(csv)
+        .ok()
+        .and_then(|t| t.lines().next().map(str::to_string))
+        .unwrap_or_default();
+    if header.is_empty() {
+        return Ok(());
+    }
+    let distributed = header
+        .split(',')
+        .any(|c| c == crate::diagnostics::column::RANK_PARTICLES_MIN);
+    match (distributed, ranks > 1) {
+        (true, false) => anyhow::bail!(
+            "{}: this run ran on several MPI ranks and its rows have their columns; resume it under mpirun (any number of ranks above one)",
+            csv.display()
+        ),
+        (false, true) => anyhow::bail!(
+            "{}: this run ran as one process and its rows have its columns; resume it as one process, without mpirun",
+            csv.display()
+        ),
+        _ => Ok(()),
+    }
+}
+
 fn run_dim<const D: usize>(
     scene: Scene,
     solver: Box<dyn LinearSolver>,
@@ -316,49 +441,87 @@ fn run_dim<const D: usize>(
     mut dump: Option<SystemDump>,
 ) -> Result<RunSummary> {
     let out = &opts.out;
+    let ranks = opts.ranks.as_ref();
+    // rank 0 owns the folder; every other rank writes only its frame pieces
+    let first = ranks.is_none_or(Ranks::is_first);
     // Every check comes before the first write into the folder.
-    let folder = match &opts.folder {
-        Some(f) => f.clone(),
-        None if opts.resume.is_some() => {
-            anyhow::ensure!(
-                out.is_dir(),
-                "--resume {}: the run folder does not exist",
-                out.display()
-            );
-            Arc::new(RunFolder::lock(out)?)
-        }
-        None => Arc::new(RunFolder::claim_fresh(out, opts.force)?),
-    };
+    let folder = agreed(
+        ranks,
+        (|| {
+            Ok(match &opts.folder {
+                _ if !first => None,
+                Some(f) => Some(f.clone()),
+                None if opts.resume.is_some() => {
+                    anyhow::ensure!(
+                        out.is_dir(),
+                        "--resume {}: the run folder does not exist",
+                        out.display()
+                    );
+                    Some(Arc::new(RunFolder::lock(out)?))
+                }
+                None => Some(Arc::new(RunFolder::claim_fresh(out, opts.force)?)),
+            })
+        })(),
+    )?;
     if let Some(ck) = &opts.resume {
-        folder.check_checkpoint(ck)?;
+        let checked = match &folder {
+            Some(f) => f.check_checkpoint(ck),
+            None => Ok(()),
+        };
+        agreed(ranks, checked)?;
         ck.check_scene(&scene)?;
     }
     let mut timings = Timings::new();
     let t_setup = Instant::now();
     let n_steps = scene.step_count();
     let mut sim = Simulation::<D>::new(scene, solver, SimulationOptions::default());
+    if let Some(ck) = &opts.resume {
+        anyhow::ensure!(
+            ck.header.dim == D
+                && ck.header.n_fluid == sim.particles.n_fluid
+                && ck.type_id == sim.particles.type_id,
+            "{}: the checkpoint's particles ({}D, {} of them, {} fluid) are not the ones this scene fills ({}D, {}, {} fluid)",
+            ck.path.display(),
+            ck.header.dim,
+            ck.header.n_particles,
+            ck.header.n_fluid,
+            D,
+            sim.particles.len(),
+            sim.particles.n_fluid
+        );
+        sim.restore_state(&ck.state::<D>())
+            .map_err(|e| anyhow::anyhow!("{}: {e}", ck.path.display()))?;
+    }
+    let mut solver_name = sim.solver_name();
+    if let Some(r) = ranks {
+        let rank_solver =
+            RankSolver::for_scene(&sim.scene.solver).map_err(|e| anyhow::anyhow!("{e}"))?;
+        solver_name = format!("{} ({} ranks)", rank_solver.name(), r.size());
+        let share = RankShare::<D>::new(
+            r.communicator(),
+            crate::step::box_geometry(&sim.scene),
+            sim.scene.r_max(),
+            sim.scene.phases.len(),
+            rank_solver,
+        );
+        sim = sim
+            .distribute(Box::new(share))
+            .map_err(|e| anyhow::anyhow!("splitting the scene across {} ranks: {e}", r.size()))?;
+    }
     let plan = match &opts.resume {
         Some(ck) => {
-            anyhow::ensure!(
-                ck.header.dim == D
-                    && ck.header.n_fluid == sim.particles.n_fluid
-                    && ck.type_id == sim.particles.type_id,
-                "{}: the checkpoint's particles ({}D, {} of them, {} fluid) are not the ones this scene fills ({}D, {}, {} fluid)",
-                ck.path.display(),
-                ck.header.dim,
-                ck.header.n_particles,
-                ck.header.n_fluid,
-                D,
-                sim.particles.len(),
-                sim.particles.n_fluid
-            );
-            sim.restore_state(&ck.state::<D>())
-                .map_err(|e| anyhow::anyhow!("{}: {e}", ck.path.display()))?;
-            let plan = ResumePlan::new(out, ck)?;
+            let plan = agreed(
+                ranks,
+                if first {
+                    ResumePlan::new(out, ck, ranks.map_or(1, Ranks::size)).map(Some)
+                } else {
+                    Ok(None)
+                },
+            )?;
             if ck.step() >= n_steps {
                 // nothing to step; only what a crash left after the end is dropped (a cut last
                 // row, stray frames), so a clean finished folder keeps every byte
-                plan.apply(out)?;
+                agreed(ranks, plan.map_or(Ok(()), |p| p.apply(out).map(|_| ())))?;
                 if opts.verbose {
                     eprintln!(
                         "mphflow: {} had already finished: its checkpoint is at step {} (t = {} s), the scene ends at step {n_steps}; give a later --end-time to continue it",
@@ -376,30 +539,44 @@ fn run_dim<const D: usize>(
                     timings,
                 });
             }
-            Some(plan)
+            plan
         }
         None => None,
     };
     // The first writes.
-    if opts.resume.is_none() && run_folder::is_run_folder(out) {
-        // --force into an earlier run's folder: none of its files may pass for this run's
-        folder.clear_earlier_run()?;
-    }
-    folder.record_owner()?;
-    crate::output::write_atomic(&out.join("scene.resolved.toml"), |w| {
-        std::io::Write::write_all(w, sim.scene.to_toml().as_bytes())
-    })
-    .context("writing scene.resolved.toml")?;
+    let started = (|| {
+        let Some(folder) = &folder else {
+            return Ok(None);
+        };
+        if opts.resume.is_none() && run_folder::is_run_folder(out) {
+            // --force into an earlier run's folder: none of its files may pass for this run's
+            folder.clear_earlier_run()?;
+        }
+        folder.record_owner()?;
+        crate::output::write_atomic(&out.join("scene.resolved.toml"), |w| {
+            std::io::Write::write_all(w, sim.scene.to_toml().as_bytes())
+        })
+        .context("writing scene.resolved.toml")?;
+        Ok(Some(match plan {
+            Some(p) => p.apply(out)?,
+            None => (
+                PvdWriter::new(out.join("frames.pvd")).context("creating frames.pvd")?,
+                DiagnosticsWriter::create(&out.join("diagnostics.csv"))
+                    .context("creating diagnostics.csv")?,
+            ),
+        }))
+    })();
+    let (pvd, mut diag) = agreed(ranks, started)?.unzip();
     timings.add("run/setup", t_setup.elapsed());
     if opts.verbose {
         eprintln!(
             "mphflow: {}D, {} fluid + {} wall particles, {} steps of dt = {} s, solver {}",
             D,
-            sim.particles.n_fluid,
-            sim.particles.n_wall(),
+            sim.whole_particles().unwrap_or(&sim.particles).n_fluid,
+            sim.whole_particles().unwrap_or(&sim.particles).n_wall(),
             n_steps,
             sim.scene.dt,
-            sim.solver_name()
+            solver_name
         );
         eprintln!("mphflow: active effects: {}", sim.effect_names().join(", "));
         if let Some(ck) = &opts.resume {
@@ -411,22 +588,28 @@ fn run_dim<const D: usize>(
             );
         }
     }
-    let stem = "frame".to_string();
-    let (pvd, mut diag) = match plan {
-        Some(p) => p.apply(out)?,
-        None => (
-            PvdWriter::new(out.join("frames.pvd")).context("creating frames.pvd")?,
-            DiagnosticsWriter::create(&out.join("diagnostics.csv"))
-                .context("creating diagnostics.csv")?,
-        ),
-    };
     let mut frames = FrameWriter {
         vtu: VtuWriter::new(),
+        last: match &opts.resume {
+            // the checkpoint's frame is listed (a resume keeps the frames through its time)
+            Some(ck) => pvd
+                .as_ref()
+                .map_or(Some(ck.time), |p| p.entries().last().map(|e| e.0)),
+            None => None,
+        },
         pvd,
         dir: out.clone(),
-        stem,
+        stem: "frame".to_string(),
         frames: 0,
+        ranks: ranks.cloned(),
     };
+    if let Some(r) = ranks {
+        // every rank must agree on the newest frame's time, as rank 0's PVD has it
+        let last = frames.last.map_or(f64::NAN, |t| t);
+        let bytes = r.from_first(&last.to_le_bytes())?;
+        let t = f64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+        frames.last = (!t.is_nan()).then_some(t);
+    }
     if opts.resume.is_none() {
         let t_out = Instant::now();
         frames.write(&sim, None)?;
@@ -457,6 +640,7 @@ fn run_dim<const D: usize>(
     for _ in first_step..n_steps {
         let t_step = Instant::now();
         sim.save_state(&mut snapshot);
+        let snapshot_layout = sim.layout();
         let record: Result<StepRecord, StepError> = sim.step();
         let record = match record {
             Ok(r) => r,
@@ -464,11 +648,30 @@ fn run_dim<const D: usize>(
                 bar.abandon();
                 // Checkpoint and frame of the last good state, the frame marking the particles
                 // involved; then fail with the step's error.
-                sim.restore_state(&snapshot)
-                    .map_err(|m| anyhow::anyhow!("restoring the last good state: {m}"))?;
-                let saved = write_checkpoint(&sim, &snapshot, opts);
-                let frame = frames.write(&sim, Some(e.particles()));
-                let _ = timings.write(&out.join("timings.txt"));
+                let (saved, frame) = match &snapshot_layout {
+                    None => {
+                        sim.restore_state(&snapshot)
+                            .map_err(|m| anyhow::anyhow!("restoring the last good state: {m}"))?;
+                        (
+                            write_checkpoint(&sim, &snapshot, None, opts),
+                            frames.write(&sim, Some(e.particles())),
+                        )
+                    }
+                    Some(layout) => {
+                        let (saved, frame) = last_good_distributed(
+                            &mut sim,
+                            &snapshot,
+                            layout,
+                            &e,
+                            opts,
+                            &mut frames,
+                        )?;
+                        (Ok(saved), frame)
+                    }
+                };
+                if first {
+                    let _ = timings.write(&out.join("timings.txt"));
+                }
                 let files = match (&saved, &frame) {
                     (Ok(c), Ok(f)) => format!(
                         "checkpoint {} and frame {} (point field `offending` = 1 marks the particles involved)",
@@ -519,7 +722,11 @@ fn run_dim<const D: usize>(
         }
         total_iterations += record.solve.iterations;
         let mut write_outputs = || -> Result<()> {
-            diag.write(&record).context("writing diagnostics.csv")?;
+            let row = match &mut diag {
+                Some(d) => d.write(&record).context("writing diagnostics.csv"),
+                None => Ok(()),
+            };
+            agreed(ranks, row)?;
             timings.add("run/step", t_step.elapsed());
             if sim.time + 1e-5 * dt >= next_output {
                 let t_out = Instant::now();
@@ -531,7 +738,7 @@ fn run_dim<const D: usize>(
             }
             if sim.time + 1e-5 * dt >= next_checkpoint {
                 let t_out = Instant::now();
-                write_checkpoint(&sim, &sim.state(), opts)?;
+                write_checkpoint(&sim, &sim.state(), sim.layout().as_ref(), opts)?;
                 timings.add("run/checkpoint", t_out.elapsed());
                 while next_checkpoint <= sim.time + 1e-5 * dt {
                     next_checkpoint += checkpoint_every;
@@ -544,7 +751,7 @@ fn run_dim<const D: usize>(
             // A disk or file-size limit (SIGXFSZ is ignored, so it arrives here as an error).
             // The step's row may be cut, so the checkpoint is of the step before: a resume
             // drops the cut row and takes this step again.
-            let kept = match write_checkpoint(&sim, &snapshot, opts) {
+            let kept = match write_checkpoint(&sim, &snapshot, snapshot_layout.as_ref(), opts) {
                 Ok(c) => format!(
                     "checkpoint {} of step {} is written; resume with `mphflow run --resume {}` once there is room",
                     c.display(),
@@ -578,14 +785,25 @@ fn run_dim<const D: usize>(
             ));
             last_bar = Instant::now();
         }
-        let signal = opts.stop.as_ref().map_or(0, |s| s.load(Ordering::SeqCst));
+        let mut signal = opts.stop.as_ref().map_or(0, |s| s.load(Ordering::SeqCst));
+        if let Some(r) = ranks {
+            // one rank's signal stops every rank after the same step
+            signal = r.first_nonzero(signal as u64)? as usize;
+        }
         if signal != 0 && sim.step < n_steps {
             bar.abandon();
-            let checkpoint = write_checkpoint(&sim, &sim.state(), opts)?;
+            let checkpoint = write_checkpoint(&sim, &sim.state(), sim.layout().as_ref(), opts)?;
             if frames.last_time() != Some(sim.time) {
                 frames.write(&sim, None)?;
             }
-            finish_files(out, &mut timings, t_loop.elapsed())?;
+            agreed(
+                ranks,
+                if first {
+                    finish_files(out, &mut timings, t_loop.elapsed())
+                } else {
+                    Ok(())
+                },
+            )?;
             return Err(anyhow::Error::new(Interrupted {
                 signal: signal as i32,
                 step: sim.step,
@@ -600,8 +818,15 @@ fn run_dim<const D: usize>(
     if frames.last_time() != Some(sim.time) {
         frames.write(&sim, None)?;
     }
-    write_checkpoint(&sim, &sim.state(), opts)?;
-    finish_files(out, &mut timings, wall)?;
+    write_checkpoint(&sim, &sim.state(), sim.layout().as_ref(), opts)?;
+    agreed(
+        ranks,
+        if first {
+            finish_files(out, &mut timings, wall)
+        } else {
+            Ok(())
+        },
+    )?;
     let steps = sim.step - first_step;
     let summary = RunSummary {
         steps: sim.step,
@@ -629,6 +854,49 @@ fn run_dim<const D: usize>(
         );
     }
     Ok(summary)
+}
+
+/// A distributed run's last good state after the fault `e`: the whole scene's state of
+/// `snapshot` (saved with `layout`) is gathered, shared anew over the ranks, checkpointed, and
+/// written as a frame whose `offending` field marks the particles `e` names (by global id,
+/// wherever they now live). Returns the checkpoint and the frame's outcome. Collective.
+fn last_good_distributed<const D: usize>(
+    sim: &mut Simulation<D>,
+    snapshot: &SimState<D>,
+    layout: &RankLayout,
+    e: &StepError,
+    opts: &RunOptions,
+    frames: &mut FrameWriter,
+) -> Result<(PathBuf, Result<PathBuf>)> {
+    let ranks = opts.ranks.as_ref().expect("a distributed run has ranks");
+    let now = sim.layout().unwrap_or_default();
+    let named: Vec<f64> = e
+        .particles()
+        .iter()
+        .filter_map(|&i| now.ids.get(i).map(|&id| id as f64))
+        .collect();
+    let named: std::collections::HashSet<u64> = ranks
+        .all_gather(&crate::parallel::comm::f64_bytes(&named))?
+        .iter()
+        .flat_map(|b| crate::parallel::comm::bytes_f64(b))
+        .map(|id| id as u64)
+        .collect();
+    let whole = agreed(
+        Some(ranks),
+        sim.global_state(snapshot, layout)
+            .map_err(|m| anyhow::anyhow!("gathering the last good state: {m}")),
+    )?;
+    agreed(
+        Some(ranks),
+        sim.reshare(&whole)
+            .map_err(|m| anyhow::anyhow!("restoring the last good state: {m}")),
+    )?;
+    let saved = write_checkpoint(sim, &sim.state(), sim.layout().as_ref(), opts)?;
+    let ids = sim.layout().unwrap_or_default().ids;
+    let marked: Vec<usize> = (0..ids.len())
+        .filter(|&i| named.contains(&ids[i]))
+        .collect();
+    Ok((saved, frames.write(sim, Some(&marked))))
 }
 
 /// `timings.txt` and `energy.svg` (drawn from `diagnostics.csv`, so the run keeps no per-step
