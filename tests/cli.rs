@@ -337,9 +337,9 @@ fn a_particle_leaving_the_domain_stops_with_the_step_and_keeps_earlier_output() 
     );
 }
 
-/// Under `mpirun`: `bench` says it does not split a scene yet, every other command but `run`
-/// (which does, `tests/two_ranks.rs`) that it does not run under MPI, naming the two that are
-/// meant to; all exit with 2 at once, before reading the scene.
+/// Under `mpirun`: every command but `run` and `bench` (which split their scene across the
+/// ranks, `tests/two_ranks.rs`) says that it does not run under MPI, naming the two that do,
+/// and exits with 2 at once, before reading the scene.
 #[test]
 fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
     let launch = |args: &[&str], var: &str| {
@@ -352,11 +352,6 @@ fn a_multi_rank_launch_exits_at_start_with_a_clear_message() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         err
     };
-    let err = launch(&["bench", "no-such-scene.toml"], "PMI_SIZE");
-    assert!(
-        err.contains("started as 2 MPI ranks") && err.contains("does not split a scene"),
-        "{err}"
-    );
     for (args, var) in [
         (&["check", "no-such-scene.toml"][..], "OMPI_COMM_WORLD_SIZE"),
         (&["plot", "no-such-folder"][..], "PMIX_SIZE"),

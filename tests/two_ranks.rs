@@ -398,7 +398,8 @@ fn exchange_on<const D: usize>(world: &MpiWorld, scene: &Scene) {
 /// fluid particle ends within 1e-6 spacing of the serial one with its global id, the fluid
 /// count summed over ranks is the scene's after every step, and the step's H, kinetic and
 /// gravity energy (reduced over ranks) are the serial ones to 1e-9, its largest speed and its
-/// viscous, bulk and damping energy flows to 1e-6.
+/// viscous, bulk and damping energy flows to 1e-6. Halfway, the ranks rebalance
+/// (`Simulation::rebalance`: gathered and shared anew).
 fn check_distributed_steps<const D: usize>(
     world: &MpiWorld,
     scene: &Scene,
@@ -438,6 +439,11 @@ fn check_distributed_steps<const D: usize>(
         .unwrap();
         let mut h_worst = 0.0f64;
         for step in 1..=steps {
+            if step == steps / 2 {
+                // a rebalance midway: the particles are gathered and shared anew from the
+                // current positions, and the answers go on as before
+                sim.rebalance().unwrap();
+            }
             let record = sim.step().unwrap();
             assert!(
                 record.solve.converged,
@@ -870,4 +876,48 @@ fn a_fault_stops_both_ranks_with_one_message() {
     assert!(out.join("checkpoint_000000000.mphck").is_file());
     let f = mphflow::output::read_frame(&out.join("frame_000000.pvtu")).unwrap();
     assert!(f.field("offending").is_some());
+}
+
+/// `mpirun -n 2 mphflow bench`: every rank steps its share of each strategy; rank 0 alone
+/// prints the table (once), with the native CG over ranks measured and the mixed fieldsplit,
+/// which is not distributed yet, reported as failed by name instead of stopping the bench.
+#[test]
+fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
+    let scene = scene_path();
+    let r = within_deadline(
+        on_two_ranks(&[
+            "bench",
+            scene.as_str(),
+            "--set",
+            "spacing=0.04",
+            "--steps",
+            "3",
+            "--strategy",
+            "native",
+            "--strategy",
+            "mixed=formulation=mixed",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap(),
+    );
+    let (out, err) = (
+        String::from_utf8_lossy(&r.stdout),
+        String::from_utf8_lossy(&r.stderr),
+    );
+    assert!(r.status.success(), "{err}");
+    assert!(err.contains("each split across 2 MPI ranks"), "{err}");
+    let tables = out
+        .lines()
+        .filter(|l| l.starts_with("| strategy |"))
+        .count();
+    assert_eq!(tables, 1, "rank 0 alone prints the table:\n{out}");
+    let native: Vec<&str> = out.lines().filter(|l| l.starts_with("| native")).collect();
+    assert_eq!(native.len(), 1, "{out}");
+    assert!(native[0].contains("cg+block-jacobi"), "{}", native[0]);
+    assert!(
+        err.contains("does not run over MPI ranks yet"),
+        "the mixed strategy is refused by name:\n{err}"
+    );
 }

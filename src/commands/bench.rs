@@ -3,7 +3,7 @@
 //! run (machines are shared and noisy: compare ratios, not seconds).
 
 use crate::scene::Scene;
-use crate::solver::{solver_for_scene, LinearSolver};
+use crate::solver::solver_for_scene;
 use crate::step::{Simulation, SimulationOptions};
 use anyhow::{Context, Result};
 use std::time::Instant;
@@ -133,7 +133,8 @@ fn with_settings(solver: &crate::scene::Solver, settings: &[&str]) -> Result<cra
 /// Sets PETSc options given as command-line words; returns the names set.
 #[cfg(feature = "petsc")]
 fn set_petsc_words(words: &[&str]) -> Result<Vec<String>> {
-    crate::solver::petsc::initialize(&[])?;
+    // any rank count: under mpirun, PETSc started before the strategies
+    crate::solver::petsc::initialize_ranks(&[])?;
     let mut names = vec![];
     let mut i = 0;
     while i < words.len() {
@@ -172,7 +173,9 @@ pub struct BenchRow {
     pub error: Option<String>,
 }
 
-fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec<String>)> {
+/// The `[solver]` table of strategy `s` on `scene`, with its PETSc options set in PETSc's
+/// database (their names returned, to clear them after the strategy).
+fn settings_for(scene: &Scene, s: &Strategy) -> Result<(crate::scene::Solver, Vec<String>)> {
     let mut solver = scene.solver.clone();
     if s.is_native() {
         solver.backend = crate::solver::Backend::Native;
@@ -187,14 +190,14 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
         if petsc.is_empty() {
             #[cfg(feature = "petsc")]
             if solver.uses_petsc() {
-                crate::solver::petsc::initialize(&[])?;
+                crate::solver::petsc::initialize_ranks(&[])?;
             }
-            return Ok((solver_for_scene(&solver, &[])?, vec![]));
+            return Ok((solver, vec![]));
         }
         #[cfg(feature = "petsc")]
         {
             let names = set_petsc_words(&petsc)?;
-            return Ok((solver_for_scene(&solver, &[])?, names));
+            return Ok((solver, names));
         }
         #[cfg(not(feature = "petsc"))]
         anyhow::bail!(
@@ -213,13 +216,61 @@ fn solver_for(scene: &Scene, s: &Strategy) -> Result<(Box<dyn LinearSolver>, Vec
         }
         let words: Vec<&str> = petsc.iter().map(String::as_str).collect();
         let names = set_petsc_words(&words)?;
-        Ok((solver_for_scene(&solver, &[])?, names))
+        Ok((solver, names))
     }
     #[cfg(not(feature = "petsc"))]
     anyhow::bail!(
         "strategy `{}` needs PETSc; this build has only the native solver",
         s.name
     )
+}
+
+/// The simulation of strategy `s` on `scene`, with the names of the PETSc options it set.
+/// Under MPI (`ranks`) each rank steps its share, and the rank solver of `s` solves it
+/// ([`crate::parallel::step::RankSolver::for_scene`]: strategies that are not distributed yet
+/// are refused by name).
+fn simulation_for<const D: usize>(
+    scene: &Scene,
+    s: &Strategy,
+    ranks: Option<&super::run::ranks::Ranks>,
+) -> Result<(Simulation<D>, Vec<String>)> {
+    let (settings, names) = settings_for(scene, s)?;
+    let Some(r) = ranks else {
+        let solver = solver_for_scene(&settings, &[])?;
+        let sim = Simulation::<D>::new(scene.clone(), solver, SimulationOptions::default());
+        return Ok((sim, names));
+    };
+    let built = (|| {
+        let rank_solver = crate::parallel::step::RankSolver::for_scene(&settings)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        // the step's own solver only says which system to assemble: the velocity system
+        let placeholder = Box::new(crate::solver::native_cg::NativeCg::new(
+            crate::solver::SolverSettings {
+                rtol: settings.rtol,
+                max_iterations: settings.max_iterations,
+            },
+            crate::solver::config::Preconditioner::BlockJacobi,
+        ));
+        let mut scene = scene.clone();
+        scene.solver = settings;
+        let share = crate::parallel::step::RankShare::<D>::new(
+            r.communicator(),
+            crate::step::box_geometry(&scene),
+            scene.r_max(),
+            scene.phases.len(),
+            rank_solver,
+        );
+        Simulation::<D>::new(scene, placeholder, SimulationOptions::default())
+            .distribute(Box::new(share))
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    })();
+    match r.agree(built) {
+        Ok(sim) => Ok((sim, names)),
+        Err(e) => {
+            clear(&names);
+            Err(e)
+        }
+    }
 }
 
 fn clear(names: &[String]) {
@@ -232,10 +283,13 @@ fn clear(names: &[String]) {
 }
 
 /// Steps `scene` `steps` times with each strategy (a fresh simulation each) and tabulates.
+/// Under MPI (`ranks`), every rank steps its share of each strategy's run; the wall times are
+/// each rank's own (the ranks meet every step), and rank 0 reports them.
 pub fn bench<const D: usize>(
     scene: &Scene,
     steps: usize,
     strategies: &[Strategy],
+    ranks: Option<&super::run::ranks::Ranks>,
     mut progress: impl FnMut(&BenchRow),
 ) -> Vec<BenchRow> {
     let mut rows: Vec<BenchRow> = vec![];
@@ -251,11 +305,9 @@ pub fn bench<const D: usize>(
             ratio: f64::NAN,
             error: None,
         };
-        match solver_for(scene, s) {
+        match simulation_for::<D>(scene, s, ranks) {
             Err(e) => row.error = Some(format!("{e:#}")),
-            Ok((solver, names)) => {
-                let mut sim =
-                    Simulation::<D>::new(scene.clone(), solver, SimulationOptions::default());
+            Ok((mut sim, names)) => {
                 let t = Instant::now();
                 for _ in 0..steps {
                     match sim.step() {
@@ -443,8 +495,13 @@ pub struct BenchArgs {
     formulation: Option<String>,
 }
 
-/// Steps every strategy, prints the tables, writes the CSV.
+/// Steps every strategy, prints the tables, writes the CSV. Under `mpirun`, PETSc and MPI
+/// start first, every rank steps its share, and rank 0 prints and writes.
 pub fn execute(a: BenchArgs) -> Result<()> {
+    let ranks = super::run::start_ranks(&["-no_signal_handler".to_string()])?;
+    let first = ranks
+        .as_ref()
+        .is_none_or(super::run::ranks::Ranks::is_first);
     let mut s = super::load(&a.scene, &a.set)?;
     if let Some(f) = &a.formulation {
         s.solver.formulation = Some(
@@ -461,13 +518,20 @@ pub fn execute(a: BenchArgs) -> Result<()> {
             .map(|s| Strategy::parse(s))
             .collect::<Result<Vec<_>>>()?
     };
-    eprintln!(
-        "mphflow bench: {} steps of {} per strategy, rtol {}",
-        a.steps,
-        a.scene.display(),
-        s.solver.rtol
-    );
+    if first {
+        eprintln!(
+            "mphflow bench: {} steps of {} per strategy, rtol {}{}",
+            a.steps,
+            a.scene.display(),
+            s.solver.rtol,
+            ranks
+                .as_ref()
+                .map(|r| format!(", each split across {} MPI ranks", r.size()))
+                .unwrap_or_default()
+        );
+    }
     let show = |r: &BenchRow| match &r.error {
+        _ if !first => {}
         Some(e) => eprintln!("  {:<16} failed: {e}", r.name),
         None => eprintln!(
             "  {:<16} {:>8.1} its/step {:>9.4} s solve/step {:>9.4} s/step \
@@ -481,20 +545,27 @@ pub fn execute(a: BenchArgs) -> Result<()> {
         ),
     };
     let rows = match s.dim {
-        2 => bench::<2>(&s, a.steps, &strategies, show),
-        _ => bench::<3>(&s, a.steps, &strategies, show),
+        2 => bench::<2>(&s, a.steps, &strategies, ranks.as_ref(), show),
+        _ => bench::<3>(&s, a.steps, &strategies, ranks.as_ref(), show),
     };
-    print!("{}", markdown(&rows));
-    print!("\n{}", stage_markdown(&rows));
-    if let Some(path) = &a.csv {
-        write_csv(&rows, path)?;
-    }
+    let written = if first {
+        print!("{}", markdown(&rows));
+        print!("\n{}", stage_markdown(&rows));
+        match &a.csv {
+            Some(path) => write_csv(&rows, path),
+            None => Ok(()),
+        }
+    } else {
+        Ok(())
+    };
+    let written = super::run::ranks::agreed(ranks.as_ref(), written);
     super::finish_petsc(
         cfg!(feature = "petsc")
-            && strategies
-                .iter()
-                .any(|s| !s.is_native() || s.options.contains("pressure-schur")),
+            && (ranks.is_some()
+                || strategies
+                    .iter()
+                    .any(|s| !s.is_native() || s.options.contains("pressure-schur"))),
         true,
     );
-    Ok(())
+    written
 }

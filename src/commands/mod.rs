@@ -97,23 +97,17 @@ impl Command {
         }
     }
 
-    /// Why the command cannot start as `ranks` MPI ranks (`None` for one rank, and for `run`,
-    /// which splits its scene across the ranks). `bench` does not split a scene yet, and says so.
+    /// Why the command cannot start as `ranks` MPI ranks: `None` for one rank, and for the
+    /// commands of [`MPI_COMMANDS`], which split their scene across the ranks.
     pub fn refuse_mpi(&self, ranks: usize) -> Option<String> {
         let name = self.name();
-        if ranks <= 1 || name == "run" {
+        if ranks <= 1 || MPI_COMMANDS.contains(&name) {
             return None;
         }
-        Some(if MPI_COMMANDS.contains(&name) {
-            format!(
-                "started as {ranks} MPI ranks; `{name}` does not split a scene across ranks yet (every rank would run the whole scene). Run it as one process; `mpirun -n {ranks} mphflow run` splits a scene."
-            )
-        } else {
-            format!(
-                "`{name}` does not run under MPI (started as {ranks} ranks); only `{}` are meant to. Start `{name}` as one process, without mpirun.",
-                MPI_COMMANDS.join("` and `")
-            )
-        })
+        Some(format!(
+            "`{name}` does not run under MPI (started as {ranks} ranks); only `{}` are meant to. Start `{name}` as one process, without mpirun.",
+            MPI_COMMANDS.join("` and `")
+        ))
     }
 
     /// Runs the command; `petsc_options` are the PETSc options of the command line.

@@ -21,8 +21,8 @@
 //! * [`step`]: [`step::RankShare`], one rank's part in a distributed time step
 //!   ([`crate::step::Simulation::distributed`]).
 //!
-//! Output, diagnostics reduced over ranks and faults agreed between them are still to come;
-//! until they land, `mphflow run` refuses to start as more than one rank.
+//! The run loop's part (the folder on rank 0, frames per rank, agreed writes and signals) is
+//! `crate::commands::run::ranks`; `mpirun -n N mphflow run` runs all of it.
 
 pub mod assemble;
 pub mod cg;

@@ -113,9 +113,16 @@ pub fn imbalance(counts: &[usize]) -> f64 {
     if total == 0 {
         return 0.0;
     }
+    imbalance_of_max(*counts.iter().max().unwrap_or(&0), counts.len(), total)
+}
+
+/// [`imbalance`] of `ranks` counts summing to `total` whose largest is `max`.
+pub fn imbalance_of_max(max: usize, ranks: usize, total: usize) -> f64 {
+    if total == 0 {
+        return 0.0;
+    }
     // (max · n − total) / total: an exact integer numerator, so 110 against 90 is 0.1 exactly
-    let max = *counts.iter().max().unwrap_or(&0);
-    (max * counts.len() - total) as f64 / total as f64
+    (max * ranks).saturating_sub(total) as f64 / total as f64
 }
 
 /// Whether counts have drifted apart by more than [`REBALANCE_IMBALANCE`].

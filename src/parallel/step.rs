@@ -6,9 +6,9 @@
 //! - **Halo.** Ghosts within `R_max` of the rank's region, the reach every owned row and force
 //!   needs once the ghosts' derived values (`ε`, `ε_P`, `nᵃ`, `G`) are exchanged after the
 //!   density stage (`super::assemble`).
-//! - **Regions** come from cell bisection of the initial particles, with cells of `R_max`, and
-//!   stay as they are: rebalancing (`partition::needs_rebalance`) needs every rank's particle
-//!   positions and is not done yet.
+//! - **Regions** come from cell bisection of the particles, with cells of `R_max`; a rebalance
+//!   (`Simulation::rebalance`, when `Simulation::rebalance_due`) gathers the particles and
+//!   calls [`StepDistribution::share`] again with the current positions.
 //! - **Solve.** The native block-Jacobi CG over ranks (`super::cg`), or (feature `petsc`)
 //!   PETSc's KSP on one MPIAIJ matrix of the owned rows (`PetscKsp::solve_block_rows`), with
 //!   every PETSc option.

@@ -249,6 +249,15 @@ impl<const D: usize> Simulation<D> {
             .reduce_over_ranks(record)
             .map_err(|message| StepError::Distribution { step, message })?;
         lap(&mut stages, "diagnostics");
+        if let Some([_, max]) = record.rank_particles {
+            // every rank has the same counts, so every rank decides alike; the stage is timed
+            // every step, so that each row of diagnostics.csv has the same columns
+            if self.rebalance_due(max) {
+                self.rebalance()
+                    .map_err(|message| StepError::Distribution { step, message })?;
+            }
+            lap(&mut stages, "rebalance");
+        }
         Ok(StepRecord {
             stage_seconds: stages,
             ..record

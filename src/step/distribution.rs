@@ -22,8 +22,8 @@
 //! name). The step's diagnostics row is the whole scene's: energies, momenta and H summed over
 //! each rank's own particles ([`crate::effects::StepState::ghost`]) and added in rank order,
 //! the largest speed of any rank; the energy flows alike, over each rank's own rows and pressure
-//! carriers ([`crate::system::counted_energy_flows`]). The run command does not start under MPI
-//! until output, checkpoints and faults are distributed too.
+//! carriers ([`crate::system::counted_energy_flows`]); `rank_particles` has the fewest and most
+//! particles one rank owns.
 //!
 //! **Faults.** A fault found on one rank (a particle out of the box, a non-finite system or
 //! answer, an unconverged solve) is agreed at the point where it is found, before the next

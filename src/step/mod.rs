@@ -130,6 +130,8 @@ pub struct Simulation<const D: usize> {
     distribution: Option<Box<dyn StepDistribution<D>>>,
     /// The whole scene's particles as filled (a distributed run only).
     whole: Option<Particles<D>>,
+    /// The per-rank imbalance right after the last (re)partition (a distributed run only).
+    partition_imbalance: f64,
 }
 
 /// Where one rank's particles sit in the whole scene at one moment ([`Simulation::layout`]).
@@ -191,6 +193,7 @@ impl<const D: usize> Simulation<D> {
             product: vec![],
             distribution: None,
             whole: None,
+            partition_imbalance: 0.0,
         };
         sim.refresh_neighbors_and_densities();
         sim
@@ -237,7 +240,52 @@ impl<const D: usize> Simulation<D> {
         self.distribution = Some(dist);
         self.refresh_neighbors_and_densities();
         self.exchange_densities().map_err(|e| e.to_string())?;
+        self.partition_imbalance = self.imbalance()?;
         Ok(self)
+    }
+
+    /// `max / mean − 1` of the particles each rank owns now (0 on one process). Collective.
+    fn imbalance(&self) -> Result<f64, String> {
+        let (Some(dist), Some(whole)) = (&self.distribution, &self.whole) else {
+            return Ok(0.0);
+        };
+        let owned = dist.ghosts().iter().filter(|g| !**g).count() as u64;
+        let every = dist.all_gather(&owned.to_le_bytes())?;
+        let max = every
+            .iter()
+            .filter_map(|b| Some(u64::from_le_bytes(b.as_slice().try_into().ok()?)))
+            .max()
+            .unwrap_or(0);
+        Ok(crate::parallel::partition::imbalance_of_max(
+            max as usize,
+            dist.ranks(),
+            whole.len(),
+        ))
+    }
+
+    /// Cuts the box anew from the current positions and shares the particles again (a
+    /// distributed run; one process: nothing). Collective. The step calls it when the counts
+    /// have drifted apart ([`Simulation::rebalance_due`]).
+    pub fn rebalance(&mut self) -> Result<(), String> {
+        let Some(layout) = self.layout() else {
+            return Ok(());
+        };
+        let whole = self.global_state(&self.state(), &layout)?;
+        self.reshare(&whole)
+    }
+
+    /// Decision: a distributed run rebalances when the largest rank's share has grown by more
+    /// than [`crate::parallel::partition::REBALANCE_IMBALANCE`] (10 % of the mean) beyond what
+    /// the last cut left. The cut follows whole cells of the neighbour grid, so it is seldom
+    /// exact; measuring the drift from it keeps a coarse scene from rebalancing every step.
+    /// `max`: the most particles one rank owns now.
+    pub fn rebalance_due(&self, max: u64) -> bool {
+        let (Some(dist), Some(whole)) = (&self.distribution, &self.whole) else {
+            return false;
+        };
+        let now =
+            crate::parallel::partition::imbalance_of_max(max as usize, dist.ranks(), whole.len());
+        now - self.partition_imbalance > crate::parallel::partition::REBALANCE_IMBALANCE
     }
 
     /// The whole scene's particles as filled (a distributed run only): the global ids index
@@ -347,7 +395,9 @@ impl<const D: usize> Simulation<D> {
         self.energy_flows = s.energy_flows;
         self.masses = self.fluid_masses();
         self.refresh_neighbors_and_densities();
-        self.exchange_densities().map_err(|e| e.to_string())
+        self.exchange_densities().map_err(|e| e.to_string())?;
+        self.partition_imbalance = self.imbalance()?;
+        Ok(())
     }
 
     /// A fault found on this rank (`local`), agreed with every other rank before the step's

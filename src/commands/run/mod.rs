@@ -262,7 +262,7 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
 
 /// The ranks of an `mpirun` launch, with PETSc and MPI started (`init`: PETSc's options);
 /// `None` for one process.
-fn start_ranks(init: &[String]) -> Result<Option<ranks::Ranks>> {
+pub(crate) fn start_ranks(init: &[String]) -> Result<Option<ranks::Ranks>> {
     let launch = super::mpi_launch_size();
     if launch <= 1 {
         return Ok(None);
