@@ -657,27 +657,81 @@ fn column(dir: &Path, name: &str) -> (Vec<usize>, Vec<f64>) {
         .unzip()
 }
 
-/// The points and velocities of a frame in global-id order: a one-process `.vtu` lists its
-/// particles by id already; a `.pvtu` carries the `id` field.
-fn frame_by_id(path: &Path) -> (Vec<[f64; 3]>, Vec<f64>) {
+/// A frame in global-id order: points, velocities (3 per point) and pressures. A one-process
+/// `.vtu` lists its particles by id already; a `.pvtu` carries the `id` field.
+struct FrameById {
+    x: Vec<[f64; 3]>,
+    u: Vec<f64>,
+    p: Vec<f64>,
+}
+
+fn frame_by_id(path: &Path) -> FrameById {
     let f = mphflow::output::read_frame(path).unwrap();
-    let mphflow::output::FieldData::F64(u) = &f.field("velocity").unwrap().values else {
-        panic!("velocity is Float64")
+    let floats = |name: &str| match &f.field(name).unwrap().values {
+        mphflow::output::FieldData::F64(v) => v.clone(),
+        _ => panic!("{name} is Float64"),
     };
+    let (u, p) = (floats("velocity"), floats("pressure"));
     let Some(ids) = f.field("id") else {
-        return (f.points.clone(), u.clone());
+        return FrameById {
+            x: f.points.clone(),
+            u,
+            p,
+        };
     };
     let mphflow::output::FieldData::I32(ids) = &ids.values else {
         panic!("id is Int32")
     };
     let n = f.points.len();
-    let (mut x, mut v) = (vec![[f64::NAN; 3]; n], vec![f64::NAN; 3 * n]);
+    let mut by_id = FrameById {
+        x: vec![[f64::NAN; 3]; n],
+        u: vec![f64::NAN; 3 * n],
+        p: vec![f64::NAN; n],
+    };
     for (k, &id) in ids.iter().enumerate() {
-        x[id as usize] = f.points[k];
-        v[3 * id as usize..3 * id as usize + 3].copy_from_slice(&u[3 * k..3 * k + 3]);
+        let id = id as usize;
+        by_id.x[id] = f.points[k];
+        by_id.u[3 * id..3 * id + 3].copy_from_slice(&u[3 * k..3 * k + 3]);
+        by_id.p[id] = p[k];
     }
-    assert!(x.iter().all(|p| !p[0].is_nan()), "every id appears once");
-    (x, v)
+    assert!(
+        by_id.x.iter().all(|p| !p[0].is_nan()),
+        "every id appears once"
+    );
+    by_id
+}
+
+/// The largest difference of two arrays, relative to the largest magnitude of the first.
+fn worst_relative(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let big = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+        / big
+}
+
+/// Two frames of the same step agree: positions within 1e-6 spacing, velocities and
+/// pressures within 1e-6 of their largest magnitude.
+fn frames_agree(a: &Path, b: &Path, spacing: f64) {
+    let (one, two) = (frame_by_id(a), frame_by_id(b));
+    let off = worst_distance(&one.x, &two.x, spacing);
+    assert!(
+        off < 1e-6,
+        "{}: positions {off:e} spacing apart",
+        b.display()
+    );
+    for (what, x, y) in [
+        ("velocities", &one.u, &two.u),
+        ("pressures", &one.p, &two.p),
+    ] {
+        let w = worst_relative(x, y);
+        assert!(
+            w <= 1e-6,
+            "{}: {what} {w:e} of the largest apart",
+            b.display()
+        );
+    }
 }
 
 /// Positions of two frames, by id: the largest distance, in units of `spacing`.
@@ -692,8 +746,8 @@ fn worst_distance(a: &[[f64; 3]], b: &[[f64; 3]], spacing: f64) -> f64 {
 
 /// Issue 17's "same answers" through the CLI: `mpirun -n 2 mphflow run` of 50 steps of
 /// `bubble_rise` against one process (both rtol 1e-10): the `.pvtu` frames (read back with
-/// mphflow's reader) hold every particle once, positions within 1e-6 spacing and velocities
-/// within 1e-6 of the largest; each step's row is there once, H and the kinetic energy within
+/// mphflow's reader) hold every particle once, positions within 1e-6 spacing, velocities and
+/// pressures within 1e-6 of the largest; each step's row is there once, H and the kinetic energy within
 /// 1e-9, and the two ranks' particle counts add up to the scene's at every step.
 #[test]
 fn mpirun_run_gives_the_one_process_answers() {
@@ -721,16 +775,11 @@ fn mpirun_run_gives_the_one_process_answers() {
         ]
     );
     for step in ["000025", "000050"] {
-        let (x1, u1) = frame_by_id(&one.join(format!("frame_{step}.vtu")));
-        let (x2, u2) = frame_by_id(&two.join(format!("frame_{step}.pvtu")));
-        let off = worst_distance(&x1, &x2, 0.02);
-        assert!(off < 1e-6, "step {step}: positions {off:e} spacing apart");
-        let big = u1.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let du = u1
-            .iter()
-            .zip(&u2)
-            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-        assert!(du <= 1e-6 * big, "step {step}: velocities {du:e} apart");
+        frames_agree(
+            &one.join(format!("frame_{step}.vtu")),
+            &two.join(format!("frame_{step}.pvtu")),
+            0.02,
+        );
     }
     for name in ["total_h", "kinetic"] {
         let (s1, v1) = column(&one, name);
@@ -744,7 +793,7 @@ fn mpirun_run_gives_the_one_process_answers() {
             );
         }
     }
-    let n = frame_by_id(&one.join("frame_000000.vtu")).0.len() as f64;
+    let n = frame_by_id(&one.join("frame_000000.vtu")).x.len() as f64;
     let (_, lo) = column(&two, "rank_particles_min");
     let (_, hi) = column(&two, "rank_particles_max");
     for (l, h) in lo.iter().zip(&hi) {
@@ -756,7 +805,8 @@ fn mpirun_run_gives_the_one_process_answers() {
 /// Interrupted and resumed: SIGINT to rank 0 of a 2-rank run (the PID in `run.lock`) stops
 /// both ranks after the same step with status 130 and a checkpoint; `mpirun -n 2 mphflow run
 /// --resume` finishes it. Each step's row is there once, H is the uninterrupted 2-rank run's
-/// within 1e-9 and the last frame's positions within 1e-6 spacing. Resuming it as one process
+/// within 1e-9, and its frames after the stop are the uninterrupted run's (positions within
+/// 1e-6 spacing, velocities and pressures within 1e-6 of the largest). Resuming it as one process
 /// is refused, naming mpirun.
 #[test]
 fn a_two_rank_run_stopped_by_sigint_resumes_on_two_ranks() {
@@ -830,10 +880,13 @@ fn a_two_rank_run_stopped_by_sigint_resumes_on_two_ranks() {
     for (a, b) in h1.iter().zip(&h2) {
         assert!((a - b).abs() <= 1e-9 * a.abs(), "H {b:e} against {a:e}");
     }
-    let (x1, _) = frame_by_id(&whole.join("frame_000050.pvtu"));
-    let (x2, _) = frame_by_id(&cut.join("frame_000050.pvtu"));
-    let off = worst_distance(&x1, &x2, 0.02);
-    assert!(off < 1e-6, "final positions {off:e} spacing apart");
+    for step in ["000025", "000050"] {
+        frames_agree(
+            &whole.join(format!("frame_{step}.pvtu")),
+            &cut.join(format!("frame_{step}.pvtu")),
+            0.02,
+        );
+    }
 }
 
 /// A fault stops every rank with the same status (3) and one report: a solve capped at two

@@ -243,14 +243,7 @@ fn simulation_for<const D: usize>(
     let built = (|| {
         let rank_solver = crate::parallel::step::RankSolver::for_scene(&settings)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        // the step's own solver only says which system to assemble: the velocity system
-        let placeholder = Box::new(crate::solver::native_cg::NativeCg::new(
-            crate::solver::SolverSettings {
-                rtol: settings.rtol,
-                max_iterations: settings.max_iterations,
-            },
-            crate::solver::config::Preconditioner::BlockJacobi,
-        ));
+        let step_solver = crate::parallel::step::RankSolver::step_solver(&settings);
         let mut scene = scene.clone();
         scene.solver = settings;
         let share = crate::parallel::step::RankShare::<D>::new(
@@ -260,7 +253,7 @@ fn simulation_for<const D: usize>(
             scene.phases.len(),
             rank_solver,
         );
-        Simulation::<D>::new(scene, placeholder, SimulationOptions::default())
+        Simulation::<D>::new(scene, step_solver, SimulationOptions::default())
             .distribute(Box::new(share))
             .map_err(|e| anyhow::anyhow!("{e}"))
     })();

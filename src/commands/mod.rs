@@ -158,7 +158,10 @@ fn finish_petsc(used: bool, quiet: bool) {
     if !used {
         return;
     }
+    // under mpirun every rank sees the same options: rank 0 reports them
+    let report = mpi_launch_rank() == 0;
     match crate::solver::petsc::options_left() {
+        Ok(_) if !report => {}
         Ok(left) if !left.is_empty() => {
             eprintln!(
                 "mphflow: warning: PETSc options never used (misspelled?): {}",

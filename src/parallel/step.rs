@@ -59,6 +59,21 @@ impl RankSolver {
         }
     }
 
+    /// The solver a distributed [`crate::step::Simulation`] is built with: it only tells the
+    /// step which system to assemble (the velocity system with an assembled `C Λ Cᵀ`); the
+    /// rank solver solves it.
+    pub fn step_solver(
+        solver: &crate::solver::config::Solver,
+    ) -> Box<dyn crate::solver::LinearSolver> {
+        Box::new(crate::solver::native_cg::NativeCg::new(
+            SolverSettings {
+                rtol: solver.rtol,
+                max_iterations: solver.max_iterations,
+            },
+            crate::solver::config::Preconditioner::BlockJacobi,
+        ))
+    }
+
     /// What the run's header calls it.
     pub fn name(&self) -> String {
         match self {

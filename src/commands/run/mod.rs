@@ -206,14 +206,7 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
         // velocity system), the ranks' solver is built by the run
         Some(_) => {
             reuse_checkpoint_options(&petsc_options)?;
-            let settings = crate::solver::SolverSettings {
-                rtol: s.solver.rtol,
-                max_iterations: s.solver.max_iterations,
-            };
-            Box::new(crate::solver::native_cg::NativeCg::new(
-                settings,
-                crate::solver::config::Preconditioner::BlockJacobi,
-            )) as Box<dyn crate::solver::LinearSolver>
+            crate::parallel::step::RankSolver::step_solver(&s.solver)
         }
         None => crate::solver::solver_for_scene(
             &s.solver,
