@@ -32,6 +32,10 @@ impl StopSignals {
                 for sig in signals.forever() {
                     if seen.load(Ordering::SeqCst) == 0 {
                         seen.store(sig as usize, Ordering::SeqCst);
+                        // under mpirun every rank may get it: rank 0 says so
+                        if crate::commands::mpi_launch_rank() > 0 {
+                            continue;
+                        }
                         eprintln!(
                             "\nmphflow: {}: finishing the step, then writing a checkpoint (send it again to stop at once)",
                             signal_name(sig)
