@@ -363,6 +363,39 @@ pub fn is_run_folder(dir: &Path) -> bool {
 mod tests {
     use super::*;
 
+    /// One-process frames, a distributed run's `.pvtu` indexes and their per-rank pieces are
+    /// frames of their step (so `--force` and a resume remove them); other names are not.
+    #[test]
+    fn frame_files_are_serial_frames_pvtu_indexes_and_their_pieces() {
+        let d = tempfile::tempdir().unwrap();
+        for name in [
+            "frame_000010.vtu",
+            "frame_000020.pvtu",
+            "frame_000020_r0.vtu",
+            "frame_000020_r13.vtu",
+            "frame_000020_rx.vtu",
+            "frame_x.vtu",
+            "frame_000030.vtu.tmp",
+            "notes_000040.vtu",
+        ] {
+            std::fs::write(d.path().join(name), "").unwrap();
+        }
+        let mut found: Vec<(usize, String)> = frame_files(d.path())
+            .into_iter()
+            .map(|(k, p)| (k, p.file_name().unwrap().to_string_lossy().into_owned()))
+            .collect();
+        found.sort();
+        assert_eq!(
+            found,
+            [
+                (10, "frame_000010.vtu".to_string()),
+                (20, "frame_000020.pvtu".to_string()),
+                (20, "frame_000020_r0.vtu".to_string()),
+                (20, "frame_000020_r13.vtu".to_string()),
+            ]
+        );
+    }
+
     #[test]
     fn a_second_lock_of_a_folder_is_refused_naming_the_holder() {
         let d = tempfile::tempdir().unwrap();

@@ -909,3 +909,30 @@ fn finish_files(out: &Path, timings: &mut Timings, wall: Duration) -> Result<()>
     crate::output::plot_energy(out)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A folder's `diagnostics.csv` says which launch wrote it: a distributed run's rows have
+    /// the per-rank particle counts. Each launch resumes only its own kind (any rank count
+    /// above one for a distributed run); a folder without rows resumes under either.
+    #[test]
+    fn a_run_resumes_only_under_the_launch_kind_that_wrote_its_rows() {
+        let d = tempfile::tempdir().unwrap();
+        let csv = d.path().join("diagnostics.csv");
+        assert!(same_launch_kind(&csv, 1).is_ok() && same_launch_kind(&csv, 2).is_ok());
+        std::fs::write(
+            &csv,
+            "step,time,max_speed,rank_particles_min,rank_particles_max\n1,0.1,0,3,4\n",
+        )
+        .unwrap();
+        assert!(same_launch_kind(&csv, 2).is_ok() && same_launch_kind(&csv, 3).is_ok());
+        let e = same_launch_kind(&csv, 1).unwrap_err().to_string();
+        assert!(e.contains("resume it under mpirun"), "{e}");
+        std::fs::write(&csv, "step,time,max_speed\n1,0.1,0\n").unwrap();
+        assert!(same_launch_kind(&csv, 1).is_ok());
+        let e = same_launch_kind(&csv, 2).unwrap_err().to_string();
+        assert!(e.contains("resume it as one process"), "{e}");
+    }
+}
