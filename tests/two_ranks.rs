@@ -974,3 +974,61 @@ fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
         "the mixed strategy is refused by name:\n{err}"
     );
 }
+
+/// A checkpoint holds the whole scene, so a 2-rank run resumes on 3 ranks: 10 steps on 2
+/// ranks, then 10 more on 3, follow 20 uninterrupted steps on 2 (H within 1e-9, the last
+/// frame within 1e-6 spacing), and the last frame has a piece per rank of the resumed run.
+#[test]
+fn a_two_rank_run_resumes_on_three_ranks() {
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, cut) = (dir.path().join("whole"), dir.path().join("cut"));
+    let scene = scene_path();
+    let args = |out: &Path, end: &str| -> Vec<String> {
+        [
+            "run",
+            scene.as_str(),
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "spacing=0.04",
+            "--end-time",
+            end,
+            "--solver",
+            "native",
+            "--set",
+            "solver.rtol=1e-10",
+            "--set",
+            "solver.max_iterations=50000",
+            "-q",
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    ran(&mut on_two_ranks(&refs(&args(&whole, "0.002"))));
+    ran(&mut on_two_ranks(&refs(&args(&cut, "0.001"))));
+    let mut three = Command::new("mpirun");
+    three
+        .args(["--allow-run-as-root", "--oversubscribe", "-n", "3"])
+        .arg(env!("CARGO_BIN_EXE_mphflow"))
+        .args([
+            "run",
+            "--resume",
+            cut.to_str().unwrap(),
+            "--end-time",
+            "0.002",
+            "-q",
+        ]);
+    ran(&mut three);
+    let (s1, h1) = column(&whole, "total_h");
+    let (s2, h2) = column(&cut, "total_h");
+    assert_eq!(s2, s1, "each step once");
+    for (a, b) in h1.iter().zip(&h2) {
+        assert!((a - b).abs() <= 1e-9 * a.abs(), "H {b:e} against {a:e}");
+    }
+    let last = cut.join("frame_000020.pvtu");
+    let x1 = frame_by_id(&whole.join("frame_000020.pvtu")).x;
+    let x2 = frame_by_id(&last).x;
+    let off = worst_distance(&x1, &x2, 0.04);
+    assert!(off < 1e-6, "final positions {off:e} spacing apart");
+    assert!(cut.join("frame_000020_r2.vtu").is_file(), "three pieces");
+}
