@@ -612,7 +612,8 @@ fn files_survive_sigkill_at_random_moments_and_the_run_resumes() {
         all_files_readable(&run);
         eprintln!(
             "round {round}: SIGKILL after {ms} ms: {} diagnostics rows, checkpoints {:?}",
-            if run.exists() {
+            // a kill before the first row may leave the folder without diagnostics.csv
+            if run.join("diagnostics.csv").exists() {
                 csv_steps(&run).len()
             } else {
                 0
