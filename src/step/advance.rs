@@ -330,11 +330,16 @@ impl<const D: usize> Simulation<D> {
             } else {
                 "raise [solver] max_iterations, loosen rtol, or try another preconditioner".into()
             };
+            let mut particles = largest_residuals(&self.system, &self.solution, &mut self.product);
+            if let Some(dist) = &self.distribution {
+                // a ghost's row is cut at the halo: only the rank's own rows are residuals
+                particles.retain(|&i| i < dist.owned_fluid());
+            }
             return Err(StepError::NotConverged {
                 step,
                 hint,
                 report: Box::new(report.clone()),
-                particles: largest_residuals(&self.system, &self.solution, &mut self.product),
+                particles,
             });
         }
         if self.solution.iter().any(|v| !v.is_finite()) {
