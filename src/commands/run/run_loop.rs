@@ -177,19 +177,19 @@ impl FrameWriter {
             .flat_map(|&i| [p.u[i][0], p.u[i][1], if D == 3 { p.u[i][2] } else { 0.0 }])
             .collect();
         let speed: Vec<f64> = keep.iter().map(|&i| p.u[i].norm()).collect();
-        let pick = |all: Vec<f64>| -> Vec<f64> { keep.iter().map(|&i| all[i]).collect() };
+        let pick = |all: &[f64]| -> Vec<f64> { keep.iter().map(|&i| all[i]).collect() };
         let pressure = if want("pressure") {
-            pick(sim.pressure())
+            pick(&sim.pressure())
         } else {
             vec![]
         };
         let strain = if want("strain") {
-            pick(sim.strain.clone())
+            pick(&sim.strain)
         } else {
             vec![]
         };
         let n_a = if want("number_density") && sim.n_a.len() == n {
-            pick(sim.n_a.clone())
+            pick(&sim.n_a)
         } else {
             vec![]
         };
