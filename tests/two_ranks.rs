@@ -16,7 +16,8 @@
 //!
 //! Then whole time steps (`Simulation::distributed`, [`check_distributed_steps`]): 20 steps
 //! of `bubble_rise` and of `bubble_rise_3d` on both ranks against one process, with the native
-//! CG over ranks and with PETSc's KSP on the MPIAIJ matrix.
+//! CG over ranks, with PETSc's KSP on the MPIAIJ velocity matrix, and with the default PETSc
+//! strategy on the distributed mixed matrix (fields `u` and `p`).
 #![cfg(feature = "petsc")]
 
 use mphflow::parallel::assemble::local_velocity_system;
@@ -32,7 +33,7 @@ use mphflow::particles::neighbours::{BoxGeometry, NeighborLists};
 use mphflow::particles::{MaterialTable, Particles};
 use mphflow::scene::fill::fill;
 use mphflow::scene::Scene;
-use mphflow::solver::config::{PetscSettings, Preconditioner};
+use mphflow::solver::config::{Backend, Formulation, PetscSettings, Preconditioner};
 use mphflow::solver::native_cg::NativeCg;
 use mphflow::solver::petsc::PetscKsp;
 use mphflow::solver::{LinearSolver, SolverSettings};
@@ -418,21 +419,34 @@ fn check_distributed_steps<const D: usize>(
     let n_fluid = serial.particles.n_fluid;
     let spacing = scene.spacing;
     let petsc = PetscSettings::default();
+    // the mixed form through the scene's [solver] table, as `mpirun -n 2 mphflow run` builds it:
+    // the default PETSc strategy (FGMRES, Schur fieldsplit, BoomerAMG on `p`)
+    let mut mixed = scene.solver.clone();
+    (mixed.backend, mixed.formulation) = (Backend::Petsc, Some(Formulation::Mixed));
+    (mixed.rtol, mixed.max_iterations) = (settings.rtol, settings.max_iterations);
     let solver = |name: &str| match name {
-        "native CG" => RankSolver::NativeCg(settings.clone()),
-        _ => RankSolver::Petsc(Box::new(PetscKsp::new(&settings, &petsc).unwrap())),
+        "native CG" => (RankSolver::NativeCg(settings.clone()), cg()),
+        "PETSc mixed" => (
+            RankSolver::for_scene(&mixed).unwrap(),
+            RankSolver::step_solver(&mixed).unwrap(),
+        ),
+        _ => (
+            RankSolver::Petsc(Box::new(PetscKsp::new(&settings, &petsc).unwrap())),
+            cg(),
+        ),
     };
     for &name in solvers {
+        let (rank_solver, step_solver) = solver(name);
         let share = RankShare::<D>::new(
             Box::new(world.clone()),
             box_geometry(scene),
             scene.r_max(),
             scene.phases.len(),
-            solver(name),
+            rank_solver,
         );
         let mut sim = Simulation::<D>::distributed(
             scene.clone(),
-            cg(),
+            step_solver,
             SimulationOptions::default(),
             Box::new(share),
         )
@@ -528,8 +542,9 @@ fn rank_body() {
     exchange_on::<2>(&world, &two);
     let three = Scene::load(&cases.join("bubble_rise_3d.toml"), &["spacing=0.05".into()]).unwrap();
     exchange_on::<3>(&world, &three);
-    check_distributed_steps::<2>(&world, &two, 20, &["native CG", "PETSc"]);
-    check_distributed_steps::<3>(&world, &three, 20, &["native CG", "PETSc"]);
+    let all = ["native CG", "PETSc", "PETSc mixed"];
+    check_distributed_steps::<2>(&world, &two, 20, &all);
+    check_distributed_steps::<3>(&world, &three, 20, &all);
     // the stop flag: rank 0 alone raises it, and every rank sees it
     assert!(comm::any(&world, world.rank() == 0).unwrap());
     assert!(!comm::any(&world, false).unwrap());
@@ -932,8 +947,9 @@ fn a_fault_stops_both_ranks_with_one_message() {
 }
 
 /// `mpirun -n 2 mphflow bench`: every rank steps its share of each strategy; rank 0 alone
-/// prints the table (once), with the native CG over ranks measured and the mixed fieldsplit,
-/// which is not distributed yet, reported as failed by name instead of stopping the bench.
+/// prints the table (once), with the native CG over ranks and the mixed fieldsplit measured, and
+/// the native pressure-Schur CG, which is not distributed yet, reported as failed by name
+/// instead of stopping the bench.
 #[test]
 fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
     let scene = scene_path();
@@ -949,6 +965,8 @@ fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
             "native",
             "--strategy",
             "mixed=formulation=mixed",
+            "--strategy",
+            "schur=native preconditioner=pressure-schur",
         ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -969,9 +987,12 @@ fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
     let native: Vec<&str> = out.lines().filter(|l| l.starts_with("| native")).collect();
     assert_eq!(native.len(), 1, "{out}");
     assert!(native[0].contains("cg+block-jacobi"), "{}", native[0]);
+    let mixed: Vec<&str> = out.lines().filter(|l| l.starts_with("| mixed")).collect();
+    assert_eq!(mixed.len(), 1, "{out}");
+    assert!(mixed[0].contains("fieldsplit"), "{}", mixed[0]);
     assert!(
-        err.contains("does not run over MPI ranks yet"),
-        "the mixed strategy is refused by name:\n{err}"
+        err.contains("native pressure-Schur CG does not run over MPI ranks yet"),
+        "the native pressure-Schur strategy is refused by name:\n{err}"
     );
 }
 

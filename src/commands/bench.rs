@@ -243,7 +243,8 @@ fn simulation_for<const D: usize>(
     let built = (|| {
         let rank_solver = crate::parallel::step::RankSolver::for_scene(&settings)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let step_solver = crate::parallel::step::RankSolver::step_solver(&settings);
+        let step_solver = crate::parallel::step::RankSolver::step_solver(&settings)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut scene = scene.clone();
         scene.solver = settings;
         let share = crate::parallel::step::RankShare::<D>::new(

@@ -83,6 +83,7 @@ impl FluidNumbering {
             first: self.first,
             total: self.total,
             global: Some(&self.row),
+            local: None,
         }
     }
 }
@@ -346,14 +347,14 @@ fn push_record<const D: usize>(out: &mut Vec<f64>, p: &Particles<D>, id: u64, i:
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::parallel::comm::SingleProcess;
     use crate::parallel::partition::{CellBisection, Partitioner};
     use crate::particles::neighbours::BoxGeometry;
 
     /// 40 fluid particles on a line through a unit box, then 10 wall particles below them.
-    fn line() -> (Particles<2>, BoxGeometry<2>) {
+    pub(crate) fn line() -> (Particles<2>, BoxGeometry<2>) {
         let n = 40;
         let x: Vec<Vector<2>> = (0..n)
             .map(|k| Vector::<2>::new((k as f64 + 0.5) / n as f64, 0.5))

@@ -15,6 +15,9 @@
 //! * [`assemble`]: the velocity system of one rank's particles, whose owned rows are the
 //!   serial system's; `PetscKsp::solve_block_rows` solves them over all ranks as one MPIAIJ
 //!   matrix.
+//! * [`mixed`]: the global numbering of one rank's rows of the mixed system (velocity rows,
+//!   then pressure rows, carriers going with their particles), for one distributed matrix with
+//!   the fields `u` and `p`.
 //! * [`cg`]: the native block-Jacobi CG over ranks, on the same rows (dot products folded in
 //!   rank order).
 //!
@@ -29,6 +32,7 @@ pub mod cg;
 pub mod comm;
 pub mod exchange;
 pub mod halo;
+pub mod mixed;
 #[cfg(feature = "petsc")]
 pub mod mpi;
 pub mod partition;

@@ -15,12 +15,13 @@
 
 use super::comm::Communicator;
 use super::exchange::{FluidNumbering, LocalParticles};
+use super::mixed::MixedNumbering;
 use super::partition::{CellBisection, Decomposition, Partitioner};
 use crate::particles::neighbours::BoxGeometry;
 use crate::particles::Particles;
 use crate::solver::{SolveReport, SolverError, SolverSettings};
 use crate::step::StepDistribution;
-use crate::system::VelocitySystem;
+use crate::system::{MixedSystem, VelocitySystem};
 
 /// Who solves the owned rows.
 pub enum RankSolver {
@@ -29,15 +30,20 @@ pub enum RankSolver {
     /// PETSc's KSP on the distributed matrix (velocity formulation).
     #[cfg(feature = "petsc")]
     Petsc(Box<crate::solver::PetscKsp>),
+    /// PETSc's KSP on the distributed mixed matrix with the fields `u` and `p` (mixed
+    /// formulation: the default PETSc strategy, PCFIELDSPLIT).
+    #[cfg(feature = "petsc")]
+    PetscMixed(Box<crate::solver::petsc::MixedKsp>),
 }
 
 impl RankSolver {
     /// The solver of a scene's `[solver]` table for a distributed run. Decisions: the native
     /// backend is the block-Jacobi CG over ranks (its pressure-Schur form is refused); PETSc
-    /// solves the velocity formulation, which an unset `formulation` means under MPI (the mixed
-    /// form is not distributed yet, and asking for it is refused). PETSc must be running.
+    /// solves the formulation it solves on one process: the mixed one unless the scene sets
+    /// `formulation = "velocity"` or a `-pc_type` other than `fieldsplit` is asked for
+    /// ([`crate::solver::petsc::unset_formulation_is_mixed`]). PETSc must be running.
     pub fn for_scene(solver: &crate::solver::config::Solver) -> Result<Self, String> {
-        use crate::solver::config::{Backend, Formulation, Preconditioner};
+        use crate::solver::config::{Backend, Preconditioner};
         let settings = SolverSettings {
             rtol: solver.rtol,
             max_iterations: solver.max_iterations,
@@ -47,9 +53,12 @@ impl RankSolver {
                 "the native pressure-Schur CG does not run over MPI ranks yet: set [solver] preconditioner = \"block-jacobi\" (--set solver.preconditioner='\"block-jacobi\"'), or run with --solver petsc".into(),
             ),
             Backend::Native => Ok(RankSolver::NativeCg(settings)),
-            Backend::Petsc if solver.formulation == Some(Formulation::Mixed) => Err(
-                "the mixed formulation does not run over MPI ranks yet: use --formulation velocity, or run on one process".into(),
-            ),
+            #[cfg(feature = "petsc")]
+            Backend::Petsc if Self::petsc_mixed(solver)? => {
+                crate::solver::petsc::MixedKsp::new(&settings, &solver.petsc)
+                    .map(|k| RankSolver::PetscMixed(Box::new(k)))
+                    .map_err(|e| e.to_string())
+            }
             #[cfg(feature = "petsc")]
             Backend::Petsc => crate::solver::PetscKsp::new(&settings, &solver.petsc)
                 .map(|k| RankSolver::Petsc(Box::new(k)))
@@ -59,19 +68,33 @@ impl RankSolver {
         }
     }
 
+    /// Whether PETSc solves the mixed formulation, as on one process.
+    #[cfg(feature = "petsc")]
+    fn petsc_mixed(solver: &crate::solver::config::Solver) -> Result<bool, String> {
+        match solver.formulation {
+            Some(f) => Ok(f == crate::solver::config::Formulation::Mixed),
+            None => crate::solver::petsc::unset_formulation_is_mixed(&solver.petsc)
+                .map_err(|e| e.to_string()),
+        }
+    }
+
     /// The solver a distributed [`crate::step::Simulation`] is built with: it only tells the
-    /// step which system to assemble (the velocity system with an assembled `C Λ Cᵀ`); the
-    /// rank solver solves it.
+    /// step which system to assemble (the velocity system with an assembled `C Λ Cᵀ`, or the
+    /// mixed system); the rank solver solves it.
     pub fn step_solver(
         solver: &crate::solver::config::Solver,
-    ) -> Box<dyn crate::solver::LinearSolver> {
-        Box::new(crate::solver::native_cg::NativeCg::new(
+    ) -> Result<Box<dyn crate::solver::LinearSolver>, String> {
+        #[cfg(feature = "petsc")]
+        if solver.backend == crate::solver::config::Backend::Petsc && Self::petsc_mixed(solver)? {
+            return Ok(Box::new(MixedAssembly));
+        }
+        Ok(Box::new(crate::solver::native_cg::NativeCg::new(
             SolverSettings {
                 rtol: solver.rtol,
                 max_iterations: solver.max_iterations,
             },
             crate::solver::config::Preconditioner::BlockJacobi,
-        ))
+        )))
     }
 
     /// What the run's header calls it.
@@ -82,7 +105,43 @@ impl RankSolver {
             RankSolver::Petsc(_) => {
                 "PETSc KSP on the MPIAIJ matrix of all ranks (velocity formulation)".into()
             }
+            #[cfg(feature = "petsc")]
+            RankSolver::PetscMixed(_) => {
+                "PETSc KSP on the MPIAIJ mixed matrix of all ranks, fields u and p (mixed formulation)".into()
+            }
         }
+    }
+}
+
+/// The step solver of a distributed mixed run ([`RankSolver::step_solver`]): it asks for the
+/// mixed system (with `S` where `-pc_fieldsplit_schur_precondition user` wants it) and solves
+/// nothing itself; [`RankSolver::PetscMixed`] does.
+#[cfg(feature = "petsc")]
+struct MixedAssembly;
+
+#[cfg(feature = "petsc")]
+impl crate::solver::LinearSolver for MixedAssembly {
+    fn name(&self) -> String {
+        crate::solver::Backend::Petsc.name().into()
+    }
+
+    fn needs_pressure_coupling(&self) -> bool {
+        true
+    }
+
+    fn solves_mixed(&self) -> bool {
+        true
+    }
+
+    fn needs_schur_matrix(&self) -> bool {
+        crate::solver::petsc::option_value("-pc_fieldsplit_schur_precondition")
+            .map_or(true, |v| v.as_deref() == Some("user"))
+    }
+
+    fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
+        Err(SolverError::Backend(
+            "a distributed mixed step is solved by its ranks' solver, not the step's".into(),
+        ))
     }
 }
 
@@ -203,12 +262,59 @@ impl<const D: usize> StepDistribution<D> for RankShare<D> {
                 })?;
                 ksp.solve_block_rows(system, &numbering.block_rows(), &mut mine)?
             }
+            #[cfg(feature = "petsc")]
+            RankSolver::PetscMixed(_) => {
+                return Err(SolverError::Backend(
+                    "the mixed-formulation rank solver was handed the velocity system".into(),
+                ))
+            }
         };
         x[..owned].copy_from_slice(&mine);
         local
             .ghost_values(&*self.comm, x, D)
             .map_err(|e| SolverError::Backend(e.to_string()))?;
         Ok(report)
+    }
+
+    fn solves_mixed(&self) -> bool {
+        #[cfg(feature = "petsc")]
+        return matches!(self.solver, RankSolver::PetscMixed(_));
+        #[cfg(not(feature = "petsc"))]
+        false
+    }
+
+    #[cfg_attr(not(feature = "petsc"), allow(unused_variables))]
+    fn solve_mixed(
+        &mut self,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        let backend = |e: String| SolverError::Backend(e);
+        let local = self
+            .local
+            .as_ref()
+            .ok_or_else(|| backend("the rank holds no share yet".into()))?;
+        #[cfg(feature = "petsc")]
+        if let RankSolver::PetscMixed(ksp) = &mut self.solver {
+            let numbering =
+                MixedNumbering::new(&*self.comm, local, sys).map_err(|e| backend(e.to_string()))?;
+            let report = ksp.solve_owned_rows(
+                sys,
+                &numbering.block_rows(),
+                &numbering.schur_rows(),
+                numbering.owned_u,
+                y,
+            )?;
+            // the ghosts' velocity unknowns (D per local fluid particle) from their owners,
+            // scaled alike since their scales are the owners' too
+            local
+                .ghost_values(&*self.comm, &mut y[..sys.n_u], D)
+                .map_err(|e| backend(e.to_string()))?;
+            return Ok(report);
+        }
+        Err(backend(
+            "this rank solver does not solve the mixed system: it is set up for the velocity formulation".into(),
+        ))
     }
 
     fn owned_fluid(&self) -> usize {

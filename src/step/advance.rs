@@ -138,11 +138,24 @@ impl<const D: usize> Simulation<D> {
             lap(&mut stages, "assembly/pressure_schur");
         }
         if mixed {
-            self.mixed.rebuild(
-                &self.system,
-                &self.system.coupling,
-                &self.assembler.wall_divergence,
-            );
+            if let Some(dist) = &self.distribution {
+                // the ghosts' scales from their owners (crate::parallel::mixed)
+                self.mixed
+                    .rebuild_with_ghosts(
+                        &self.system,
+                        &self.system.coupling,
+                        &self.assembler.wall_divergence,
+                        self.particles.len(),
+                        |values, width| dist.exchange(values, width),
+                    )
+                    .map_err(|message| StepError::Distribution { step, message })?;
+            } else {
+                self.mixed.rebuild(
+                    &self.system,
+                    &self.system.coupling,
+                    &self.assembler.wall_divergence,
+                );
+            }
             self.system
                 .make_coupling_implicit(&self.assembler.wall_divergence);
             lap(&mut stages, "assembly/mixed");
@@ -156,9 +169,25 @@ impl<const D: usize> Simulation<D> {
         let solved = if mixed {
             self.mixed
                 .scaled_guess(&self.solution, &mut self.mixed_solution);
-            let r = self
-                .solver
-                .solve_mixed(&self.mixed, &mut self.mixed_solution);
+            let distributed = self.distribution.is_some();
+            let r = if distributed {
+                // a rank with a non-finite system would stop before the solve's collectives
+                let bad = self.mixed.non_finite_particles();
+                let finite = match bad.first() {
+                    None => Ok(()),
+                    Some(&i) => Err(StepError::NonFinite {
+                        step,
+                        what: format!("mixed system row of particle {i}"),
+                        particles: bad,
+                    }),
+                };
+                self.agree(step, finite)?;
+                let dist = self.distribution.as_mut().expect("a distributed step");
+                dist.solve_mixed(&self.mixed, &mut self.mixed_solution)
+            } else {
+                self.solver
+                    .solve_mixed(&self.mixed, &mut self.mixed_solution)
+            };
             self.mixed
                 .velocities(&self.mixed_solution, &mut self.solution);
             r

@@ -17,9 +17,12 @@
 //! cut at the halo). Every method is collective: each rank calls it at the same point of the
 //! same step.
 //!
-//! Decisions (this first distributed step): the velocity formulation only, without moving or
-//! periodic walls or the repulsive core ([`super::Simulation::distributed`] refuses the rest by
-//! name). The step's diagnostics row is the whole scene's: energies, momenta and H summed over
+//! In the mixed formulation the solve is [`StepDistribution::solve_mixed`], on the rank's mixed
+//! system, whose ghost scales come from their owners through [`StepDistribution::exchange`]
+//! before it is filled (`crate::parallel::mixed`).
+//!
+//! Decisions: no moving or periodic walls, no repulsive core, no native pressure-Schur
+//! ([`super::Simulation::distributed`] refuses them by name). The step's diagnostics row is the whole scene's: energies, momenta and H summed over
 //! each rank's own particles ([`crate::effects::StepState::ghost`]) and added in rank order,
 //! the largest speed of any rank; the energy flows alike, over each rank's own rows and pressure
 //! carriers ([`crate::system::counted_energy_flows`]); `rank_particles` has the fewest and most
@@ -33,7 +36,7 @@
 
 use crate::particles::Particles;
 use crate::solver::{SolveReport, SolverError};
-use crate::system::VelocitySystem;
+use crate::system::{MixedSystem, VelocitySystem};
 
 /// What a distributed step asks of the layer that splits the scene across ranks
 /// (`crate::parallel::step::RankShare`). Every method is collective.
@@ -52,6 +55,22 @@ pub trait StepDistribution<const D: usize> {
     /// owners.
     fn solve(&mut self, system: &VelocitySystem, x: &mut [f64])
         -> Result<SolveReport, SolverError>;
+    /// Whether [`StepDistribution::solve_mixed`] solves (the PETSc fieldsplit over ranks).
+    fn solves_mixed(&self) -> bool {
+        false
+    }
+    /// Solves the owned rows of the rank-local scaled mixed system `sys` over all ranks (its
+    /// ghosts' scales exchanged). `y` holds the scaled unknowns: the initial guess, then the
+    /// answer in the owned rows, and the ghosts' velocity unknowns from their owners.
+    fn solve_mixed(
+        &mut self,
+        _sys: &MixedSystem,
+        _y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        Err(SolverError::Backend(
+            "this distribution does not solve the mixed system".into(),
+        ))
+    }
     /// Owned fluid particles: they come first in the layout.
     fn owned_fluid(&self) -> usize;
     /// Each local particle's global id (its index in the scene's initial particle list).

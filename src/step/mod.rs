@@ -202,8 +202,8 @@ impl<const D: usize> Simulation<D> {
     /// The simulation of one MPI rank's share of the scene (issue 17; [`distribution`]): every
     /// rank fills the whole scene, keeps its share with ghosts, and steps it with the others.
     /// `solver` only tells the step which system to assemble; `dist` solves it. Refuses, by
-    /// name, what the distributed step does not do yet: the mixed formulation and the
-    /// assembled-coupling-free solvers (pressure-Schur), moving walls, periodic axes.
+    /// name, what the distributed step does not do yet: the native pressure-Schur CG, moving
+    /// walls, periodic axes, the repulsive core.
     pub fn distributed(
         scene: Scene,
         solver: Box<dyn LinearSolver>,
@@ -216,9 +216,10 @@ impl<const D: usize> Simulation<D> {
     /// [`Simulation::distributed`] from this whole-scene simulation as it stands (a restored
     /// checkpoint's state included): each rank keeps its share of the current particles.
     pub fn distribute(mut self, mut dist: Box<dyn StepDistribution<D>>) -> Result<Self, String> {
-        if self.solver.solves_mixed() || self.solver.takes_implicit_coupling() {
+        let mixed = self.solver.solves_mixed();
+        if mixed != dist.solves_mixed() || (!mixed && self.solver.takes_implicit_coupling()) {
             return Err(format!(
-                "the distributed step solves the velocity formulation with an assembled C Λ Cᵀ; the {} solver wants the mixed or pressure-Schur form: set [solver] formulation = \"velocity\" (PETSc) or preconditioner = \"block-jacobi\" (native)",
+                "the distributed step solves the velocity formulation with an assembled C Λ Cᵀ, or the mixed one with PETSc's fieldsplit; the {} solver with this rank solver wants another form: set [solver] formulation = \"velocity\" or \"mixed\" (PETSc) or preconditioner = \"block-jacobi\" (native)",
                 self.solver.name()
             ));
         }

@@ -104,12 +104,52 @@ impl MixedSystem {
         coupling: &PressureCoupling,
         wall_divergence: &[f64],
     ) {
+        self.set_scale(base, coupling);
+        self.fill(base, coupling, wall_divergence);
+    }
+
+    /// [`MixedSystem::rebuild`] on one rank's particles of a distributed step (issue 17), where
+    /// fluid particle `i` is particle `i` of `n_particles`: the ghosts' scales are wrong (their
+    /// rows of `M + K` and `S` are cut at the halo), so `exchange` (the ghost refresh of
+    /// `width` values per particle) brings them from their owners before the scaled matrix is
+    /// filled. Every owned row then comes out as one process's, scaled alike.
+    pub fn rebuild_with_ghosts(
+        &mut self,
+        base: &VelocitySystem,
+        coupling: &PressureCoupling,
+        wall_divergence: &[f64],
+        n_particles: usize,
+        exchange: impl FnOnce(&mut [f64], usize) -> Result<(), String>,
+    ) -> Result<(), String> {
+        self.set_scale(base, coupling);
+        let (d, n_u) = (self.dim, self.n_u);
+        // per particle: d velocity scales (fluid), then the pressure scale (carriers)
+        let w = d + 1;
+        let mut per = vec![0.0; w * n_particles];
+        for (i, s) in self.scale[..n_u].chunks_exact(d).enumerate() {
+            per[i * w..i * w + d].copy_from_slice(s);
+        }
+        for (q, &part) in coupling.particle.iter().enumerate() {
+            per[part as usize * w + d] = self.scale[n_u + q];
+        }
+        exchange(&mut per, w)?;
+        for (i, s) in self.scale[..n_u].chunks_exact_mut(d).enumerate() {
+            s.copy_from_slice(&per[i * w..i * w + d]);
+        }
+        for (q, &part) in coupling.particle.iter().enumerate() {
+            self.scale[n_u + q] = per[part as usize * w + d];
+        }
+        self.fill(base, coupling, wall_divergence);
+        Ok(())
+    }
+
+    /// `Dₛ`: `1/√diag(M + K)` on u, `1/√diag(S)` on q; also sets the sizes.
+    fn set_scale(&mut self, base: &VelocitySystem, coupling: &PressureCoupling) {
         let (d, nf) = (base.dim, base.n_fluid);
         let (n_u, n_q) = (d * nf, coupling.schur_rows());
         let a = &base.matrix;
         let b2 = d * d;
         (self.dim, self.n_u, self.n_q) = (d, n_u, n_q);
-        // Dₛ: 1/√diag(M + K) on u, 1/√diag(S) on q.
         let scale = &mut self.scale;
         scale.clear();
         scale.resize(n_u + n_q, 0.0);
@@ -126,6 +166,20 @@ impl MixedSystem {
         for (q, s) in coupling.schur_diagonal.iter().enumerate() {
             scale[n_u + q] = 1.0 / s.sqrt();
         }
+    }
+
+    /// The scaled matrix, right-hand side, `user` Schur matrix and product copies, with the
+    /// scale [`MixedSystem::set_scale`] left.
+    fn fill(
+        &mut self,
+        base: &VelocitySystem,
+        coupling: &PressureCoupling,
+        wall_divergence: &[f64],
+    ) {
+        let (d, nf, n_u, n_q) = (self.dim, base.n_fluid, self.n_u, self.n_q);
+        let a = &base.matrix;
+        let b2 = d * d;
+        let scale = &self.scale;
         // Row lengths: u rows hold their blocks' d columns and the C entries; q rows hold the
         // Cᵀ entries (d per fluid particle) and the diagonal.
         let m = &mut self.matrix;
@@ -156,7 +210,7 @@ impl MixedSystem {
             cr = c2;
             vr = v2;
         }
-        let sc = &*scale;
+        let sc = scale;
         rows.into_par_iter()
             .for_each_init(Vec::new, |tail, (row, cols, vals)| {
                 let mut m = 0;
@@ -324,6 +378,31 @@ impl MixedSystem {
                 }
                 yi.copy_from_slice(&acc);
             });
+    }
+
+    /// The particles whose rows of the scaled matrix or right-hand side hold a value that is
+    /// not finite (a velocity row's fluid particle, a pressure row's carrier), ascending.
+    pub fn non_finite_particles(&self) -> Vec<usize> {
+        let m = &self.matrix;
+        let mut bad: Vec<usize> = (0..self.unknowns())
+            .into_par_iter()
+            .filter(|&row| {
+                !self.rhs[row].is_finite()
+                    || m.values[m.row_ptr[row]..m.row_ptr[row + 1]]
+                        .iter()
+                        .any(|v| !v.is_finite())
+            })
+            .map(|row| {
+                if row < self.n_u {
+                    row / self.dim
+                } else {
+                    self.particle[row - self.n_u] as usize
+                }
+            })
+            .collect();
+        bad.sort_unstable();
+        bad.dedup();
+        bad
     }
 
     /// Unknowns in all, `n_u + n_q`.

@@ -207,6 +207,7 @@ pub fn execute(a: RunArgs, petsc_options: Vec<String>) -> Result<()> {
         Some(_) => {
             reuse_checkpoint_options(&petsc_options)?;
             crate::parallel::step::RankSolver::step_solver(&s.solver)
+                .map_err(|e| anyhow::anyhow!("setting up the linear solver: {e}"))?
         }
         None => crate::solver::solver_for_scene(
             &s.solver,

@@ -19,7 +19,7 @@
 //! operator (the shell over this step's matrix) and applies the preconditioner built from an
 //! earlier step's, so each solve still meets `rtol` on its own system.
 
-use super::objects::{CsrArrays, IndexSet, Ksp, Mat, ShellProduct};
+use super::objects::{BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct};
 use super::runtime::{self, check, PetscError};
 use super::{ffi, BOOMERAMG_DEFAULTS};
 use crate::solver::config::PetscSettings;
@@ -169,6 +169,87 @@ impl MixedKsp {
         Ok(runtime::option_value(name)?.as_deref() == Some(value))
     }
 
+    /// BoomerAMG's settings on the `p` split while it is hypre's BoomerAMG, set at the first
+    /// solve: this dimension's ([`PRESSURE_AMG`]), then the velocity form's (each only where no
+    /// other source set it).
+    fn set_pressure_amg_defaults(&mut self, dim: usize) -> Result<(), PetscError> {
+        if std::mem::take(&mut self.p_amg_pending)
+            && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
+            && runtime::option_value("-fieldsplit_p_pc_hypre_type")?
+                .is_none_or(|t| t == "boomeramg")
+        {
+            let prefixed: String = BOOMERAMG_DEFAULTS
+                .split_whitespace()
+                .map(|w| match w.strip_prefix('-') {
+                    Some(name) => format!("-fieldsplit_p_{name}"),
+                    None => w.to_string(),
+                })
+                .collect::<Vec<_>>()
+                .join(" ");
+            let this_dim = PRESSURE_AMG[dim.clamp(2, 3) - 2];
+            self.defaults
+                .extend(runtime::insert_with_lowest_precedence(this_dim)?);
+            self.defaults
+                .extend(runtime::insert_with_lowest_precedence(&prefixed)?);
+        }
+        Ok(())
+    }
+
+    /// Sets up `ksp` on the operator `amat` and the Pmat `a`: flexible GMRES and PCFIELDSPLIT
+    /// unless options say otherwise, then the options database; with PCFIELDSPLIT, the splits
+    /// `u` and `p` and, under `-pc_fieldsplit_schur_precondition user`, the matrix `schur()`
+    /// builds, which is returned to be kept alive as long as the PC.
+    fn set_up(
+        &self,
+        ksp: &Ksp,
+        amat: &Mat,
+        a: &Mat,
+        fields: &(IndexSet, IndexSet),
+        schur: impl FnOnce() -> Result<Mat, PetscError>,
+    ) -> Result<Option<Mat>, PetscError> {
+        let pc = ksp.pc()?;
+        let max_it = ffi::PetscInt::try_from(self.max_iterations).unwrap_or(ffi::PetscInt::MAX);
+        let default = ffi::PETSC_DEFAULT as f64;
+        // SAFETY: valid KSP, PC, Mat and index sets; names are static C strings. The PC takes its
+        // own references to the index sets, the KSP to the Mat.
+        unsafe {
+            check(ffi::KSPSetType(ksp.0, ffi::KSPFGMRES.as_ptr() as _))?;
+            check(ffi::PCSetType(pc, ffi::PCFIELDSPLIT.as_ptr() as _))?;
+            check(ffi::KSPSetTolerances(
+                ksp.0, self.rtol, default, default, max_it,
+            ))?;
+            check(ffi::KSPSetInitialGuessNonzero(
+                ksp.0,
+                ffi::PetscBool::PETSC_TRUE,
+            ))?;
+            check(ffi::KSPSetOperators(ksp.0, amat.0, a.0))?;
+            check(ffi::KSPSetFromOptions(ksp.0))?;
+        }
+        if ksp.preconditioner()? != "fieldsplit" {
+            return Ok(None);
+        }
+        // SAFETY: as above; the splits are named `u` and `p` for the option prefixes.
+        unsafe {
+            check(ffi::PCFieldSplitSetIS(pc, c"u".as_ptr(), fields.0 .0))?;
+            check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields.1 .0))?;
+        }
+        // only a Schur fieldsplit has a Schur preconditioner to ask about (GetSchurPre errs
+        // for additive, multiplicative and gkb), so the option is read directly
+        if !Self::option_value_is("-pc_fieldsplit_schur_precondition", "user")? {
+            return Ok(None);
+        }
+        let s = schur()?;
+        // SAFETY: valid PC and Mat; the PC takes its own reference.
+        check(unsafe {
+            ffi::PCFieldSplitSetSchurPre(
+                pc,
+                ffi::PCFieldSplitSchurPreType::PC_FIELDSPLIT_SCHUR_PRE_USER,
+                s.0,
+            )
+        })?;
+        Ok(Some(s))
+    }
+
     fn solve_checked(
         &mut self,
         sys: &MixedSystem,
@@ -185,27 +266,7 @@ impl MixedKsp {
                 y.len()
             )));
         }
-        // BoomerAMG's settings on the p split while it is hypre's BoomerAMG: this dimension's,
-        // then the velocity form's (each only where no other source set it)
-        if std::mem::take(&mut self.p_amg_pending)
-            && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
-            && runtime::option_value("-fieldsplit_p_pc_hypre_type")?
-                .is_none_or(|t| t == "boomeramg")
-        {
-            let prefixed: String = BOOMERAMG_DEFAULTS
-                .split_whitespace()
-                .map(|w| match w.strip_prefix('-') {
-                    Some(name) => format!("-fieldsplit_p_{name}"),
-                    None => w.to_string(),
-                })
-                .collect::<Vec<_>>()
-                .join(" ");
-            let this_dim = PRESSURE_AMG[sys.dim.clamp(2, 3) - 2];
-            self.defaults
-                .extend(runtime::insert_with_lowest_precedence(this_dim)?);
-            self.defaults
-                .extend(runtime::insert_with_lowest_precedence(&prefixed)?);
-        }
+        self.set_pressure_amg_defaults(sys.dim)?;
         let sizes = (sys.n_u, sys.n_q);
         let over_arrays = runtime::option_value("-mat_type")?.is_none();
         let shell_allowed = over_arrays && !Self::pc_uses_amat()?;
@@ -238,7 +299,6 @@ impl MixedKsp {
             self.arrays.refill(&sys.matrix)?;
         }
         let ksp = Ksp::create()?;
-        let pc = ksp.pc()?;
         let a = if over_arrays {
             Mat::over_csr_arrays(&mut self.arrays)?
         } else {
@@ -259,50 +319,14 @@ impl MixedKsp {
             IndexSet::range(0, sys.n_u)?,
             IndexSet::range(sys.n_u, sys.n_q)?,
         );
-        let max_it = ffi::PetscInt::try_from(self.max_iterations).unwrap_or(ffi::PetscInt::MAX);
-        let default = ffi::PETSC_DEFAULT as f64;
-        // SAFETY: valid KSP, PC, Mat and index sets; names are static C strings. The PC takes its
-        // own references to the index sets, the KSP to the Mat.
-        unsafe {
-            check(ffi::KSPSetType(ksp.0, ffi::KSPFGMRES.as_ptr() as _))?;
-            check(ffi::PCSetType(pc, ffi::PCFIELDSPLIT.as_ptr() as _))?;
-            check(ffi::KSPSetTolerances(
-                ksp.0, self.rtol, default, default, max_it,
-            ))?;
-            check(ffi::KSPSetInitialGuessNonzero(
-                ksp.0,
-                ffi::PetscBool::PETSC_TRUE,
-            ))?;
-            check(ffi::KSPSetOperators(ksp.0, amat.0, a.0))?;
-            check(ffi::KSPSetFromOptions(ksp.0))?;
-        }
-        let mut schur_pre = None;
-        if ksp.preconditioner()? == "fieldsplit" {
-            // SAFETY: as above; the splits are named `u` and `p` for the option prefixes.
-            unsafe {
-                check(ffi::PCFieldSplitSetIS(pc, c"u".as_ptr(), fields.0 .0))?;
-                check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields.1 .0))?;
+        let schur_pre = self.set_up(&ksp, amat, &a, &fields, || {
+            if sys.schur.block_rows() != sys.n_q {
+                return Err(PetscError::wrapper(
+                    "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it (the option was set after the step assembled)",
+                ));
             }
-            // only a Schur fieldsplit has a Schur preconditioner to ask about (GetSchurPre errs
-            // for additive, multiplicative and gkb), so the option is read directly
-            if Self::option_value_is("-pc_fieldsplit_schur_precondition", "user")? {
-                if sys.schur.block_rows() != sys.n_q {
-                    return Err(PetscError::wrapper(
-                        "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it (the option was set after the step assembled)",
-                    ));
-                }
-                let s = Mat::from_block_csr(&sys.schur)?;
-                // SAFETY: valid PC and Mat; the PC takes its own reference.
-                check(unsafe {
-                    ffi::PCFieldSplitSetSchurPre(
-                        pc,
-                        ffi::PCFieldSplitSchurPreType::PC_FIELDSPLIT_SCHUR_PRE_USER,
-                        s.0,
-                    )
-                })?;
-                schur_pre = Some(s);
-            }
-        }
+            Mat::from_block_csr(&sys.schur)
+        })?;
         let mut kept = KeptSetup {
             ksp,
             pmat: a,
@@ -351,6 +375,89 @@ impl MixedKsp {
         let solved = Self::run_solve(kept, sys, y);
         kept.release_operator()?;
         solved
+    }
+
+    /// The distributed solve (issue 17): this rank's rows of the mixed system, `rows` (its
+    /// velocity rows, then its pressure rows, numbered after the lower ranks' and with every
+    /// local column's global number), go into one MPIAIJ matrix of all ranks; the fields are
+    /// this rank's `owned_u` velocity rows and the rest. Under
+    /// `-pc_fieldsplit_schur_precondition user`, mphflow's `S` is distributed by `schur` (its
+    /// owned rows numbered within the `p` field). On exit `y` holds the answer in the owned
+    /// rows (the ghosts' are left to the caller).
+    ///
+    /// Decisions: the operator is the assembled MPIAIJ matrix (mphflow's own product is a
+    /// one-process shell), and every solve builds its KSP (`pc_lag` keeps one only on one
+    /// process). The reported residual is `‖b − 𝒜 y‖ / ‖b‖` of the scaled system over all ranks,
+    /// as on one process.
+    pub fn solve_owned_rows(
+        &mut self,
+        sys: &MixedSystem,
+        rows: &BlockRows,
+        schur: &BlockRows,
+        owned_u: usize,
+        y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        let local = rows.local.ok_or_else(|| {
+            SolverError::Backend("the distributed mixed rows need their local rows".into())
+        })?;
+        if y.len() != sys.unknowns() || owned_u > rows.owned {
+            return Err(SolverError::Backend(format!(
+                "inconsistent distributed mixed system: {} unknowns, guess length {}, {owned_u} of {} owned rows velocity rows",
+                sys.unknowns(),
+                y.len(),
+                rows.owned
+            )));
+        }
+        self.set_pressure_amg_defaults(sys.dim)?;
+        let a = Mat::from_block_rows(&sys.matrix, rows, false)?;
+        let ksp = Ksp::create()?;
+        let fields = (
+            IndexSet::range(rows.first, owned_u)?,
+            IndexSet::range(rows.first + owned_u, rows.owned - owned_u)?,
+        );
+        let _schur_pre = self.set_up(&ksp, &a, &a, &fields, || {
+            if sys.schur.block_rows() != sys.n_q {
+                return Err(PetscError::wrapper(
+                    "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it",
+                ));
+            }
+            Mat::from_block_rows(&sys.schur, schur, true)
+        })?;
+        let pick = |v: &[f64]| local.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+        let (mut xv, mut bv) = a.create_vecs()?;
+        bv.copy_from(&pick(&sys.rhs))?;
+        xv.copy_from(&pick(y))?;
+        // SAFETY: valid KSP and Vecs of the operator's size.
+        check(unsafe { ffi::KSPSolve(ksp.0, bv.0, xv.0) })?;
+        let mut mine = vec![0.0; rows.owned];
+        xv.copy_to(&mut mine)?;
+        for (&i, v) in local.iter().zip(mine) {
+            y[i] = v;
+        }
+        let (iterations, converged, reason) = ksp.outcome()?;
+        let inner_iterations = if Self::option_value_is("-pc_fieldsplit_type", "gkb")? {
+            0
+        } else {
+            ksp.last_split_total_iterations()?.unwrap_or(0)
+        };
+        let (mut r, _) = a.create_vecs()?;
+        a.mult(&xv, &mut r)?;
+        r.subtract_from(&bv)?;
+        let b_norm = bv.norm()?;
+        let r_norm = r.norm()?;
+        Ok(SolveReport {
+            iterations,
+            inner_iterations,
+            relative_residual: if b_norm > 0.0 {
+                r_norm / b_norm
+            } else {
+                r_norm
+            },
+            converged,
+            reason,
+            method: ksp.method()?,
+            preconditioner: ksp.preconditioner()?,
+        })
     }
 
     /// Solves with `kept`'s KSP, whose operators are set, and counts the solve.

@@ -234,6 +234,10 @@ pub struct BlockRows<'a> {
     pub total: usize,
     /// Global number of each local block row and column; `None` is the identity (one rank).
     pub global: Option<&'a [usize]>,
+    /// The local block row of each of this rank's rows, in global order; `None` is
+    /// `0..owned` (the velocity system, whose owned rows come first). The mixed system's owned
+    /// pressure rows sit among the ghosts' ([`crate::parallel::mixed`]).
+    pub local: Option<&'a [usize]>,
 }
 
 impl BlockRows<'_> {
@@ -244,6 +248,7 @@ impl BlockRows<'_> {
             first: 0,
             total: a.block_rows(),
             global: None,
+            local: None,
         }
     }
 }
@@ -391,7 +396,13 @@ impl Mat {
             ));
         }
         let local_cols = rows.global.map_or(a.block_rows(), <[usize]>::len);
-        if rows.owned > a.block_rows() || rows.first + rows.owned > rows.total {
+        let local_row = |k: usize| rows.local.map_or(k, |l| l[k]);
+        if rows.owned > a.block_rows()
+            || rows.first + rows.owned > rows.total
+            || rows
+                .local
+                .is_some_and(|l| l.len() != rows.owned || l.iter().any(|&i| i >= a.block_rows()))
+        {
             return Err(PetscError::wrapper(format!(
                 "{} owned block rows from {} of {} global rows do not fit a matrix of {} block rows",
                 rows.owned,
@@ -405,8 +416,14 @@ impl Mat {
         let mine = rows.first..rows.first + rows.owned;
         let (mut diagonal, mut off) = (vec![], vec![]);
         let (mut diagonal_upper, mut off_upper) = (vec![], vec![]);
-        for i in 0..rows.owned {
-            let gi = global(i);
+        for k in 0..rows.owned {
+            let (i, gi) = (local_row(k), rows.first + k);
+            if global(i) != gi {
+                return Err(PetscError::wrapper(format!(
+                    "local row {i} is global row {}, not this rank's row {gi}",
+                    global(i)
+                )));
+            }
             let (mut d, mut o, mut du, mut ou) = (0usize, 0usize, 0usize, 0usize);
             for &c in a.row_cols(i) {
                 let gc = global(c as usize);
@@ -456,7 +473,8 @@ impl Mat {
         }
         let mut cols: Vec<ffi::PetscInt> = Vec::new();
         let mut values: Vec<f64> = Vec::new();
-        for i in 0..rows.owned {
+        for k in 0..rows.owned {
+            let i = local_row(k);
             cols.clear();
             for &c in a.row_cols(i) {
                 cols.push(petsc_int(global(c as usize), "block column")?);
@@ -470,7 +488,7 @@ impl Mat {
                     values.extend_from_slice(&block[r * bs..(r + 1) * bs]);
                 }
             }
-            let row = petsc_int(global(i), "block row")?;
+            let row = petsc_int(rows.first + k, "block row")?;
             // SAFETY: `cols` has `cols.len()` block columns and `values` bs·bs values per block.
             check(unsafe {
                 ffi::MatSetValuesBlocked(
