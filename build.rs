@@ -171,6 +171,7 @@ mod petsc {
             "PetscOptionsLeftRestore",
             // Vec
             "VecCreate",
+            "VecCreateMPI",
             "VecDestroy",
             "VecGetSize",
             "VecGetLocalSize",
@@ -194,6 +195,8 @@ mod petsc {
             "MatSetFromOptions",
             "MatXAIJSetPreallocation",
             "MatCreateSeqAIJWithArrays",
+            "MatCreateMPIAIJWithSplitArrays",
+            "MatCreateNest",
             "MatCreateShell",
             "MatShellSetOperation",
             "MatShellGetContext",

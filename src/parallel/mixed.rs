@@ -43,6 +43,12 @@ pub struct MixedNumbering {
     pub rows: Vec<usize>,
     /// Global number of each local unknown (`u` then `q`, the system's layout).
     pub global: Vec<usize>,
+    /// Number of this rank's first velocity unknown within the `u` field, and the `u` field's
+    /// size over all ranks.
+    pub u_first: usize,
+    pub u_total: usize,
+    /// Number of each local velocity unknown within the `u` field.
+    pub u_global: Vec<usize>,
     /// Number of this rank's first carrier within the `p` field.
     pub q_first: usize,
     /// Carriers of all ranks.
@@ -74,30 +80,36 @@ impl MixedNumbering {
         let owned = owned_u + q_rows.len();
         let counts = gather_u64(comm, owned as u64)?;
         let q_counts = gather_u64(comm, q_rows.len() as u64)?;
+        let u_counts = gather_u64(comm, owned_u as u64)?;
         let before = |c: &[u64]| c[..comm.rank()].iter().sum::<u64>() as usize;
-        let (first, q_first) = (before(&counts), before(&q_counts));
-        // per particle: its first velocity row, its pressure row, its place in the p field
+        let (first, q_first, u_first) = (before(&counts), before(&q_counts), before(&u_counts));
+        // per particle: its first velocity row, its pressure row, its first place in the u
+        // field, its place in the p field
+        const W: usize = 4;
         let none = -1.0;
-        let mut per = vec![none; 3 * local.id.len()];
+        let mut per = vec![none; W * local.id.len()];
         for i in 0..owned_fluid {
-            per[3 * i] = (first + D * i) as f64;
+            per[W * i] = (first + D * i) as f64;
+            per[W * i + 2] = (u_first + D * i) as f64;
         }
         for (k, &q) in q_rows.iter().enumerate() {
-            let at = 3 * sys.particle[q] as usize;
+            let at = W * sys.particle[q] as usize;
             per[at + 1] = (first + owned_u + k) as f64;
-            per[at + 2] = (q_first + k) as f64;
+            per[at + 3] = (q_first + k) as f64;
         }
-        local.ghost_values(comm, &mut per, 3)?;
+        local.ghost_values(comm, &mut per, W)?;
         let number = |v: f64| if v < 0.0 { UNNUMBERED } else { v as usize };
         let mut global = Vec::with_capacity(sys.unknowns());
+        let mut u_global = Vec::with_capacity(sys.n_u);
         for i in 0..n_fluid {
-            let base = number(per[3 * i]);
+            let (base, u_base) = (number(per[W * i]), number(per[W * i + 2]));
             global.extend((0..D).map(|c| base.saturating_add(c)));
+            u_global.extend((0..D).map(|c| u_base.saturating_add(c)));
         }
         let mut q_global = Vec::with_capacity(sys.n_q);
         for &part in &sys.particle {
-            global.push(number(per[3 * part as usize + 1]));
-            q_global.push(number(per[3 * part as usize + 2]));
+            global.push(number(per[W * part as usize + 1]));
+            q_global.push(number(per[W * part as usize + 3]));
         }
         let mut rows: Vec<usize> = (0..owned_u).collect();
         rows.extend(q_rows.iter().map(|&q| sys.n_u + q));
@@ -107,6 +119,9 @@ impl MixedNumbering {
             owned_u,
             rows,
             global,
+            u_first,
+            u_total: u_counts.iter().sum::<u64>() as usize,
+            u_global,
             q_first,
             q_total: q_counts.iter().sum::<u64>() as usize,
             q_rows,
@@ -125,6 +140,48 @@ impl MixedNumbering {
             total: self.total,
             global: Some(&self.global),
             local: Some(&self.rows),
+        }
+    }
+
+    /// Block `(r, c)` of the mixed matrix (`0`: the `u` field, `1`: the `p` field): this
+    /// rank's rows of field `r` in the columns of field `c`, each numbered within its field,
+    /// for a MATNEST of the four blocks. `n_u` is the system's local velocity unknowns.
+    pub fn field_block(
+        &self,
+        n_u: usize,
+        r: usize,
+        c: usize,
+    ) -> crate::solver::petsc::BlockLayout<'_> {
+        let (rows, row_first, row_total) = match r {
+            0 => (&self.rows[..self.owned_u], self.u_first, self.u_total),
+            _ => (&self.rows[self.owned_u..], self.q_first, self.q_total),
+        };
+        let n = self.global.len();
+        let (cols, col_global, col_first, col_owned, col_total) = match c {
+            0 => (
+                0..n_u,
+                &self.u_global[..],
+                self.u_first,
+                self.owned_u,
+                self.u_total,
+            ),
+            _ => (
+                n_u..n,
+                &self.q_global[..],
+                self.q_first,
+                self.q_rows.len(),
+                self.q_total,
+            ),
+        };
+        crate::solver::petsc::BlockLayout {
+            rows,
+            row_first,
+            row_total,
+            cols,
+            col_global,
+            col_first,
+            col_owned,
+            col_total,
         }
     }
 
@@ -162,6 +219,8 @@ mod tests {
         assert_eq!(n.rows, (0..122).collect::<Vec<_>>());
         assert_eq!(n.global, (0..122).collect::<Vec<_>>());
         assert_eq!((n.q_first, n.q_total), (0, 42));
+        assert_eq!((n.u_first, n.u_total), (0, 80));
+        assert_eq!(n.u_global, (0..80).collect::<Vec<_>>());
         assert_eq!(n.q_rows, (0..42).collect::<Vec<_>>());
         assert_eq!(n.q_global, (0..42).collect::<Vec<_>>());
     }

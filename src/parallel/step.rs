@@ -298,13 +298,7 @@ impl<const D: usize> StepDistribution<D> for RankShare<D> {
         if let RankSolver::PetscMixed(ksp) = &mut self.solver {
             let numbering =
                 MixedNumbering::new(&*self.comm, local, sys).map_err(|e| backend(e.to_string()))?;
-            let report = ksp.solve_owned_rows(
-                sys,
-                &numbering.block_rows(),
-                &numbering.schur_rows(),
-                numbering.owned_u,
-                y,
-            )?;
+            let report = ksp.solve_owned_rows(sys, &numbering, y)?;
             // the ghosts' velocity unknowns (D per local fluid particle) from their owners,
             // scaled alike since their scales are the owners' too
             local

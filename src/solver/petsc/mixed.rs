@@ -19,7 +19,7 @@
 //! operator (the shell over this step's matrix) and applies the preconditioner built from an
 //! earlier step's, so each solve still meets `rtol` on its own system.
 
-use super::objects::{BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct};
+use super::objects::{CsrArrays, IndexSet, Ksp, Mat, ShellProduct, SplitCsrArrays, Vector};
 use super::runtime::{self, check, PetscError};
 use super::{ffi, BOOMERAMG_DEFAULTS};
 use crate::solver::config::PetscSettings;
@@ -92,6 +92,11 @@ pub struct MixedKsp {
     /// PETSc's copy of the matrix, refilled at every preconditioner build (the Mat over it
     /// lives as long as that preconditioner).
     arrays: CsrArrays,
+    /// This rank's rows in a distributed solve, refilled every solve (the Mat over them lives
+    /// only for that solve).
+    split: SplitCsrArrays,
+    /// The four field blocks of this rank's rows in a distributed PCFIELDSPLIT solve.
+    blocks: [SplitCsrArrays; 4],
     /// Rebuild the preconditioner every `pc_lag` solves (1: every solve).
     pc_lag: usize,
     /// The KSP and preconditioner kept for the next solves under `pc_lag > 1`.
@@ -144,6 +149,8 @@ impl MixedKsp {
             p_amg_pending: pc_is_fieldsplit,
             defaults,
             arrays: CsrArrays::default(),
+            split: SplitCsrArrays::default(),
+            blocks: Default::default(),
             pc_lag: petsc.pc_lag.unwrap_or(1).max(1),
             kept: None,
         })
@@ -377,29 +384,31 @@ impl MixedKsp {
         solved
     }
 
-    /// The distributed solve (issue 17): this rank's rows of the mixed system, `rows` (its
-    /// velocity rows, then its pressure rows, numbered after the lower ranks' and with every
-    /// local column's global number), go into one MPIAIJ matrix of all ranks; the fields are
-    /// this rank's `owned_u` velocity rows and the rest. Under
-    /// `-pc_fieldsplit_schur_precondition user`, mphflow's `S` is distributed by `schur` (its
-    /// owned rows numbered within the `p` field). On exit `y` holds the answer in the owned
+    /// The distributed solve (issue 17): this rank's rows of the mixed system, numbered over
+    /// the ranks by `numbering` (its velocity rows, then its pressure rows, after the lower
+    /// ranks'), solved as one matrix of all ranks with the fields `u` and `p` as this rank's
+    /// two ranges. Under `-pc_fieldsplit_schur_precondition user`, mphflow's `S` is distributed
+    /// too (its rows numbered within the `p` field). On exit `y` holds the answer in the owned
     /// rows (the ghosts' are left to the caller).
     ///
-    /// Decisions: the operator is the assembled MPIAIJ matrix (mphflow's own product is a
-    /// one-process shell), and every solve builds its KSP (`pc_lag` keeps one only on one
-    /// process). The reported residual is `‖b − 𝒜 y‖ / ‖b‖` of the scaled system over all ranks,
-    /// as on one process.
+    /// Decisions:
+    /// - **The matrix.** Under PCFIELDSPLIT (the default), a MATNEST of the four field blocks,
+    ///   each an MPIAIJ over mphflow's arrays: the fieldsplit then takes its blocks from the
+    ///   nest instead of extracting them, which took 0.46 s of 10 steps at `bubble_rise` 0.01 on
+    ///   2 ranks, as much as on one. Any other PC gets one MPIAIJ over mphflow's arrays.
+    /// - Every solve builds its KSP (`pc_lag` keeps one only on one process), and the operator
+    ///   is the assembled matrix (mphflow's own product is a one-process shell).
+    /// - The reported residual is `‖b − 𝒜 y‖ / ‖b‖` of the scaled system over all ranks, as on
+    ///   one process.
     pub fn solve_owned_rows(
         &mut self,
         sys: &MixedSystem,
-        rows: &BlockRows,
-        schur: &BlockRows,
-        owned_u: usize,
+        numbering: &crate::parallel::mixed::MixedNumbering,
         y: &mut [f64],
     ) -> Result<SolveReport, SolverError> {
-        let local = rows.local.ok_or_else(|| {
-            SolverError::Backend("the distributed mixed rows need their local rows".into())
-        })?;
+        let rows = numbering.block_rows();
+        let owned_u = numbering.owned_u;
+        let local = &numbering.rows;
         if y.len() != sys.unknowns() || owned_u > rows.owned {
             return Err(SolverError::Backend(format!(
                 "inconsistent distributed mixed system: {} unknowns, guess length {}, {owned_u} of {} owned rows velocity rows",
@@ -409,22 +418,40 @@ impl MixedKsp {
             )));
         }
         self.set_pressure_amg_defaults(sys.dim)?;
-        let a = Mat::from_block_rows(&sys.matrix, rows, false)?;
-        let ksp = Ksp::create()?;
         let fields = (
             IndexSet::range(rows.first, owned_u)?,
             IndexSet::range(rows.first + owned_u, rows.owned - owned_u)?,
         );
+        let fieldsplit = !runtime::option_is_set("-pc_type")?
+            || Self::option_value_is("-pc_type", "fieldsplit")?;
+        // The Mats point into `self.split` and `self.blocks`, which outlive them (all are
+        // dropped at the end of this call, before the next refill).
+        let mut blocks = vec![];
+        let a = if fieldsplit {
+            for (arrays, (r, c)) in self.blocks.iter_mut().zip([(0, 0), (0, 1), (1, 0), (1, 1)]) {
+                arrays.refill_block(&sys.matrix, &numbering.field_block(sys.n_u, r, c))?;
+                blocks.push(Mat::over_split_arrays(arrays)?);
+            }
+            Mat::nest([&blocks[0], &blocks[1], &blocks[2], &blocks[3]], &fields)?
+        } else {
+            self.split.refill(&sys.matrix, &rows)?;
+            Mat::over_split_arrays(&mut self.split)?
+        };
+        let ksp = Ksp::create()?;
+        let schur = numbering.schur_rows();
         let _schur_pre = self.set_up(&ksp, &a, &a, &fields, || {
             if sys.schur.block_rows() != sys.n_q {
                 return Err(PetscError::wrapper(
                     "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it",
                 ));
             }
-            Mat::from_block_rows(&sys.schur, schur, true)
+            Mat::from_block_rows(&sys.schur, &schur, true)
         })?;
         let pick = |v: &[f64]| local.iter().map(|&i| v[i]).collect::<Vec<f64>>();
-        let (mut xv, mut bv) = a.create_vecs()?;
+        let (mut xv, mut bv) = (
+            Vector::mpi(rows.owned, rows.total)?,
+            Vector::mpi(rows.owned, rows.total)?,
+        );
         bv.copy_from(&pick(&sys.rhs))?;
         xv.copy_from(&pick(y))?;
         // SAFETY: valid KSP and Vecs of the operator's size.
@@ -440,7 +467,7 @@ impl MixedKsp {
         } else {
             ksp.last_split_total_iterations()?.unwrap_or(0)
         };
-        let (mut r, _) = a.create_vecs()?;
+        let mut r = Vector::mpi(rows.owned, rows.total)?;
         a.mult(&xv, &mut r)?;
         r.subtract_from(&bv)?;
         let b_norm = bv.norm()?;

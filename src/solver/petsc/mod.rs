@@ -29,7 +29,10 @@ mod objects;
 mod runtime;
 
 pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS};
-pub use objects::{BinaryViewer, BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct, Vector};
+pub use objects::{
+    BinaryViewer, BlockLayout, BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct,
+    SplitCsrArrays, Vector,
+};
 pub(crate) use runtime::{check_mpi, option_value};
 pub use runtime::{
     clear_option, finalize, initialize, initialize_for_tests, initialize_ranks, options_left,

@@ -116,6 +116,155 @@ impl CsrArrays {
     }
 }
 
+/// One rank's part of a distributed scalar matrix, or of one block of it, in the two parts of
+/// PETSc's MPIAIJ format, for [`Mat::over_split_arrays`]: the columns this rank owns
+/// (numbered from its first column) and the rest (global numbers). PETSc works on these
+/// arrays without copying or inserting (inserting each row through `MatSetValues` took 0.1 s
+/// of a 0.5 s mixed solve at `bubble_rise` spacing 0.01 on 2 ranks). The distributed mixed
+/// solver keeps them and refills them every solve.
+#[derive(Default)]
+pub struct SplitCsrArrays {
+    /// Local rows and columns, global rows and columns.
+    sizes: [usize; 4],
+    diagonal: (Vec<ffi::PetscInt>, Vec<ffi::PetscInt>, Vec<f64>),
+    off: (Vec<ffi::PetscInt>, Vec<ffi::PetscInt>, Vec<f64>),
+}
+
+/// Which part of a rank-local scalar matrix [`SplitCsrArrays::refill_block`] takes, and how
+/// its rows and columns are numbered over the ranks.
+#[derive(Debug, Clone)]
+pub struct BlockLayout<'a> {
+    /// The local rows, in order, that are this rank's rows `row_first..` of the block.
+    pub rows: &'a [usize],
+    /// This rank's first row of the block, and the block's rows over all ranks.
+    pub row_first: usize,
+    pub row_total: usize,
+    /// The local columns of the block: `cols.start..cols.end`.
+    pub cols: std::ops::Range<usize>,
+    /// Global column of each local column of the block (`usize::MAX`: none).
+    pub col_global: &'a [usize],
+    /// This rank's columns of the block (`col_first..col_first + col_owned`), and all ranks'.
+    pub col_first: usize,
+    pub col_owned: usize,
+    pub col_total: usize,
+}
+
+impl SplitCsrArrays {
+    /// Copies this rank's rows `rows` of the square scalar matrix `a` (block size 1), every
+    /// column renumbered through `rows.global`.
+    pub fn refill(&mut self, a: &BlockCsr, rows: &BlockRows) -> Result<(), PetscError> {
+        let all: Vec<usize>;
+        let local = match rows.local {
+            Some(l) => l,
+            None => {
+                all = (0..rows.owned).collect();
+                &all
+            }
+        };
+        let identity: Vec<usize>;
+        let global = match rows.global {
+            Some(g) => g,
+            None => {
+                identity = (0..a.block_rows()).collect();
+                &identity
+            }
+        };
+        for (k, &i) in local.iter().enumerate() {
+            if global.get(i) != Some(&(rows.first + k)) {
+                return Err(PetscError::wrapper(format!(
+                    "local row {i} is not this rank's row {}",
+                    rows.first + k
+                )));
+            }
+        }
+        self.refill_block(
+            a,
+            &BlockLayout {
+                rows: local,
+                row_first: rows.first,
+                row_total: rows.total,
+                cols: 0..global.len(),
+                col_global: global,
+                col_first: rows.first,
+                col_owned: rows.owned,
+                col_total: rows.total,
+            },
+        )
+    }
+
+    /// Copies this rank's rows of the block `layout` of the scalar matrix `a` (block size 1):
+    /// the entries of the rows `layout.rows` in the columns `layout.cols`, renumbered; each
+    /// part's columns ascend within a row. An error when `a` is not scalar, a row is not one
+    /// of `a`'s, or a row reaches a column of the block with no global number.
+    pub fn refill_block(&mut self, a: &BlockCsr, layout: &BlockLayout) -> Result<(), PetscError> {
+        if a.bs != 1 || a.row_ptr.first() != Some(&0) || a.values.len() != a.stored_blocks() {
+            return Err(PetscError::wrapper(
+                "malformed scalar matrix (block size, row_ptr or values length)",
+            ));
+        }
+        let l = layout;
+        if l.cols.len() != l.col_global.len() || l.row_first + l.rows.len() > l.row_total {
+            return Err(PetscError::wrapper(format!(
+                "inconsistent block layout: {} columns with {} global numbers, rows {}..{} of {}",
+                l.cols.len(),
+                l.col_global.len(),
+                l.row_first,
+                l.row_first + l.rows.len(),
+                l.row_total
+            )));
+        }
+        petsc_int(l.row_total.max(l.col_total), "matrix rows")?;
+        self.sizes = [l.rows.len(), l.col_owned, l.row_total, l.col_total];
+        let mine = l.col_first..l.col_first + l.col_owned;
+        let (di, dj, da) = &mut self.diagonal;
+        let (oi, oj, oa) = &mut self.off;
+        for v in [&mut *di, &mut *dj, &mut *oi, &mut *oj] {
+            v.clear();
+        }
+        da.clear();
+        oa.clear();
+        di.push(0);
+        oi.push(0);
+        let mut row: Vec<(usize, f64)> = Vec::new();
+        for &i in l.rows {
+            if i >= a.block_rows() {
+                return Err(PetscError::wrapper(format!(
+                    "local row {i} is beyond the matrix's {} rows",
+                    a.block_rows()
+                )));
+            }
+            row.clear();
+            for (&c, &v) in a.row_cols(i).iter().zip(a.row_values(i)) {
+                let c = c as usize;
+                if !l.cols.contains(&c) {
+                    continue;
+                }
+                let gc = l.col_global[c - l.cols.start];
+                if gc >= l.col_total {
+                    return Err(PetscError::wrapper(format!(
+                        "local row {i} reaches local column {c}, which has no global number below {}",
+                        l.col_total
+                    )));
+                }
+                row.push((gc, v));
+            }
+            row.sort_unstable_by_key(|e| e.0);
+            for &(gc, v) in &row {
+                if mine.contains(&gc) {
+                    dj.push((gc - l.col_first) as ffi::PetscInt);
+                    da.push(v);
+                } else {
+                    oj.push(gc as ffi::PetscInt);
+                    oa.push(v);
+                }
+            }
+            di.push(petsc_int(dj.len(), "stored entries")?);
+            oi.push(petsc_int(oj.len(), "stored entries")?);
+        }
+        Ok(())
+    }
+}
+
 /// What a [`Mat::shell_over`] operator multiplies with: a square matrix of `rows()` rows.
 pub trait ShellProduct {
     /// Rows (and columns).
@@ -296,6 +445,66 @@ impl Mat {
                 arrays.row_ptr.as_mut_ptr(),
                 arrays.cols.as_mut_ptr(),
                 arrays.values.as_mut_ptr(),
+                &mut m.0,
+            )
+        })?;
+        Ok(m)
+    }
+
+    /// A distributed AIJ matrix (MPIAIJ) over the two parts that `arrays` owns (no copy, no
+    /// insertion; `MatCreateMPIAIJWithSplitArrays`). PETSc renumbers the off-diagonal part's
+    /// columns in place when it assembles, so refill `arrays` before each new Mat.
+    pub fn over_split_arrays(arrays: &mut SplitCsrArrays) -> Result<Mat, PetscError> {
+        ensure_running()?;
+        let [m, n, rows, cols] = arrays.sizes;
+        let sizes = [
+            petsc_int(m, "matrix rows")?,
+            petsc_int(n, "matrix columns")?,
+            petsc_int(rows, "matrix rows")?,
+            petsc_int(cols, "matrix columns")?,
+        ];
+        let mut m = Mat(ptr::null_mut());
+        let (di, dj, da) = &mut arrays.diagonal;
+        let (oi, oj, oa) = &mut arrays.off;
+        // SAFETY: CSR arrays of `n` local rows, the diagonal part's columns local and ascending,
+        // the other part's global and ascending (`SplitCsrArrays::refill`); PETSc keeps
+        // pointers to them and does not free them. The caller keeps `arrays` alive, unmoved and
+        // unchanged until every object holding this Mat is destroyed.
+        check(unsafe {
+            ffi::MatCreateMPIAIJWithSplitArrays(
+                ffi::PETSC_COMM_WORLD,
+                sizes[0],
+                sizes[1],
+                sizes[2],
+                sizes[3],
+                di.as_mut_ptr(),
+                dj.as_mut_ptr(),
+                da.as_mut_ptr(),
+                oi.as_mut_ptr(),
+                oj.as_mut_ptr(),
+                oa.as_mut_ptr(),
+                &mut m.0,
+            )
+        })?;
+        Ok(m)
+    }
+
+    /// A MATNEST of 2 × 2 blocks (`blocks` row by row) whose block rows and columns are the
+    /// index sets `fields` (`MatCreateNest`); the nest takes its own references to both.
+    pub fn nest(blocks: [&Mat; 4], fields: &(IndexSet, IndexSet)) -> Result<Mat, PetscError> {
+        ensure_running()?;
+        let mut m = Mat(ptr::null_mut());
+        let is = [fields.0 .0, fields.1 .0];
+        let mats = blocks.map(|b| b.0);
+        // SAFETY: valid Mats and index sets, 2 × 2 of them, which MatCreateNest references.
+        check(unsafe {
+            ffi::MatCreateNest(
+                ffi::PETSC_COMM_WORLD,
+                2,
+                is.as_ptr(),
+                2,
+                is.as_ptr(),
+                mats.as_ptr(),
                 &mut m.0,
             )
         })?;
@@ -635,6 +844,22 @@ impl Drop for Vector {
 }
 
 impl Vector {
+    /// A distributed vector with `n_local` entries on this rank, `n` over all (`VecCreateMPI`).
+    pub fn mpi(n_local: usize, n: usize) -> Result<Vector, PetscError> {
+        ensure_running()?;
+        let mut v = Vector(ptr::null_mut());
+        // SAFETY: valid communicator and out-pointer.
+        check(unsafe {
+            ffi::VecCreateMPI(
+                ffi::PETSC_COMM_WORLD,
+                petsc_int(n_local, "vector length")?,
+                petsc_int(n, "vector length")?,
+                &mut v.0,
+            )
+        })?;
+        Ok(v)
+    }
+
     /// Reads the next vector from a binary viewer.
     pub fn load(viewer: &BinaryViewer) -> Result<Vector, PetscError> {
         ensure_running()?;
