@@ -54,6 +54,7 @@ fn zero_surface_tension_skips_the_stage_without_changing_the_result() {
         1e-10,
         SimulationOptions {
             force_surface_tension: true,
+            ..SimulationOptions::default()
         },
     );
     assert!(!off.effects.surface_tension && on.effects.surface_tension);

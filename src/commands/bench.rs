@@ -254,9 +254,13 @@ fn simulation_for<const D: usize>(
             scene.phases.len(),
             rank_solver,
         );
-        Simulation::<D>::new(scene, step_solver, SimulationOptions::default())
-            .distribute(Box::new(share))
-            .map_err(|e| anyhow::anyhow!("{e}"))
+        Simulation::<D>::distributed(
+            scene,
+            step_solver,
+            SimulationOptions::default(),
+            Box::new(share),
+        )
+        .map_err(|e| anyhow::anyhow!("{e}"))
     })();
     match r.agree(built) {
         Ok(sim) => Ok((sim, names)),

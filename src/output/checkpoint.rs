@@ -252,8 +252,12 @@ impl Checkpoint {
         state: &SimState<D>,
         petsc_options: &[String],
     ) -> Self {
-        // a distributed run's state is the whole scene's (`Simulation::global_state`)
-        let p = sim.whole_particles().unwrap_or(&sim.particles);
+        // a distributed run's state is the whole scene's (`Simulation::global_state`); no
+        // rank keeps the whole scene, and the types are the fill's (they never change)
+        let (n_fluid, type_id) = match sim.scene_counts() {
+            Some((_, n_fluid)) => (n_fluid, crate::scene::fill::fill::<D>(&sim.scene).type_id),
+            None => (sim.particles.n_fluid, sim.particles.type_id.clone()),
+        };
         Checkpoint {
             header: Header {
                 format: "mphflow checkpoint".into(),
@@ -262,7 +266,7 @@ impl Checkpoint {
                 dim: D,
                 step: state.step,
                 n_particles: state.x.len(),
-                n_fluid: p.n_fluid,
+                n_fluid,
                 n_unwrapped: state.x_unwrapped.len(),
                 n_moving_walls: state.wall_centers.len(),
                 scene_hash: scene_hash(&sim.scene),
@@ -276,7 +280,7 @@ impl Checkpoint {
             x: flat(&state.x),
             u: flat(&state.u),
             x_unwrapped: flat(&state.x_unwrapped),
-            type_id: p.type_id.clone(),
+            type_id,
             path: PathBuf::new(),
         }
     }

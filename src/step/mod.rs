@@ -76,6 +76,9 @@ pub struct SimState<const D: usize> {
 pub struct SimulationOptions {
     /// Run the surface-tension stage even when every σ is 0.
     pub force_surface_tension: bool,
+    /// The simulation is to be split across ranks ([`Simulation::distribute`]): skip the
+    /// whole scene's neighbour search and densities, which each rank does on its share.
+    pub to_be_distributed: bool,
 }
 
 pub use crate::effects::ActiveEffects;
@@ -128,8 +131,10 @@ pub struct Simulation<const D: usize> {
     product: Vec<f64>,
     /// This rank's part in a distributed run ([`Simulation::distributed`]); `None` on one rank.
     distribution: Option<Box<dyn StepDistribution<D>>>,
-    /// The whole scene's particles as filled (a distributed run only).
-    whole: Option<Particles<D>>,
+    /// The whole scene's particles and fluid particles (a distributed run only). Each rank
+    /// keeps no copy of the whole scene: it fills it anew when the ranks share a state again
+    /// ([`Simulation::reshare`]).
+    scene_counts: Option<(usize, usize)>,
     /// The per-rank imbalance right after the last (re)partition (a distributed run only).
     partition_imbalance: f64,
 }
@@ -192,10 +197,12 @@ impl<const D: usize> Simulation<D> {
             mixed_solution: vec![],
             product: vec![],
             distribution: None,
-            whole: None,
+            scene_counts: None,
             partition_imbalance: 0.0,
         };
-        sim.refresh_neighbors_and_densities();
+        if !options.to_be_distributed {
+            sim.refresh_neighbors_and_densities();
+        }
         sim
     }
 
@@ -210,6 +217,10 @@ impl<const D: usize> Simulation<D> {
         options: SimulationOptions,
         dist: Box<dyn StepDistribution<D>>,
     ) -> Result<Self, String> {
+        let options = SimulationOptions {
+            to_be_distributed: true,
+            ..options
+        };
         Simulation::new(scene, solver, options).distribute(dist)
     }
 
@@ -236,7 +247,17 @@ impl<const D: usize> Simulation<D> {
             );
         }
         let share = dist.share(&self.particles)?;
-        self.whole = Some(std::mem::replace(&mut self.particles, share));
+        self.scene_counts = Some((self.particles.len(), self.particles.n_fluid));
+        // the whole scene's particles go, and so do the neighbour lists' buffers if they were
+        // built for it: a rank holds its own particles and its ghosts
+        self.particles = share;
+        let mut neighbors = NeighborLists::default();
+        neighbors.cache_prefixes(&self.kernels.pair_radii());
+        self.neighbors = neighbors;
+        for v in [&mut self.strain, &mut self.strain_p, &mut self.n_a] {
+            *v = vec![];
+        }
+        self.grad = vec![];
         self.masses = self.fluid_masses();
         self.distribution = Some(dist);
         self.refresh_neighbors_and_densities();
@@ -247,7 +268,7 @@ impl<const D: usize> Simulation<D> {
 
     /// `max / mean − 1` of the particles each rank owns now (0 on one process). Collective.
     fn imbalance(&self) -> Result<f64, String> {
-        let (Some(dist), Some(whole)) = (&self.distribution, &self.whole) else {
+        let (Some(dist), Some((n, _))) = (&self.distribution, self.scene_counts) else {
             return Ok(0.0);
         };
         let owned = dist.ghosts().iter().filter(|g| !**g).count() as u64;
@@ -260,7 +281,7 @@ impl<const D: usize> Simulation<D> {
         Ok(crate::parallel::partition::imbalance_of_max(
             max as usize,
             dist.ranks(),
-            whole.len(),
+            n,
         ))
     }
 
@@ -281,18 +302,17 @@ impl<const D: usize> Simulation<D> {
     /// exact; measuring the drift from it keeps a coarse scene from rebalancing every step.
     /// `max`: the most particles one rank owns now.
     pub fn rebalance_due(&self, max: u64) -> bool {
-        let (Some(dist), Some(whole)) = (&self.distribution, &self.whole) else {
+        let (Some(dist), Some((n, _))) = (&self.distribution, self.scene_counts) else {
             return false;
         };
-        let now =
-            crate::parallel::partition::imbalance_of_max(max as usize, dist.ranks(), whole.len());
+        let now = crate::parallel::partition::imbalance_of_max(max as usize, dist.ranks(), n);
         now - self.partition_imbalance > crate::parallel::partition::REBALANCE_IMBALANCE
     }
 
-    /// The whole scene's particles as filled (a distributed run only): the global ids index
-    /// them, and [`Simulation::reshare`] starts from them.
-    pub fn whole_particles(&self) -> Option<&Particles<D>> {
-        self.whole.as_ref()
+    /// How many particles, and fluid particles, the whole scene has (a distributed run
+    /// only): the global ids number them.
+    pub fn scene_counts(&self) -> Option<(usize, usize)> {
+        self.scene_counts
     }
 
     /// Where this rank's particles sit in the whole scene (a distributed run only), to be kept
@@ -313,7 +333,7 @@ impl<const D: usize> Simulation<D> {
         state: &SimState<D>,
         layout: &RankLayout,
     ) -> Result<SimState<D>, String> {
-        let (Some(dist), Some(whole)) = (&self.distribution, &self.whole) else {
+        let (Some(dist), Some((n, n_fluid))) = (&self.distribution, self.scene_counts) else {
             return Ok(state.clone());
         };
         // one record per own particle: id, x, u, x_unwrapped (zeros for a wall)
@@ -332,11 +352,10 @@ impl<const D: usize> Simulation<D> {
             }
         }
         let every = dist.all_gather(&crate::parallel::comm::f64_bytes(&mine))?;
-        let n = whole.len();
         let mut global = SimState {
             x: vec![Vector::<D>::zeros(); n],
             u: vec![Vector::<D>::zeros(); n],
-            x_unwrapped: vec![Vector::<D>::zeros(); whole.n_fluid],
+            x_unwrapped: vec![Vector::<D>::zeros(); n_fluid],
             wall_centers: state.wall_centers.clone(),
             step: state.step,
             time: state.time,
@@ -354,7 +373,7 @@ impl<const D: usize> Simulation<D> {
                 seen[id] = true;
                 global.x[id] = Vector::<D>::from_column_slice(&r[1..1 + D]);
                 global.u[id] = Vector::<D>::from_column_slice(&r[1 + D..1 + 2 * D]);
-                if id < whole.n_fluid {
+                if id < n_fluid {
                     global.x_unwrapped[id] = Vector::<D>::from_column_slice(&r[1 + 2 * D..]);
                 }
             }
@@ -369,20 +388,29 @@ impl<const D: usize> Simulation<D> {
 
     /// Restarts a distributed run from a whole-scene state (of [`Simulation::global_state`]):
     /// the ranks share it anew, as at the start. Collective. One rank: [`Simulation::restore_state`].
+    ///
+    /// Decision: every rank fills the scene anew for it (types and wall frames are the fill's,
+    /// since a distributed run has no moving walls) and keeps its share, as at the start; no
+    /// rank keeps a copy of the whole scene between rebalances.
     pub fn reshare(&mut self, s: &SimState<D>) -> Result<(), String> {
-        let Some(whole) = &self.whole else {
+        let Some((n, n_fluid)) = self.scene_counts else {
             return self.restore_state(s);
         };
-        if s.x.len() != whole.len() || s.x_unwrapped.len() != whole.n_fluid {
+        if s.x.len() != n || s.x_unwrapped.len() != n_fluid {
             return Err(format!(
-                "the saved state has {} particles ({} unwrapped), the scene fills {} ({})",
+                "the saved state has {} particles ({} unwrapped), the scene fills {n} ({n_fluid})",
                 s.x.len(),
                 s.x_unwrapped.len(),
-                whole.len(),
-                whole.n_fluid
             ));
         }
-        let mut all = whole.clone();
+        let mut all = fill::<D>(&self.scene);
+        if (all.len(), all.n_fluid) != (n, n_fluid) {
+            return Err(format!(
+                "the scene fills {} particles ({} fluid) now, {n} ({n_fluid}) at the start",
+                all.len(),
+                all.n_fluid
+            ));
+        }
         all.x.clone_from(&s.x);
         all.u.clone_from(&s.u);
         all.x_unwrapped.clone_from(&s.x_unwrapped);

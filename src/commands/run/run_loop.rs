@@ -474,7 +474,11 @@ fn run_dim<const D: usize>(
     let mut timings = Timings::new();
     let t_setup = Instant::now();
     let n_steps = scene.step_count();
-    let mut sim = Simulation::<D>::new(scene, solver, SimulationOptions::default());
+    let options = SimulationOptions {
+        to_be_distributed: ranks.is_some(),
+        ..SimulationOptions::default()
+    };
+    let mut sim = Simulation::<D>::new(scene, solver, options);
     if let Some(ck) = &opts.resume {
         anyhow::ensure!(
             ck.header.dim == D
@@ -569,11 +573,14 @@ fn run_dim<const D: usize>(
     let (pvd, mut diag) = agreed(ranks, started)?.unzip();
     timings.add("run/setup", t_setup.elapsed());
     if opts.verbose {
+        let scene_counts = sim
+            .scene_counts()
+            .unwrap_or((sim.particles.len(), sim.particles.n_fluid));
         eprintln!(
             "mphflow: {}D, {} fluid + {} wall particles, {} steps of dt = {} s, solver {}",
             D,
-            sim.whole_particles().unwrap_or(&sim.particles).n_fluid,
-            sim.whole_particles().unwrap_or(&sim.particles).n_wall(),
+            scene_counts.1,
+            scene_counts.0 - scene_counts.1,
             n_steps,
             sim.scene.dt,
             solver_name

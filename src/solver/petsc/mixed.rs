@@ -395,7 +395,8 @@ impl MixedKsp {
     /// - **The matrix.** Under PCFIELDSPLIT (the default), a MATNEST of the four field blocks,
     ///   each an MPIAIJ over mphflow's arrays: the fieldsplit then takes its blocks from the
     ///   nest instead of extracting them, which took 0.46 s of 10 steps at `bubble_rise` 0.01 on
-    ///   2 ranks, as much as on one. Any other PC gets one MPIAIJ over mphflow's arrays.
+    ///   2 ranks, as much as on one. Any other PC gets one MPIAIJ over mphflow's arrays, and
+    ///   `-mat_type` one matrix of the type it names, filled row by row.
     /// - Every solve builds its KSP (`pc_lag` keeps one only on one process), and the operator
     ///   is the assembled matrix (mphflow's own product is a one-process shell).
     /// - The reported residual is `‖b − 𝒜 y‖ / ‖b‖` of the scaled system over all ranks, as on
@@ -424,10 +425,14 @@ impl MixedKsp {
         );
         let fieldsplit = !runtime::option_is_set("-pc_type")?
             || Self::option_value_is("-pc_type", "fieldsplit")?;
+        let mat_type_set = runtime::option_value("-mat_type")?.is_some();
         // The Mats point into `self.split` and `self.blocks`, which outlive them (all are
         // dropped at the end of this call, before the next refill).
         let mut blocks = vec![];
-        let a = if fieldsplit {
+        let a = if mat_type_set {
+            // the format `-mat_type` names, filled row by row
+            Mat::from_block_rows(&sys.matrix, &rows, false)?
+        } else if fieldsplit {
             for (arrays, (r, c)) in self.blocks.iter_mut().zip([(0, 0), (0, 1), (1, 0), (1, 1)]) {
                 arrays.refill_block(&sys.matrix, &numbering.field_block(sys.n_u, r, c))?;
                 blocks.push(Mat::over_split_arrays(arrays)?);
