@@ -15,6 +15,7 @@
 
 use super::comm::Communicator;
 use super::exchange::{FluidNumbering, LocalParticles};
+#[cfg(feature = "petsc")]
 use super::mixed::MixedNumbering;
 use super::partition::{CellBisection, Decomposition, Partitioner};
 use crate::particles::neighbours::BoxGeometry;
@@ -107,7 +108,8 @@ impl RankSolver {
             }
             #[cfg(feature = "petsc")]
             RankSolver::PetscMixed(_) => {
-                "PETSc KSP on the MPIAIJ mixed matrix of all ranks, fields u and p (mixed formulation)".into()
+                "PETSc KSP on the mixed system of all ranks, fields u and p (mixed formulation)"
+                    .into()
             }
         }
     }

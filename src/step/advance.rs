@@ -172,7 +172,11 @@ impl<const D: usize> Simulation<D> {
             let distributed = self.distribution.is_some();
             let r = if distributed {
                 // a rank with a non-finite system would stop before the solve's collectives
-                let bad = self.mixed.non_finite_particles();
+                // (its own rows only: a ghost's are cut at the halo and never used)
+                let ghosts = self.distribution.as_ref().map_or(&[][..], |d| d.ghosts());
+                let bad = self
+                    .mixed
+                    .non_finite_particles(|i| !ghosts.get(i).copied().unwrap_or(false));
                 let finite = match bad.first() {
                     None => Ok(()),
                     Some(&i) => Err(StepError::NonFinite {

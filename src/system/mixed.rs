@@ -381,24 +381,27 @@ impl MixedSystem {
     }
 
     /// The particles whose rows of the scaled matrix or right-hand side hold a value that is
-    /// not finite (a velocity row's fluid particle, a pressure row's carrier), ascending.
-    pub fn non_finite_particles(&self) -> Vec<usize> {
+    /// not finite (a velocity row's fluid particle, a pressure row's carrier), ascending,
+    /// among the particles `checked` keeps (a distributed step: the rank's own).
+    pub fn non_finite_particles(&self, checked: impl Fn(usize) -> bool + Sync) -> Vec<usize> {
         let m = &self.matrix;
+        let particle = |row: usize| {
+            if row < self.n_u {
+                row / self.dim
+            } else {
+                self.particle[row - self.n_u] as usize
+            }
+        };
         let mut bad: Vec<usize> = (0..self.unknowns())
             .into_par_iter()
             .filter(|&row| {
-                !self.rhs[row].is_finite()
-                    || m.values[m.row_ptr[row]..m.row_ptr[row + 1]]
-                        .iter()
-                        .any(|v| !v.is_finite())
+                checked(particle(row))
+                    && (!self.rhs[row].is_finite()
+                        || m.values[m.row_ptr[row]..m.row_ptr[row + 1]]
+                            .iter()
+                            .any(|v| !v.is_finite()))
             })
-            .map(|row| {
-                if row < self.n_u {
-                    row / self.dim
-                } else {
-                    self.particle[row - self.n_u] as usize
-                }
-            })
+            .map(particle)
             .collect();
         bad.sort_unstable();
         bad.dedup();
