@@ -136,8 +136,7 @@ impl crate::solver::LinearSolver for MixedAssembly {
     }
 
     fn needs_schur_matrix(&self) -> bool {
-        crate::solver::petsc::option_value("-pc_fieldsplit_schur_precondition")
-            .map_or(true, |v| v.as_deref() == Some("user"))
+        crate::solver::petsc::MixedKsp::wants_schur_matrix()
     }
 
     fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {

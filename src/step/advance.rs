@@ -177,15 +177,7 @@ impl<const D: usize> Simulation<D> {
                 let bad = self
                     .mixed
                     .non_finite_particles(|i| !ghosts.get(i).copied().unwrap_or(false));
-                let finite = match bad.first() {
-                    None => Ok(()),
-                    Some(&i) => Err(StepError::NonFinite {
-                        step,
-                        what: format!("mixed system row of particle {i}"),
-                        particles: bad,
-                    }),
-                };
-                self.agree(step, finite)?;
+                self.agree_finite(step, bad, "mixed system row of particle")?;
                 let dist = self.distribution.as_mut().expect("a distributed step");
                 dist.solve_mixed(&self.mixed, &mut self.mixed_solution)
             } else {
@@ -198,15 +190,7 @@ impl<const D: usize> Simulation<D> {
         } else if self.distribution.is_some() {
             // a rank with a non-finite system would stop before the solve's collectives
             let bad = non_finite_rows(&self.system);
-            let finite = match bad.first() {
-                None => Ok(()),
-                Some(&i) => Err(StepError::NonFinite {
-                    step,
-                    what: format!("velocity system row of fluid particle {i}"),
-                    particles: bad,
-                }),
-            };
-            self.agree(step, finite)?;
+            self.agree_finite(step, bad, "velocity system row of fluid particle")?;
             let dist = self.distribution.as_mut().expect("checked above");
             dist.solve(&self.system, &mut self.solution)
         } else {
@@ -343,6 +327,21 @@ impl<const D: usize> Simulation<D> {
             rank_particles: Some(counts),
             ..record
         })
+    }
+
+    /// Agrees over the ranks that no rank's system holds a non-finite value, before the
+    /// solve's collectives; `bad` lists this rank's particles whose rows do, and `what` names
+    /// such a row in the error, followed by the first particle.
+    fn agree_finite(&self, step: usize, bad: Vec<usize>, what: &str) -> Result<(), StepError> {
+        let finite = match bad.first() {
+            None => Ok(()),
+            Some(&i) => Err(StepError::NonFinite {
+                step,
+                what: format!("{what} {i}"),
+                particles: bad,
+            }),
+        };
+        self.agree(step, finite)
     }
 
     /// The solve converged and its answer is finite.

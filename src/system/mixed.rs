@@ -67,6 +67,9 @@ pub struct MixedSystem {
     c_ptr: Vec<usize>,
     c_col: Vec<u32>,
     c_val: Vec<f64>,
+    /// The per-particle scales of [`MixedSystem::rebuild_with_ghosts`]'s exchange, kept from
+    /// step to step.
+    ghost_scales: Vec<f64>,
 }
 
 /// `buf` cut into consecutive rows of the given lengths, for a parallel fill.
@@ -125,7 +128,9 @@ impl MixedSystem {
         let (d, n_u) = (self.dim, self.n_u);
         // per particle: d velocity scales (fluid), then the pressure scale (carriers)
         let w = d + 1;
-        let mut per = vec![0.0; w * n_particles];
+        let mut per = std::mem::take(&mut self.ghost_scales);
+        per.clear();
+        per.resize(w * n_particles, 0.0);
         for (i, s) in self.scale[..n_u].chunks_exact(d).enumerate() {
             per[i * w..i * w + d].copy_from_slice(s);
         }
@@ -139,6 +144,7 @@ impl MixedSystem {
         for (q, &part) in coupling.particle.iter().enumerate() {
             self.scale[n_u + q] = per[part as usize * w + d];
         }
+        self.ghost_scales = per;
         self.fill(base, coupling, wall_divergence);
         Ok(())
     }

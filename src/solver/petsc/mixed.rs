@@ -172,6 +172,13 @@ impl MixedKsp {
         Ok(false)
     }
 
+    /// Whether a mixed step must assemble mphflow's whole `S`: only
+    /// `-pc_fieldsplit_schur_precondition user` uses it (the scaling needs only its diagonal);
+    /// yes when the options cannot be read.
+    pub fn wants_schur_matrix() -> bool {
+        Self::option_value_is("-pc_fieldsplit_schur_precondition", "user").unwrap_or(true)
+    }
+
     fn option_value_is(name: &str, value: &str) -> Result<bool, PetscError> {
         Ok(runtime::option_value(name)?.as_deref() == Some(value))
     }
@@ -573,9 +580,8 @@ impl LinearSolver for MixedKsp {
         true
     }
 
-    /// Only `-pc_fieldsplit_schur_precondition user` uses `S`; the scaling needs its diagonal.
     fn needs_schur_matrix(&self) -> bool {
-        Self::option_value_is("-pc_fieldsplit_schur_precondition", "user").unwrap_or(true)
+        Self::wants_schur_matrix()
     }
 
     fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
