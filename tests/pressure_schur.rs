@@ -254,6 +254,30 @@ fn c_and_c_transpose_are_adjoint_and_s_is_symmetric() {
         "S asymmetry {}",
         c.schur.asymmetry()
     );
+    // S = Λ⁻¹ + Cᵀ M⁻¹ C, and it stores the pattern of Cᵀ C only: no pair of carriers
+    // without a common fluid neighbour (every third pair within 2 R_P), which would be zeros
+    let d = sys.dim;
+    let m_inv_cy: Vec<f64> = cy
+        .iter()
+        .enumerate()
+        .map(|(r, v)| v / c.inertia[r / d])
+        .collect();
+    let mut product = vec![0.0; ns];
+    c.apply_ct(&m_inv_cy, &mut product);
+    let mut sy = vec![0.0; ns];
+    c.schur.mul_vec(&y, &mut sy);
+    for s in 0..ns {
+        let want = product[s] + y[s] / c.lambda[s];
+        assert!(
+            (sy[s] - want).abs() <= 1e-12 * want.abs().max(1e-300) + 1e-12 * c.schur_diagonal[s],
+            "row {s}: (S y) = {} against {want}",
+            sy[s]
+        );
+        let stored_zeros = (c.schur.row_ptr[s]..c.schur.row_ptr[s + 1])
+            .filter(|&t| c.schur.col_idx[t] as usize != s && c.schur.values[t] == 0.0)
+            .count();
+        assert_eq!(stored_zeros, 0, "row {s} of S stores {stored_zeros} zeros");
+    }
     // the separately summed diagonal (all the mixed form assembles of S) is S's own
     assert_eq!(c.schur_diagonal.len(), ns);
     for (s, d) in c.schur_diagonal.iter().enumerate() {

@@ -205,19 +205,34 @@ impl PressureCoupling {
             return;
         }
         // S row s: λ_s⁻¹ on the diagonal plus Σ_{i ∈ Cᵀ[s]} Σ_{l ∈ C[i]} C_is · C_il / m_i.
-        // Its columns are the carriers within 2 R_P of particle s (both within R_P of an i).
-        let reach = 2.0 * rp * (1.0 + 1e-12);
-        let row_of = &self.row_of;
-        let particle = &self.particle;
+        // Its columns are the carriers that share a fluid neighbour with s: the pattern of
+        // Cᵀ C, not every carrier within 2 R_P (at 0.02 in 2D a third of those pairs share
+        // none, and their stored zeros made each BoomerAMG sweep on S a third dearer).
+        let (c_ptr, c_col, c_val) = (&self.c_ptr, &self.c_col, &self.c_val);
+        let (ct_ptr, ct_row, ct_val) = (&self.ct_ptr, &self.ct_row, &self.ct_val);
+        let row_columns = |s: usize, seen: &mut ColumnMarks, visit: &mut dyn FnMut(u32)| {
+            seen.next_row();
+            seen.mark(s as u32);
+            visit(s as u32);
+            for q in ct_ptr[s]..ct_ptr[s + 1] {
+                let i = ct_row[q] as usize;
+                for &l in &c_col[c_ptr[i]..c_ptr[i + 1]] {
+                    if seen.mark(l) {
+                        visit(l);
+                    }
+                }
+            }
+        };
         let lengths: Vec<usize> = (0..ns)
             .into_par_iter()
-            .map(|s| {
-                1 + nl
-                    .of(particle[s] as usize)
-                    .iter()
-                    .filter(|e| e.r < reach && row_of[e.j as usize] != u32::MAX)
-                    .count()
-            })
+            .map_init(
+                || ColumnMarks::new(ns),
+                |seen, s| {
+                    let mut count = 0;
+                    row_columns(s, seen, &mut |_| count += 1);
+                    count
+                },
+            )
             .collect();
         let mut acc = 0;
         for l in &lengths {
@@ -237,21 +252,15 @@ impl PressureCoupling {
             cols_rest = c2;
             vals_rest = v2;
         }
-        let (c_ptr, c_col, c_val) = (&self.c_ptr, &self.c_col, &self.c_val);
-        let (ct_ptr, ct_row, ct_val) = (&self.ct_ptr, &self.ct_row, &self.ct_val);
         let (inertia, lambda) = (&self.inertia, &self.lambda);
         rows.into_par_iter().enumerate().for_each_init(
-            || RowSlots::new(ns),
-            |slots, (s, (cols, vals))| {
-                cols[0] = s as u32;
-                let mut m = 1;
-                for e in nl.of(particle[s] as usize) {
-                    let t = row_of[e.j as usize];
-                    if e.r < reach && t != u32::MAX {
-                        cols[m] = t;
-                        m += 1;
-                    }
-                }
+            || (RowSlots::new(ns), ColumnMarks::new(ns)),
+            |(slots, seen), (s, (cols, vals))| {
+                let mut m = 0;
+                row_columns(s, seen, &mut |l| {
+                    cols[m] = l;
+                    m += 1;
+                });
                 cols.sort_unstable();
                 slots.load(cols);
                 let cols = &*cols;
@@ -266,12 +275,40 @@ impl PressureCoupling {
                         let at = slots.slot(
                             cols,
                             c_col[t] as usize,
-                            "carriers sharing a fluid neighbour lie within 2 R_P",
+                            "the row holds every carrier sharing a fluid neighbour",
                         );
                         vals[at] += dot * inv_m;
                     }
                 }
             },
         );
+    }
+}
+
+/// Which columns a row of `S` has met so far: a stamp per column, so that each row starts
+/// afresh without clearing the table.
+struct ColumnMarks {
+    stamp: Vec<u32>,
+    row: u32,
+}
+
+impl ColumnMarks {
+    fn new(columns: usize) -> Self {
+        ColumnMarks {
+            stamp: vec![0; columns],
+            row: 0,
+        }
+    }
+
+    fn next_row(&mut self) {
+        self.row += 1;
+    }
+
+    /// Marks column `c`; true the first time in this row.
+    #[inline]
+    fn mark(&mut self, c: u32) -> bool {
+        let fresh = self.stamp[c as usize] != self.row;
+        self.stamp[c as usize] = self.row;
+        fresh
     }
 }
