@@ -123,6 +123,7 @@ fn petsc_inner_solve_gives_the_block_jacobi_answer() {
     use mphflow::scene::PetscSettings;
     use mphflow::solver::petsc::{self, SchurKsp};
     use mphflow::solver::schur::SchurSolve;
+    let _guard = common::petsc();
     petsc::initialize_for_tests().unwrap();
     let sys = schur_system_of::<2>(case("bubble_rise.toml", &["spacing=0.04"]));
     let inner = SchurKsp::new(&PetscSettings::default()).unwrap();
@@ -140,6 +141,71 @@ fn petsc_inner_solve_gives_the_block_jacobi_answer() {
     assert!(
         its * 20 < its_ref,
         "pressure-Schur {its} iterations, block Jacobi {its_ref}"
+    );
+}
+
+/// `-mphflow_near_null lattice` reaches GAMG: the inner solve of `S` converges to the same
+/// answer with a different count (GAMG's coarse spaces are built from the lattice's modes),
+/// and an unknown value is refused naming the option.
+#[cfg(feature = "petsc")]
+#[test]
+fn the_lattice_near_null_space_reaches_gamg_and_a_bad_value_is_refused() {
+    use mphflow::scene::PetscSettings;
+    use mphflow::solver::petsc::{self, SchurKsp, NEAR_NULL_OPTION};
+    use mphflow::solver::schur::SchurSolve;
+    let _guard = common::petsc();
+    petsc::initialize_for_tests().unwrap();
+    let c = schur_system_of::<2>(case("bubble_rise.toml", &["spacing=0.02"])).coupling;
+    let ns = c.schur_rows();
+    let t: Vec<f64> = (0..ns)
+        .map(|i| ((i * 53) % 97) as f64 / 97.0 - 0.5)
+        .collect();
+    let solve = |near_null: Option<&str>| {
+        match near_null {
+            Some(value) => petsc::set_option(NEAR_NULL_OPTION, Some(value)).unwrap(),
+            None => petsc::clear_option(NEAR_NULL_OPTION).unwrap(),
+        }
+        let made = SchurKsp::new(&PetscSettings::default());
+        let mut inner = match made {
+            Ok(inner) => inner,
+            Err(e) => {
+                petsc::clear_option(NEAR_NULL_OPTION).unwrap();
+                return Err(e.to_string());
+            }
+        };
+        inner.set_near_null_space(&c.lattice_modes, c.lattice_mode_count());
+        inner.setup(&c.schur).unwrap();
+        let mut y = vec![0.0; ns];
+        let its = inner.solve(&c.schur, &t, &mut y).unwrap();
+        petsc::clear_option(NEAR_NULL_OPTION).unwrap();
+        Ok((y, its))
+    };
+    // the same smoother both ways (GAMG's own, which the near-null space keeps)
+    let chebyshev = [
+        ("-schur_mg_levels_ksp_type", "chebyshev"),
+        ("-schur_mg_levels_pc_type", "jacobi"),
+    ];
+    for (name, value) in chebyshev {
+        petsc::set_option(name, Some(value)).unwrap();
+    }
+    let (plain, plain_its) = solve(None).unwrap();
+    let (lattice, lattice_its) = solve(Some("lattice")).unwrap();
+    assert!(
+        rel_diff(&lattice, &plain) < 1e-5,
+        "{}",
+        rel_diff(&lattice, &plain)
+    );
+    for (name, _) in chebyshev {
+        petsc::clear_option(name).unwrap();
+    }
+    assert!(
+        lattice_its < plain_its,
+        "GAMG with the lattice's modes {lattice_its} iterations, without {plain_its}"
+    );
+    let e = solve(Some("latice")).unwrap_err();
+    assert!(
+        e.contains("-mphflow_near_null latice") && e.contains("use lattice"),
+        "{e}"
     );
 }
 
@@ -299,4 +365,80 @@ fn a_non_positive_inner_tolerance_is_refused_naming_the_key() {
         msg.contains("solver.schur_rtol") && msg.contains("bubble_rise.toml"),
         "{msg}"
     );
+}
+
+/// `zᵀ S z / zᵀ diag(S) z`: near 0 for a field `S` hardly sees, near 1 or more for a rough one.
+fn energy_ratio(s: &mphflow::system::BlockCsr, z: &[f64]) -> f64 {
+    let mut sz = vec![0.0; z.len()];
+    s.mul_vec(z, &mut sz);
+    let num: f64 = sz.iter().zip(z).map(|(a, b)| a * b).sum();
+    let den: f64 = (0..z.len())
+        .map(|r| {
+            let at = s.row_cols(r).binary_search(&(r as u32)).unwrap();
+            s.row_values(r)[at] * z[r] * z[r]
+        })
+        .sum();
+    num / den
+}
+
+#[test]
+fn the_lattice_modes_are_orthonormal_and_nearly_null_for_s() {
+    for (scene, dim) in [
+        (case("bubble_rise.toml", &["spacing=0.04"]), 2),
+        (case("bubble_rise_3d.toml", &["spacing=0.1"]), 3),
+    ] {
+        let c = if dim == 2 {
+            schur_system_of::<2>(scene).coupling
+        } else {
+            schur_system_of::<3>(scene).coupling
+        };
+        let (ns, count) = (c.schur_rows(), c.lattice_mode_count());
+        assert_eq!(
+            count,
+            1 << dim,
+            "{dim}D: the constant and every alternating pattern"
+        );
+        let modes: Vec<&[f64]> = c.lattice_modes.chunks_exact(ns).collect();
+        for (a, u) in modes.iter().enumerate() {
+            for (b, v) in modes.iter().enumerate() {
+                let dot: f64 = u.iter().zip(*v).map(|(x, y)| x * y).sum();
+                let want = if a == b { 1.0 } else { 0.0 };
+                assert!((dot - want).abs() < 1e-12, "{dim}D: modes {a}·{b} = {dot}");
+            }
+        }
+        let rough: Vec<f64> = (0..ns)
+            .map(|r| if (r * 7919) % 13 < 6 { 1.0 } else { -1.0 })
+            .collect();
+        // S sees every alternating pattern as little as the constant (in 2D 3.4e-2 each, a
+        // rough field 1.45; in the small 3D tank the walls lift all of them to about 0.2,
+        // against 0.58), which is what makes them GAMG's near-null space
+        let rough_ratio = energy_ratio(&c.schur, &rough);
+        let constant = energy_ratio(&c.schur, modes[0]);
+        for (m, z) in modes.iter().enumerate() {
+            let ratio = energy_ratio(&c.schur, z);
+            assert!(
+                ratio < 1.2 * constant && ratio < 0.5 * rough_ratio,
+                "{dim}D mode {m}: zᵀSz/zᵀdiag(S)z = {ratio:.3e}, the constant's {constant:.3e}, a rough field's {rough_ratio:.3e}"
+            );
+            if dim == 2 {
+                assert!(ratio < 0.05, "2D mode {m}: {ratio:.3e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn orthonormalise_drops_a_dependent_vector() {
+    use mphflow::system::pressure_coupling::orthonormalise;
+    let mut v = vec![1.0, 1.0, 0.0, 2.0, 2.0, 0.0, 1.0, 0.0, 1.0];
+    assert_eq!(
+        orthonormalise(&mut v, 3),
+        2,
+        "the second is twice the first"
+    );
+    let (h, r) = (0.5f64.sqrt(), 1.5f64.sqrt());
+    let want = [h, h, 0.0, 0.5 / r, -0.5 / r, 1.0 / r];
+    for (got, want) in v[..6].iter().zip(want) {
+        assert!((got - want).abs() < 1e-12, "{v:?}");
+    }
 }

@@ -43,6 +43,10 @@ use rayon::prelude::*;
 pub trait SchurSolve {
     /// Short name for reports (`jacobi-cg`, or the PETSc `ksp+pc`).
     fn name(&self) -> String;
+    /// Takes the near-null space of the next [`SchurSolve::setup`]'s `S`: `count` orthonormal
+    /// vectors, one after the other (the lattice's pressure modes, which GAMG builds its coarse
+    /// spaces from). Ignored unless the solver can use it.
+    fn set_near_null_space(&mut self, _vectors: &[f64], _count: usize) {}
     /// Takes this step's `S` (at least one row).
     fn setup(&mut self, s: &BlockCsr) -> Result<(), SolverError>;
     /// `y ≈ S⁻¹ t` with the `S` of the last [`SchurSolve::setup`]; returns the iterations taken.
@@ -168,6 +172,8 @@ impl PressureSchur {
         self.t.resize(ns, 0.0);
         self.y.resize(ns, 0.0);
         if ns > 0 {
+            self.inner
+                .set_near_null_space(&c.lattice_modes, c.lattice_mode_count());
             self.inner.setup(&c.schur)?;
         }
         Ok(())

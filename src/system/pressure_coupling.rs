@@ -44,6 +44,9 @@ pub struct PressureCoupling {
     pub schur: BlockCsr,
     /// The diagonal of `S`, always assembled (the mixed form's scaling needs only it).
     pub schur_diagonal: Vec<f64>,
+    /// The lattice's pressure modes over the rows of `S`, orthonormal, one vector after the
+    /// other ([`PressureCoupling::lattice_modes_of`]); assembled with `S`.
+    pub lattice_modes: Vec<f64>,
     /// Row of `S` of each particle (`u32::MAX`: none); scratch.
     row_of: Vec<u32>,
 }
@@ -52,6 +55,14 @@ impl PressureCoupling {
     /// Rows of `S`.
     pub fn schur_rows(&self) -> usize {
         self.lambda.len()
+    }
+
+    /// Vectors in [`PressureCoupling::lattice_modes`].
+    pub fn lattice_mode_count(&self) -> usize {
+        self.lattice_modes
+            .len()
+            .checked_div(self.schur_rows())
+            .unwrap_or(0)
     }
 
     /// True when nothing was assembled.
@@ -195,6 +206,11 @@ impl PressureCoupling {
                     })
                     .sum::<f64>()
         }));
+        if with_schur {
+            self.lattice_modes_of(p, k.spacing);
+        } else {
+            self.lattice_modes.clear();
+        }
         let sch = &mut self.schur;
         sch.bs = 1;
         sch.row_ptr.clear();
@@ -214,8 +230,8 @@ impl PressureCoupling {
             seen.next_row();
             seen.mark(s as u32);
             visit(s as u32);
-            for q in ct_ptr[s]..ct_ptr[s + 1] {
-                let i = ct_row[q] as usize;
+            for &i in &ct_row[ct_ptr[s]..ct_ptr[s + 1]] {
+                let i = i as usize;
                 for &l in &c_col[c_ptr[i]..c_ptr[i + 1]] {
                     if seen.mark(l) {
                         visit(l);
@@ -283,6 +299,65 @@ impl PressureCoupling {
             },
         );
     }
+
+    /// Fills [`PressureCoupling::lattice_modes`]: the `2^D` fields `Π_{d ∈ m} (−1)^{⌊x_d/l⌋}`
+    /// over the carriers, for every subset `m` of the axes (the constant for the empty one),
+    /// orthonormalised. `(C q)_i = Σ_k g_ik e_ik (q_i + q_k)` (method.md §3.2) is a sum of odd
+    /// kernel gradients, so on a lattice it vanishes for every field that is even about each
+    /// particle: these `2^D` fields. They are the near-null space of `S` (only `Λ⁻¹` and the
+    /// lattice's disorder hold them up), and AMG, which expects near-null errors to be smooth,
+    /// cannot reduce the rough ones (docs/studies/default_strategy/README.md). Given to GAMG as
+    /// its near-null space (`-mphflow_near_null lattice`) they cut the growth of its V-cycles
+    /// per halving of the spacing from 1.87× and 1.83× to 1.55× and 1.40× (0.02 to 0.005).
+    /// Decision: the lattice is the one of the current positions and the scene's spacing `l`;
+    /// where the particles have moved off it the fields are less exact there, which costs
+    /// iterations, never accuracy.
+    fn lattice_modes_of<const D: usize>(&mut self, p: &Particles<D>, spacing: f64) {
+        let ns = self.particle.len();
+        let count = 1usize << D;
+        let modes = &mut self.lattice_modes;
+        modes.clear();
+        modes.resize(count * ns, 0.0);
+        for (s, &i) in self.particle.iter().enumerate() {
+            let odd: [bool; D] =
+                std::array::from_fn(|d| ((p.x[i as usize][d] / spacing).floor() as i64) & 1 == 1);
+            for m in 0..count {
+                let flips = (0..D).filter(|&d| m >> d & 1 == 1 && odd[d]).count();
+                modes[m * ns + s] = if flips % 2 == 0 { 1.0 } else { -1.0 };
+            }
+        }
+        let kept = orthonormalise(modes, ns);
+        modes.truncate(kept * ns);
+    }
+}
+
+/// Modified Gram–Schmidt over the consecutive vectors of length `n` in `vectors`, dropping
+/// those that depend on the earlier ones (a field the carriers cannot tell from the others, as
+/// in a domain one cell wide); returns how many are kept, packed at the front.
+pub fn orthonormalise(vectors: &mut [f64], n: usize) -> usize {
+    if n == 0 {
+        return 0;
+    }
+    let mut kept = 0;
+    for m in 0..vectors.len() / n {
+        let (done, rest) = vectors.split_at_mut(m * n);
+        let v = &mut rest[..n];
+        let scale = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        for u in done.chunks_exact(n).take(kept) {
+            let dot: f64 = u.iter().zip(v.iter()).map(|(a, b)| a * b).sum();
+            v.iter_mut().zip(u).for_each(|(x, a)| *x -= dot * a);
+        }
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm <= 1e-8 * scale {
+            continue;
+        }
+        v.iter_mut().for_each(|x| *x /= norm);
+        if kept != m {
+            vectors.copy_within(m * n..(m + 1) * n, kept * n);
+        }
+        kept += 1;
+    }
+    kept
 }
 
 /// Which columns a row of `S` has met so far: a stamp per column, so that each row starts

@@ -339,7 +339,11 @@ impl MixedKsp {
                     "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it (the option was set after the step assembled)",
                 ));
             }
-            Mat::from_block_csr(&sys.schur)
+            let s = Mat::from_block_csr(&sys.schur)?;
+            if sys.pressure_mode_count > 0 && super::lattice_near_null()? {
+                s.set_near_null_space(&sys.pressure_modes, sys.pressure_mode_count)?;
+            }
+            Ok(s)
         })?;
         let mut kept = KeptSetup {
             ksp,

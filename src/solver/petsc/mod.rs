@@ -306,6 +306,28 @@ impl LinearSolver for PetscKsp {
     }
 }
 
+/// mphflow's own entry in PETSc's options database: `-mphflow_near_null lattice` gives every `S`
+/// that mphflow hands to PETSc (the pressure-Schur CG's inner matrix, the mixed form's
+/// `-pc_fieldsplit_schur_precondition user` matrix) the lattice's pressure modes as its
+/// near-null space ([`crate::system::PressureCoupling::lattice_modes`]); `none` (the default)
+/// gives none. GAMG builds its coarse spaces from them, other PCs ignore them.
+pub const NEAR_NULL_OPTION: &str = "-mphflow_near_null";
+
+/// Whether [`NEAR_NULL_OPTION`] asks for the lattice's pressure modes; an unknown value is an
+/// error naming the option and its values. Needs [`initialize`] first.
+pub fn lattice_near_null() -> Result<bool, PetscError> {
+    match runtime::option_value(NEAR_NULL_OPTION)?.as_deref() {
+        None | Some("none") => Ok(false),
+        Some("lattice") => Ok(true),
+        Some("") => Err(PetscError::wrapper(format!(
+            "{NEAR_NULL_OPTION} needs a value: lattice or none"
+        ))),
+        Some(other) => Err(PetscError::wrapper(format!(
+            "{NEAR_NULL_OPTION} {other}: unknown value; use lattice (the lattice's pressure modes as the near-null space of S, for GAMG) or none"
+        ))),
+    }
+}
+
 /// PETSc's `PETSC_ERR_MEM` (petscerror.h): unable to allocate requested memory.
 const PETSC_ERR_MEM: i32 = 55;
 
@@ -320,6 +342,23 @@ pub struct SchurKsp {
     ksp: Ksp,
     operator: Option<(Mat, Vector, Vector)>,
     rows: Option<usize>,
+    /// The near-null vectors for the next operator, and how many.
+    near_null: (Vec<f64>, usize),
+    /// Whether `-mphflow_near_null lattice` asks for them.
+    lattice_near_null: bool,
+    /// The smoother defaults this KSP set, cleared with it so that the next strategy of a
+    /// `bench` run starts from the same database.
+    defaults: Vec<String>,
+}
+
+impl Drop for SchurKsp {
+    fn drop(&mut self) {
+        if runtime::running() {
+            for name in &self.defaults {
+                let _ = runtime::clear_option(name);
+            }
+        }
+    }
 }
 
 impl SchurKsp {
@@ -341,8 +380,12 @@ impl SchurKsp {
         }
         // GAMG's default Chebyshev/Jacobi smoother needs 1.5 times the iterations on S; the
         // SOR smoother is set only when GAMG is in use, so no option is left unused otherwise.
-        if ksp.preconditioner()? == "gamg" {
-            runtime::insert_with_lowest_precedence(
+        // With the lattice's near-null space GAMG's coarse levels can have zero diagonals
+        // (an aggregate with fewer particles than modes), where SOR fails: GAMG keeps its own.
+        let near_null = lattice_near_null()?;
+        let mut defaults = vec![];
+        if ksp.preconditioner()? == "gamg" && !near_null {
+            defaults = runtime::insert_with_lowest_precedence(
                 "-schur_mg_levels_ksp_type richardson -schur_mg_levels_pc_type sor \
                  -schur_mg_levels_ksp_max_it 1",
             )?;
@@ -353,6 +396,9 @@ impl SchurKsp {
             ksp,
             operator: None,
             rows: None,
+            near_null: (Vec::new(), 0),
+            lattice_near_null: near_null,
+            defaults,
         })
     }
 }
@@ -366,10 +412,21 @@ impl SchurSolve for SchurKsp {
         }
     }
 
-    /// Takes this step's `S` (scalar) as operator; the preconditioner is rebuilt at the next
-    /// solve.
+    /// Kept for the next [`SchurSolve::setup`]; used under `-mphflow_near_null lattice`.
+    fn set_near_null_space(&mut self, vectors: &[f64], count: usize) {
+        self.near_null.0.clear();
+        self.near_null.0.extend_from_slice(vectors);
+        self.near_null.1 = count;
+    }
+
+    /// Takes this step's `S` (scalar) as operator, with the near-null space if asked for; the
+    /// preconditioner is rebuilt at the next solve.
     fn setup(&mut self, s: &crate::system::BlockCsr) -> Result<(), SolverError> {
         let a = Mat::from_block_csr(s)?;
+        let (vectors, count) = &self.near_null;
+        if self.lattice_near_null && *count > 0 && vectors.len() == count * s.rows() {
+            a.set_near_null_space(vectors, *count)?;
+        }
         let n = s.rows();
         if self.rows.is_some_and(|m| m != n) {
             // SAFETY: valid KSP; sizes cannot change on a set-up KSP.

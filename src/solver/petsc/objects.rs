@@ -816,6 +816,36 @@ impl Mat {
         Ok(out)
     }
 
+    /// Gives the matrix a near-null space (`MatSetNearNullSpace`), which GAMG builds its coarse
+    /// spaces from and other preconditioners ignore: `count` vectors of this process's rows,
+    /// one after the other in `vectors`, orthonormal (PETSc's rule for a null space).
+    pub fn set_near_null_space(&self, vectors: &[f64], count: usize) -> Result<(), PetscError> {
+        let n = vectors.len() / count.max(1);
+        let mut vecs = Vec::with_capacity(count);
+        for v in vectors.chunks_exact(n.max(1)).take(count) {
+            let (mut x, _) = self.create_vecs()?;
+            x.copy_from(v)?;
+            vecs.push(x);
+        }
+        let handles: Vec<ffi::Vec> = vecs.iter().map(|v| v.0).collect();
+        let mut space: ffi::MatNullSpace = ptr::null_mut();
+        // SAFETY: valid Vecs of this Mat's layout; the null space takes its own references to
+        // them and the Mat its own to the null space, so both of ours are released here.
+        unsafe {
+            check(ffi::MatNullSpaceCreate(
+                ffi::PETSC_COMM_WORLD,
+                ffi::PetscBool::PETSC_FALSE,
+                petsc_int(handles.len(), "near-null vectors")?,
+                handles.as_ptr(),
+                &mut space,
+            ))?;
+            let set = check(ffi::MatSetNearNullSpace(self.0, space));
+            check(ffi::MatNullSpaceDestroy(&mut space))?;
+            set?;
+        }
+        Ok(())
+    }
+
     /// Vectors `(x, b)` with this matrix's layout and block size.
     pub fn create_vecs(&self) -> Result<(Vector, Vector), PetscError> {
         let (mut x, mut b) = (Vector(ptr::null_mut()), Vector(ptr::null_mut()));
