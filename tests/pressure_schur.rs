@@ -144,9 +144,9 @@ fn petsc_inner_solve_gives_the_block_jacobi_answer() {
     );
 }
 
-/// `-mphflow_near_null lattice` reaches GAMG: the inner solve of `S` converges to the same
-/// answer with a different count (GAMG's coarse spaces are built from the lattice's modes),
-/// and an unknown value is refused naming the option.
+/// `-mphflow_near_null lattice` reaches GAMG: under the same smoother, the inner solve of `S`
+/// gives the same answer in fewer iterations (42 against 86 at 0.02: GAMG's coarse spaces
+/// hold the lattice's modes), and an unknown value is refused naming the option.
 #[cfg(feature = "petsc")]
 #[test]
 fn the_lattice_near_null_space_reaches_gamg_and_a_bad_value_is_refused() {
