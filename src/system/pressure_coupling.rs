@@ -45,7 +45,9 @@ pub struct PressureCoupling {
     /// The diagonal of `S`, always assembled (the mixed form's scaling needs only it).
     pub schur_diagonal: Vec<f64>,
     /// The lattice's pressure modes over the rows of `S`, orthonormal, one vector after the
-    /// other ([`PressureCoupling::lattice_modes_of`]); assembled with `S`.
+    /// other: the `2^dim` fields `Π_{d ∈ m} (−1)^{⌊x_d/l⌋}` that the particle gradient does not
+    /// see on a lattice, GAMG's near-null space under `-mphflow_near_null lattice`; assembled
+    /// with `S`.
     pub lattice_modes: Vec<f64>,
     /// Row of `S` of each particle (`u32::MAX`: none); scratch.
     row_of: Vec<u32>,
