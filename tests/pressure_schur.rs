@@ -398,7 +398,11 @@ fn the_lattice_modes_are_orthonormal_and_nearly_null_for_s() {
             1 << dim,
             "{dim}D: the constant and every alternating pattern"
         );
-        let modes: Vec<&[f64]> = c.lattice_modes.chunks_exact(ns).collect();
+        assert!(c.lattice_modes.iter().all(|&z| z == 1.0 || z == -1.0));
+        let mut orthonormal = c.lattice_modes.clone();
+        let kept = mphflow::system::pressure_coupling::orthonormalise(&mut orthonormal, ns);
+        assert_eq!(kept, count, "{dim}D: the patterns are independent");
+        let modes: Vec<&[f64]> = orthonormal.chunks_exact(ns).collect();
         for (a, u) in modes.iter().enumerate() {
             for (b, v) in modes.iter().enumerate() {
                 let dot: f64 = u.iter().zip(*v).map(|(x, y)| x * y).sum();

@@ -43,9 +43,9 @@ use rayon::prelude::*;
 pub trait SchurSolve {
     /// Short name for reports (`jacobi-cg`, or the PETSc `ksp+pc`).
     fn name(&self) -> String;
-    /// Takes the near-null space of the next [`SchurSolve::setup`]'s `S`: `count` orthonormal
-    /// vectors, one after the other (the lattice's pressure modes, which GAMG builds its coarse
-    /// spaces from). Ignored unless the solver can use it.
+    /// Takes the near-null space of the next [`SchurSolve::setup`]'s `S`: `count` vectors that
+    /// span it, one after the other (the lattice's pressure modes, which GAMG builds its coarse
+    /// spaces from). Ignored unless the solver can use it and was asked to.
     fn set_near_null_space(&mut self, _vectors: &[f64], _count: usize) {}
     /// Takes this step's `S` (at least one row).
     fn setup(&mut self, s: &BlockCsr) -> Result<(), SolverError>;

@@ -56,12 +56,9 @@ pub struct MixedSystem {
     pub schur: BlockCsr,
     /// Particle index of each pressure unknown.
     pub particle: Vec<u32>,
-    /// The near-null space of the scaled `schur`: the lattice's pressure modes of
-    /// [`PressureCoupling::lattice_modes`] divided by the pressure scales (`Dₛ S Dₛ` takes
-    /// `Dₛ⁻¹ z` where `S` takes `z`), orthonormalised; `pressure_mode_count` vectors.
-    pub pressure_modes: Vec<f64>,
-    /// Vectors in `pressure_modes`.
-    pub pressure_mode_count: usize,
+    /// The lattice's pressure modes of [`PressureCoupling::lattice_modes`], unscaled; empty
+    /// without `schur` ([`MixedSystem::schur_near_null_space`] scales them).
+    pressure_modes: Vec<f64>,
     /// The u block `Dₛ (M + K) Dₛ` of `matrix` again, in `dim × dim` blocks (the velocity
     /// system's layout), for [`MixedSystem::mul_vec`]: the product is bound by memory
     /// bandwidth, and blocks take a quarter (2D) to a third (3D) fewer bytes than scalar rows.
@@ -293,14 +290,6 @@ impl MixedSystem {
         }
         self.particle.clone_from(&coupling.particle);
         self.pressure_modes.clone_from(&coupling.lattice_modes);
-        if n_q > 0 {
-            for (t, z) in self.pressure_modes.iter_mut().enumerate() {
-                *z /= scale[n_u + t % n_q];
-            }
-        }
-        self.pressure_mode_count =
-            super::pressure_coupling::orthonormalise(&mut self.pressure_modes, n_q);
-        self.pressure_modes.truncate(self.pressure_mode_count * n_q);
         let ub = &mut self.u_block;
         ub.bs = d;
         ub.row_ptr.clone_from(&a.row_ptr);
@@ -399,6 +388,25 @@ impl MixedSystem {
                 }
                 yi.copy_from_slice(&acc);
             });
+    }
+
+    /// The near-null space of the scaled `schur` (`-mphflow_near_null lattice`): the lattice's
+    /// pressure modes divided by the pressure scales (`Dₛ S Dₛ` takes `Dₛ⁻¹ z` where `S` takes
+    /// `z`), orthonormalised, and how many; none without `schur`.
+    pub fn schur_near_null_space(&self) -> (Vec<f64>, usize) {
+        let (n_u, n_q) = (self.n_u, self.n_q);
+        if n_q == 0 || !self.pressure_modes.len().is_multiple_of(n_q) {
+            return (Vec::new(), 0);
+        }
+        let mut modes: Vec<f64> = self
+            .pressure_modes
+            .iter()
+            .enumerate()
+            .map(|(t, z)| z / self.scale[n_u + t % n_q])
+            .collect();
+        let count = super::pressure_coupling::orthonormalise(&mut modes, n_q);
+        modes.truncate(count * n_q);
+        (modes, count)
     }
 
     /// The particles whose rows of the scaled matrix or right-hand side hold a value that is

@@ -44,10 +44,10 @@ pub struct PressureCoupling {
     pub schur: BlockCsr,
     /// The diagonal of `S`, always assembled (the mixed form's scaling needs only it).
     pub schur_diagonal: Vec<f64>,
-    /// The lattice's pressure modes over the rows of `S`, orthonormal, one vector after the
-    /// other: the `2^dim` fields `Π_{d ∈ m} (−1)^{⌊x_d/l⌋}` that the particle gradient does not
-    /// see on a lattice, GAMG's near-null space under `-mphflow_near_null lattice`; assembled
-    /// with `S`.
+    /// The lattice's pressure modes over the rows of `S`, one vector after the other: the
+    /// `2^dim` fields `Π_{d ∈ m} (−1)^{⌊x_d/l⌋}` (values ±1) that the particle gradient does
+    /// not see on a lattice, GAMG's near-null space under `-mphflow_near_null lattice` (the
+    /// consumer orthonormalises them, [`orthonormalise`], only then); assembled with `S`.
     pub lattice_modes: Vec<f64>,
     /// Row of `S` of each particle (`u32::MAX`: none); scratch.
     row_of: Vec<u32>,
@@ -303,8 +303,8 @@ impl PressureCoupling {
     }
 
     /// Fills [`PressureCoupling::lattice_modes`]: the `2^D` fields `Π_{d ∈ m} (−1)^{⌊x_d/l⌋}`
-    /// over the carriers, for every subset `m` of the axes (the constant for the empty one),
-    /// orthonormalised. `(C q)_i = Σ_k g_ik e_ik (q_i + q_k)` (method.md §3.2) is a sum of odd
+    /// over the carriers, for every subset `m` of the axes (the constant for the empty one).
+    /// `(C q)_i = Σ_k g_ik e_ik (q_i + q_k)` (method.md §3.2) is a sum of odd
     /// kernel gradients, so on a lattice it vanishes for every field that is even about each
     /// particle: these `2^D` fields. They are the near-null space of `S` (only `Λ⁻¹` and the
     /// lattice's disorder hold them up), and AMG, which expects near-null errors to be smooth,
@@ -328,8 +328,6 @@ impl PressureCoupling {
                 modes[m * ns + s] = if flips % 2 == 0 { 1.0 } else { -1.0 };
             }
         }
-        let kept = orthonormalise(modes, ns);
-        modes.truncate(kept * ns);
     }
 }
 

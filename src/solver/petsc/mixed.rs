@@ -340,8 +340,11 @@ impl MixedKsp {
                 ));
             }
             let s = Mat::from_block_csr(&sys.schur)?;
-            if sys.pressure_mode_count > 0 && super::lattice_near_null()? {
-                s.set_near_null_space(&sys.pressure_modes, sys.pressure_mode_count)?;
+            if super::lattice_near_null()? {
+                let (modes, count) = sys.schur_near_null_space();
+                if count > 0 {
+                    s.set_near_null_space(&modes, count)?;
+                }
             }
             Ok(s)
         })?;

@@ -342,7 +342,7 @@ pub struct SchurKsp {
     ksp: Ksp,
     operator: Option<(Mat, Vector, Vector)>,
     rows: Option<usize>,
-    /// The near-null vectors for the next operator, and how many.
+    /// The near-null vectors for the next operator (orthonormal), and how many.
     near_null: (Vec<f64>, usize),
     /// Whether `-mphflow_near_null lattice` asks for them.
     lattice_near_null: bool,
@@ -412,11 +412,17 @@ impl SchurSolve for SchurKsp {
         }
     }
 
-    /// Kept for the next [`SchurSolve::setup`]; used under `-mphflow_near_null lattice`.
+    /// Orthonormalised and kept for the next [`SchurSolve::setup`], under
+    /// `-mphflow_near_null lattice` only.
     fn set_near_null_space(&mut self, vectors: &[f64], count: usize) {
-        self.near_null.0.clear();
-        self.near_null.0.extend_from_slice(vectors);
-        self.near_null.1 = count;
+        let (kept, n) = &mut self.near_null;
+        kept.clear();
+        *n = 0;
+        if self.lattice_near_null && count > 0 && vectors.len().is_multiple_of(count) {
+            kept.extend_from_slice(vectors);
+            *n = crate::system::pressure_coupling::orthonormalise(kept, vectors.len() / count);
+            kept.truncate(*n * (vectors.len() / count));
+        }
     }
 
     /// Takes this step's `S` (scalar) as operator, with the near-null space if asked for; the
@@ -424,7 +430,7 @@ impl SchurSolve for SchurKsp {
     fn setup(&mut self, s: &crate::system::BlockCsr) -> Result<(), SolverError> {
         let a = Mat::from_block_csr(s)?;
         let (vectors, count) = &self.near_null;
-        if self.lattice_near_null && *count > 0 && vectors.len() == count * s.rows() {
+        if *count > 0 && vectors.len() == count * s.rows() {
             a.set_near_null_space(vectors, *count)?;
         }
         let n = s.rows();
