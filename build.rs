@@ -242,6 +242,7 @@ mod petsc {
             "PCFieldSplitSetSchurPre",
             "PCFieldSplitGetSubKSP",
             "KSPGetTotalIterations",
+            "PCKSPGetKSP",
             "ISCreateStride",
             "ISDestroy",
             "ISView",

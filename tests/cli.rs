@@ -424,9 +424,10 @@ mod petsc_cli {
     }
 
     /// A PETSc scene that leaves `formulation` unset runs the mixed default (FGMRES, an upper
-    /// Schur fieldsplit, BoomerAMG with two sweeps on `p`, all shown by `-ksp_view`) and counts
-    /// its V-cycles as inner iterations; a `-pc_type` other than fieldsplit runs the velocity
-    /// system, as PETSc users have always run it.
+    /// Schur fieldsplit on mphflow's `S`, a CG with GAMG on `p`, all shown by `-ksp_view`) and
+    /// counts that CG's iterations (its V-cycles) as inner iterations; BoomerAMG on `p` keeps
+    /// its two sweeps; a `-pc_type` other than fieldsplit runs the velocity system, as PETSc
+    /// users have always run it.
     #[test]
     fn petsc_default_is_the_mixed_schur_fieldsplit_unless_a_pc_type_is_given() {
         let dir = tempfile::tempdir().unwrap();
@@ -447,10 +448,14 @@ mod petsc_cli {
                 "type: fgmres",
                 "FieldSplit with Schur preconditioner",
                 "factorization UPPER",
+                "from user provided matrix",
                 "KSP Object: (fieldsplit_u_)",
                 "type: jacobi",
-                "PC Object: (fieldsplit_p_) 1 MPI process\n        type: hypre",
-                "Sweeps down         2",
+                "PC Object: (fieldsplit_p_) 1 MPI process\n        type: ksp",
+                "KSP Object: (fieldsplit_p_ksp_) 1 MPI process\n            type: cg",
+                "relative=0.1,",
+                "PC Object: (fieldsplit_p_ksp_) 1 MPI process\n            type: gamg",
+                "PC Object: (fieldsplit_p_ksp_mg_levels_1_) 1 MPI process\n                type: sor",
             ],
         );
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
@@ -461,10 +466,39 @@ mod petsc_cli {
             row[col("solver_iterations")].parse().unwrap(),
             row[col("solver_inner_iterations")].parse().unwrap(),
         );
+        // the CG on p is counted (an application whose pressure residual is already below
+        // its rtol takes none)
+        assert!(outer > 0.0 && inner > 0.0, "outer {outer}, inner {inner}");
+        // BoomerAMG on p, one option away, keeps its measured settings (PRESSURE_AMG)
+        let (ok, stdout, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "-ksp_view",
+            "-pc_fieldsplit_schur_precondition",
+            "selfp",
+            "-fieldsplit_p_pc_type",
+            "hypre",
+        ]);
+        assert!(ok, "{err}");
+        assert_shows(
+            &format!("{stdout}{err}"),
+            &[
+                "PC Object: (fieldsplit_p_) 1 MPI process\n        type: hypre",
+                "Sweeps down         2",
+            ],
+        );
+        assert!(!err.contains("never used"), "{err}");
+        let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+        let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
         // preonly on p: one V-cycle per outer iteration
-        assert!(
-            outer > 0.0 && inner == outer,
-            "outer {outer}, inner {inner}"
+        assert_eq!(
+            row[col("solver_iterations")],
+            row[col("solver_inner_iterations")],
+            "{csv}"
         );
         let (ok, _, err) = mphflow(&[
             "run",

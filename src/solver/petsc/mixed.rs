@@ -27,20 +27,31 @@ use crate::solver::{LinearSolver, SolveReport, SolverError, SolverSettings};
 use crate::system::{MixedSystem, VelocitySystem};
 
 /// The mixed formulation's default strategy, below every other option source, chosen by the
-/// measurements of `docs/studies/preconditioners.md` (`bubble_rise`, spacings 0.02 to 0.005):
-/// flexible GMRES around an upper Schur factorisation (as fast as `full` in iterations, one
-/// `u`-block application fewer per iteration), the `u` block by one Jacobi sweep (`M + K` is
-/// dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the outer count unchanged),
-/// the Schur complement approximated by `selfp`, `Λ⁻¹ + Cᵀ diag(M + K)⁻¹ C` (an inner CG to 1e-6
-/// on it cuts the outer count to 2–3: the approximation is good, the V-cycle is the weak part),
-/// with one BoomerAMG V-cycle (the velocity form's settings, under `PRESSURE_AMG`).
+/// measurements of `docs/studies/default_strategy/README.md` (`bubble_rise`, spacings 0.02 to
+/// 0.005, and `bubble_rise_3d`): flexible GMRES around an upper Schur factorisation (as fast as
+/// `full` in iterations, one `u`-block application fewer per iteration), the `u` block by one
+/// Jacobi sweep (`M + K` is dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the
+/// outer count unchanged), and the Schur complement by mphflow's own `S = Λ⁻¹ + Cᵀ M⁻¹ C`
+/// (`user`, assembled over the pattern of `Cᵀ C`), solved inside the `preonly` `p` split by a CG
+/// to rtol 0.1 with GAMG (PCKSP; the smoother is [`PRESSURE_CG_SMOOTHER`]). The outer count is
+/// then 6–7 at every spacing where one V-cycle of BoomerAMG on `selfp` needed 21–52; 0.1 beat
+/// 0.3 and 0.01 in 3D, and BoomerAMG inside the CG was 2.5–7× slower than GAMG.
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
-     -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition selfp \
+     -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition user \
      -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \
-     -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type hypre";
+     -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type ksp \
+     -fieldsplit_p_ksp_ksp_type cg -fieldsplit_p_ksp_ksp_rtol 0.1 -fieldsplit_p_ksp_pc_type gamg";
 
-/// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`), set at the first
-/// solve, when the dimension is known, above the velocity form's [`BOOMERAMG_DEFAULTS`].
+/// GAMG's level smoother in the default's pressure CG: one Richardson + SOR sweep, as in the
+/// native pressure-Schur CG's inner solve ([`super::SchurKsp`]). Left out under
+/// `-mphflow_near_null lattice`, whose coarse levels can have zero diagonals where SOR fails.
+pub const PRESSURE_CG_SMOOTHER: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richardson \
+     -fieldsplit_p_ksp_mg_levels_pc_type sor -fieldsplit_p_ksp_mg_levels_ksp_max_it 1";
+
+/// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`) where
+/// `-fieldsplit_p_pc_type hypre` asks for it (the default before the pressure CG), set at the
+/// first solve, when the dimension is known, above the velocity form's [`BOOMERAMG_DEFAULTS`].
+/// They were measured with `-pc_fieldsplit_schur_precondition selfp`.
 /// - 2D: two smoothing sweeps per level took the outer count from 32 to 23 (0.02) and from 79 to
 ///   52 (0.005) at the same or less time per step. No other coarsening, interpolation,
 ///   threshold, cycle or smoother setting moved the count by more than 10 %; a threshold of 0.9
@@ -138,11 +149,15 @@ impl MixedKsp {
         runtime::insert_with_lowest_precedence(&petsc.options)?;
         let pc_is_fieldsplit = !runtime::option_is_set("-pc_type")?
             || Self::option_value_is("-pc_type", "fieldsplit")?;
-        let defaults = if pc_is_fieldsplit {
-            runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?
-        } else {
-            vec![]
-        };
+        let mut defaults = vec![];
+        if pc_is_fieldsplit {
+            defaults = runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?;
+            if !super::lattice_near_null()? {
+                defaults.extend(runtime::insert_with_lowest_precedence(
+                    PRESSURE_CG_SMOOTHER,
+                )?);
+            }
+        }
         Ok(MixedKsp {
             rtol: settings.rtol,
             max_iterations: settings.max_iterations,
@@ -173,8 +188,8 @@ impl MixedKsp {
     }
 
     /// Whether a mixed step must assemble mphflow's whole `S`: only
-    /// `-pc_fieldsplit_schur_precondition user` uses it (the scaling needs only its diagonal);
-    /// yes when the options cannot be read.
+    /// `-pc_fieldsplit_schur_precondition user` (the default, [`MIXED_DEFAULTS`]) uses it (the
+    /// scaling needs only its diagonal); yes when the options cannot be read.
     pub fn wants_schur_matrix() -> bool {
         Self::option_value_is("-pc_fieldsplit_schur_precondition", "user").unwrap_or(true)
     }

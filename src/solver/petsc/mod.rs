@@ -28,7 +28,7 @@ mod mixed;
 mod objects;
 mod runtime;
 
-pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS};
+pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS, PRESSURE_CG_SMOOTHER};
 pub use objects::{
     BinaryViewer, BlockLayout, BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct,
     SplitCsrArrays, Vector,

@@ -1118,8 +1118,10 @@ impl Ksp {
 
     /// Iterations of the last split of this KSP's PCFIELDSPLIT (for a Schur split, the Schur
     /// complement's KSP: one per application of the pressure preconditioner when it is
-    /// `preonly`), summed over the solves since set-up. `None` when the PC is not a fieldsplit
-    /// or has not been set up.
+    /// `preonly`), summed over the solves since set-up. Where that split's PC is PCKSP (the
+    /// mixed default: a CG on `S` inside a `preonly` split), the inner KSP's iterations are
+    /// counted instead, one per application of its multigrid cycle. `None` when the PC is not a
+    /// fieldsplit or has not been set up.
     pub fn last_split_total_iterations(&self) -> Result<Option<usize>, PetscError> {
         if self.preconditioner()? != "fieldsplit" {
             return Ok(None);
@@ -1136,10 +1138,7 @@ impl Ksp {
             }
             let mut total: ffi::PetscInt = 0;
             let counted = if n > 0 {
-                check(ffi::KSPGetTotalIterations(
-                    *subs.add(n as usize - 1),
-                    &mut total,
-                ))
+                Self::total_iterations_within(*subs.add(n as usize - 1), &mut total)
             } else {
                 Ok(())
             };
@@ -1155,6 +1154,31 @@ impl Ksp {
             counted?;
             freed?;
             Ok((n > 0).then_some(total.max(0) as usize))
+        }
+    }
+
+    /// `ksp`'s total iterations, or those of the KSP inside its PC where that is PCKSP.
+    ///
+    /// # Safety
+    /// `ksp` must be a valid KSP.
+    unsafe fn total_iterations_within(
+        ksp: ffi::KSP,
+        total: &mut ffi::PetscInt,
+    ) -> Result<(), PetscError> {
+        let mut pc: ffi::PC = ptr::null_mut();
+        let mut t: ffi::PCType = ptr::null();
+        // SAFETY: valid KSP (the caller's contract); the PC and the inner KSP are borrowed.
+        unsafe {
+            check(ffi::KSPGetPC(ksp, &mut pc))?;
+            check(ffi::PCGetType(pc, &mut t))?;
+            let counted = if !t.is_null() && type_name(t) == "ksp" {
+                let mut inner: ffi::KSP = ptr::null_mut();
+                check(ffi::PCKSPGetKSP(pc, &mut inner))?;
+                inner
+            } else {
+                ksp
+            };
+            check(ffi::KSPGetTotalIterations(counted, total))
         }
     }
 
