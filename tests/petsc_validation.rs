@@ -493,3 +493,30 @@ fn fifty_steps_of_bubble_rise_in_mixed_form_agree_with_velocity_form() {
     }
     assert!(a.max_speed() > 0.0);
 }
+
+/// The default Schur fieldsplit asks the step for mphflow's `S` (its `user` Schur
+/// preconditioner); a fieldsplit that is not Schur's, or `selfp`, does not, so the step
+/// assembles no `S` and keeps its shorter neighbour lists. The defaults leave with the solver.
+#[test]
+fn only_a_schur_fieldsplit_on_user_asks_for_s() {
+    let _g = petsc();
+    let solver = mixed_solver(1e-6);
+    assert!(solver.needs_schur_matrix(), "the default uses mphflow's S");
+    // each option set over its default and then back to it (the solver clears the defaults)
+    for (name, value, default, wanted) in [
+        ("-pc_fieldsplit_type", "additive", "schur", false),
+        ("-pc_fieldsplit_schur_precondition", "selfp", "user", false),
+        ("-pc_fieldsplit_type", "SCHUR", "schur", true),
+    ] {
+        petsc::set_option(name, Some(value)).unwrap();
+        let wants = solver.needs_schur_matrix();
+        petsc::set_option(name, Some(default)).unwrap();
+        assert_eq!(wants, wanted, "{name} {value}");
+    }
+    assert!(solver.needs_schur_matrix(), "the defaults are back");
+    drop(solver);
+    assert!(
+        !MixedKsp::wants_schur_matrix(),
+        "the default options leave with the solver"
+    );
+}

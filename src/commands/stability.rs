@@ -47,7 +47,10 @@
 //! 14.0 iterations per step) where the velocity form regained 38 %. A likely reason, not tested:
 //! its stopping test is on a residual scaled row by row, so the gas rows, 10⁴ times lighter, are
 //! solved to rtol as the liquid's are; an unscaled `‖r‖/‖b‖` lets them carry far larger
-//! relative errors.
+//! relative errors. Under the pressure CG default (commit 482820d, the same folder) 15 of 15 pass
+//! again and that cell regains 0.41 % (11.1 v_ref); its outer count rises where the gas is light
+//! and as viscous as the liquid (21.0 against 9.8 per step at 10000 × 1), since mphflow's `S`
+//! is built with the mass alone.
 
 use crate::output::plot::{write_heatmap, HeatMap};
 use crate::scene::Scene;

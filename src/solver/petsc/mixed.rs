@@ -34,8 +34,11 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// outer count unchanged), and the Schur complement by mphflow's own `S = Λ⁻¹ + Cᵀ M⁻¹ C`
 /// (`user`, assembled over the pattern of `Cᵀ C`), solved inside the `preonly` `p` split by a CG
 /// to rtol 0.1 with GAMG (PCKSP; the smoother is [`PRESSURE_CG_SMOOTHER`]). The outer count is
-/// then 6–7 at every spacing where one V-cycle of BoomerAMG on `selfp` needed 21–52; 0.1 beat
-/// 0.3 and 0.01 in 3D, and BoomerAMG inside the CG was 2.5–7× slower than GAMG.
+/// then 6–7 at every spacing where one BoomerAMG V-cycle on `selfp` (the default until 482820d)
+/// needed 21–52, and the step took 0.93–0.98× the native pressure-Schur CG's time at 0.02,
+/// 0.94–0.95× at 0.01, 0.63–0.64× at 0.005 and 0.80–0.97× in 3D. rtol 0.1 was the fastest or
+/// within 5 % of it at every size (0.3 and 0.01 measured); BoomerAMG inside the CG took
+/// 1.2–1.3× the time with the velocity form's settings, 3–5× with PETSc's.
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
      -pc_fieldsplit_schur_fact_type upper -pc_fieldsplit_schur_precondition user \
      -fieldsplit_u_ksp_type preonly -fieldsplit_u_pc_type jacobi \
@@ -187,11 +190,21 @@ impl MixedKsp {
         Ok(false)
     }
 
-    /// Whether a mixed step must assemble mphflow's whole `S`: only
+    /// Whether a mixed step must assemble mphflow's whole `S`: only a Schur fieldsplit under
     /// `-pc_fieldsplit_schur_precondition user` (the default, [`MIXED_DEFAULTS`]) uses it (the
-    /// scaling needs only its diagonal); yes when the options cannot be read.
+    /// scaling needs only its diagonal; an additive or multiplicative fieldsplit has no Schur
+    /// preconditioner); yes when the options cannot be read.
     pub fn wants_schur_matrix() -> bool {
-        Self::option_value_is("-pc_fieldsplit_schur_precondition", "user").unwrap_or(true)
+        Self::schur_pre_is_user().unwrap_or(true)
+    }
+
+    /// `-pc_fieldsplit_type schur` (PETSc reads enum values case-insensitively) with
+    /// `-pc_fieldsplit_schur_precondition user`.
+    fn schur_pre_is_user() -> Result<bool, PetscError> {
+        let is = |name: &str, value: &str| -> Result<bool, PetscError> {
+            Ok(runtime::option_value(name)?.is_some_and(|v| v.eq_ignore_ascii_case(value)))
+        };
+        Ok(is("-pc_fieldsplit_type", "schur")? && is("-pc_fieldsplit_schur_precondition", "user")?)
     }
 
     fn option_value_is(name: &str, value: &str) -> Result<bool, PetscError> {
@@ -263,8 +276,8 @@ impl MixedKsp {
             check(ffi::PCFieldSplitSetIS(pc, c"p".as_ptr(), fields.1 .0))?;
         }
         // only a Schur fieldsplit has a Schur preconditioner to ask about (GetSchurPre errs
-        // for additive, multiplicative and gkb), so the option is read directly
-        if !Self::option_value_is("-pc_fieldsplit_schur_precondition", "user")? {
+        // for additive, multiplicative and gkb), so the options are read directly
+        if !Self::schur_pre_is_user()? {
             return Ok(None);
         }
         let s = schur()?;
