@@ -466,8 +466,8 @@ mod petsc_cli {
             row[col("solver_iterations")].parse().unwrap(),
             row[col("solver_inner_iterations")].parse().unwrap(),
         );
-        // the CG on p is counted (an application whose pressure residual is already below
-        // its rtol takes none)
+        // the CG on p is counted, not necessarily once per outer iteration (a zero pressure
+        // residual needs no CG iteration)
         assert!(outer > 0.0 && inner > 0.0, "outer {outer}, inner {inner}");
         // BoomerAMG on p, one option away, keeps its measured settings (PRESSURE_AMG)
         let (ok, stdout, err) = mphflow(&[
