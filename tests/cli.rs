@@ -469,6 +469,29 @@ mod petsc_cli {
         // the CG on p is counted, not necessarily once per outer iteration (a zero pressure
         // residual needs no CG iteration)
         assert!(outer > 0.0 && inner > 0.0, "outer {outer}, inner {inner}");
+        // ... and it is that CG's iterations that are counted, not the preonly split's one per
+        // application: with Jacobi (GAMG is one exact level on this small scene) and to 1e-10
+        // it needs several per outer iteration (14 for 3 when written)
+        let (ok, _, err) = mphflow(&[
+            "run",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "-fieldsplit_p_ksp_ksp_rtol",
+            "1e-10",
+            "-fieldsplit_p_ksp_pc_type",
+            "jacobi",
+        ]);
+        assert!(ok, "{err}");
+        let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
+        let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+        let (outer, inner): (f64, f64) = (
+            row[col("solver_iterations")].parse().unwrap(),
+            row[col("solver_inner_iterations")].parse().unwrap(),
+        );
+        assert!(inner >= 3.0 * outer, "outer {outer}, inner {inner}");
         // BoomerAMG on p, one option away, keeps its measured settings (PRESSURE_AMG)
         let (ok, stdout, err) = mphflow(&[
             "run",
