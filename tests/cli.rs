@@ -668,31 +668,79 @@ mod petsc_cli {
         assert_eq!(mixed["fields"], serde_json::json!(["u", "p"]), "{json}");
         let n_u = mixed["velocity_unknowns"].as_u64().unwrap();
         assert_eq!(n_u, json["unknowns"].as_u64().unwrap());
+        // the default asks for mphflow's S, so the step assembled it and the dump holds it
+        assert_eq!(mixed["schur_preconditioner"], true, "{json}");
+        assert_eq!(mixed["near_null_vectors"], 4, "{json}");
         let bin = out.join(mixed["file"].as_str().unwrap());
         let python = "/usr/bin/python3";
         let script =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fieldsplit_mixed.py");
-        let run = Command::new(python)
-            .arg(&script)
-            .arg(&bin)
-            .args(["-fieldsplit_p_pc_type", "gamg"])
-            .output()
-            .unwrap_or_else(|e| {
-                panic!("{python}: {e}; run scripts/setup (installs python3-petsc4py)")
-            });
-        let (stdout, stderr) = (
-            String::from_utf8_lossy(&run.stdout),
-            String::from_utf8_lossy(&run.stderr),
-        );
-        assert!(
-            !stderr.contains("No module named 'petsc4py'"),
-            "petsc4py is missing: run scripts/setup (installs python3-petsc4py)\n{stderr}"
-        );
-        assert!(run.status.success(), "{stdout}{stderr}");
-        assert!(
-            stdout.contains(&format!("(u {n_u}, p ")) && stdout.contains("iterations, reason 2"),
-            "{stdout}"
-        );
+        // the script's default (mphflow's, on the file's S), then with the file's near-null
+        // vectors; a pressure CG to 1e-10 with Jacobi, whose many iterations show that the
+        // options reach the CG and that its iterations are the ones counted (on this small
+        // scene GAMG is one exact level); BoomerAMG on PETSc's own selfp, without a CG
+        let exact = [
+            "-fieldsplit_p_ksp_ksp_rtol",
+            "1e-10",
+            "-fieldsplit_p_ksp_pc_type",
+            "jacobi",
+        ];
+        let selfp = [
+            "-pc_fieldsplit_schur_precondition",
+            "selfp",
+            "-fieldsplit_p_pc_type",
+            "hypre",
+        ];
+        for options in [
+            &[][..],
+            &["-mphflow_near_null", "lattice"][..],
+            &exact[..],
+            &selfp[..],
+        ] {
+            let run = Command::new(python)
+                .arg(&script)
+                .arg(&bin)
+                .args(options)
+                .output()
+                .unwrap_or_else(|e| {
+                    panic!("{python}: {e}; run scripts/setup (installs python3-petsc4py)")
+                });
+            let (stdout, stderr) = (
+                String::from_utf8_lossy(&run.stdout),
+                String::from_utf8_lossy(&run.stderr),
+            );
+            assert!(
+                !stderr.contains("No module named 'petsc4py'"),
+                "petsc4py is missing: run scripts/setup (installs python3-petsc4py)\n{stderr}"
+            );
+            assert!(run.status.success(), "{options:?}: {stdout}{stderr}");
+            assert!(
+                stdout.contains(&format!("(u {n_u}, p ")) && stdout.contains("reason 2"),
+                "{options:?}: {stdout}"
+            );
+            // "N iterations (M in the pressure CG)": the default's CG runs at least once per
+            // outer iteration; one V-cycle on selfp has no CG
+            let (head, tail) = stdout
+                .split_once(" iterations (")
+                .unwrap_or_else(|| panic!("{stdout}"));
+            let number = |w: Option<&str>| -> usize {
+                w.and_then(|w| w.parse().ok())
+                    .unwrap_or_else(|| panic!("{stdout}"))
+            };
+            let (outer, cg) = (
+                number(head.rsplit(' ').next()),
+                number(tail.split(' ').next()),
+            );
+            // the first outer iteration can find no pressure residual, so the CG may run one
+            // time fewer than the outer iterations
+            if options == exact {
+                assert!(outer > 0 && cg >= 3 * outer, "{options:?}: {stdout}");
+            } else if options == selfp {
+                assert!(outer > 0 && cg == 0, "{options:?}: {stdout}");
+            } else {
+                assert!(outer > 0 && cg + 1 >= outer, "{options:?}: {stdout}");
+            }
+        }
     }
 
     #[test]

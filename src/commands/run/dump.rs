@@ -47,13 +47,15 @@ pub fn system_dumper(
                 "contents": "PETSc binary: the matrix A (MatLoad), then the right-hand side b (VecLoad)",
             });
             if let Some(m) = mixed {
-                let bin =
+                let dump =
                     crate::solver::petsc::dump_mixed_system(m, dir, &format!("{stem}_mixed"))?;
                 info["mixed"] = serde_json::json!({
-                    "file": file_name(&bin),
-                    "contents": "PETSc binary: the scaled mixed matrix [[M+K, C], [-C^T, 1/Lambda]] (MatLoad), its right-hand side (VecLoad), the index set of field u (ISLoad), then of field p (ISLoad); src/system/mixed.rs documents the layout and the scaling",
+                    "file": file_name(&dump.path),
+                    "contents": "PETSc binary: the scaled mixed matrix [[M+K, C], [-C^T, 1/Lambda]] (MatLoad), its right-hand side (VecLoad), the index set of field u (ISLoad), then of field p (ISLoad); where schur_preconditioner is true, then mphflow's scaled S = 1/Lambda + C^T M^-1 C on the p unknowns (MatLoad, the default's user Schur preconditioner) and its near_null_vectors orthonormal lattice modes (VecLoad each); src/system/mixed.rs documents the layout and the scaling",
                     "velocity_unknowns": m.n_u,
                     "pressure_unknowns": m.n_q,
+                    "schur_preconditioner": dump.schur,
+                    "near_null_vectors": dump.near_null_vectors,
                     "nonzeros": m.matrix.values.len(),
                     "fields": ["u", "p"],
                     "example": "python3 examples/fieldsplit_mixed.py <file>",

@@ -641,3 +641,51 @@ impl LinearSolver for MixedKsp {
         Ok(self.solve_checked(sys, y)?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{MIXED_DEFAULTS, PRESSURE_CG_SMOOTHER};
+    use std::collections::BTreeMap;
+
+    /// The `"name": "value"` lines of the dict `name = {…}` in the offline script.
+    fn script_dict(script: &str, name: &str) -> BTreeMap<String, String> {
+        let start = script
+            .find(&format!("{name} = {{"))
+            .unwrap_or_else(|| panic!("no {name} in examples/fieldsplit_mixed.py"));
+        let body = &script[start..start + script[start..].find('}').unwrap()];
+        body.lines()
+            .filter_map(|line| {
+                let (k, v) = line.trim().trim_end_matches(',').split_once(": ")?;
+                Some((
+                    k.trim_matches('"').to_string(),
+                    v.trim_matches('"').to_string(),
+                ))
+            })
+            .collect()
+    }
+
+    fn options(words: &str) -> BTreeMap<String, String> {
+        let words: Vec<&str> = words.split_whitespace().collect();
+        words
+            .chunks(2)
+            .map(|pair| {
+                (
+                    pair[0].trim_start_matches('-').to_string(),
+                    pair[1].to_string(),
+                )
+            })
+            .collect()
+    }
+
+    /// `examples/fieldsplit_mixed.py` runs mphflow's default offline: its defaults must be
+    /// this module's, so that a change of the default cannot leave the script behind.
+    #[test]
+    fn the_offline_script_runs_the_default() {
+        let script = include_str!("../../../examples/fieldsplit_mixed.py");
+        assert_eq!(script_dict(script, "DEFAULTS"), options(MIXED_DEFAULTS));
+        assert_eq!(
+            script_dict(script, "SMOOTHER"),
+            options(PRESSURE_CG_SMOOTHER)
+        );
+    }
+}

@@ -497,14 +497,26 @@ pub fn dump_system(
     Ok(path)
 }
 
-/// Writes the mixed system ([`MixedSystem`](crate::system::MixedSystem)) to `dir/stem.bin` in PETSc binary format: the
-/// matrix, the right-hand side, then the index sets of the fields `u` and `p` (`MatLoad`,
-/// `VecLoad`, `ISLoad`, `ISLoad`; `examples/fieldsplit_mixed.py` reads it). Returns the path.
+/// What [`dump_mixed_system`] wrote besides the matrix, the right-hand side and the fields.
+pub struct MixedDump {
+    /// The file.
+    pub path: PathBuf,
+    /// Whether mphflow's scaled `S` (the `user` Schur preconditioner) follows the index sets.
+    pub schur: bool,
+    /// How many near-null vectors of that `S` (`-mphflow_near_null lattice`) follow it.
+    pub near_null_vectors: usize,
+}
+
+/// Writes the mixed system ([`MixedSystem`](crate::system::MixedSystem)) to `dir/stem.bin` in
+/// PETSc binary format: the matrix, the right-hand side, the index sets of the fields `u` and
+/// `p` (`MatLoad`, `VecLoad`, `ISLoad`, `ISLoad`), then, where the step assembled it, mphflow's
+/// scaled `S` (`MatLoad`) and its orthonormal lattice near-null vectors (`VecLoad` each), so that
+/// `examples/fieldsplit_mixed.py` can run the default's `user` Schur preconditioner offline.
 pub fn dump_mixed_system(
     system: &crate::system::MixedSystem,
     dir: &Path,
     stem: &str,
-) -> Result<PathBuf, SolverError> {
+) -> Result<MixedDump, SolverError> {
     let path = dir.join(format!("{stem}.bin"));
     let a = Mat::from_block_csr_unsymmetric(&system.matrix)?;
     let (_, mut b) = a.create_vecs()?;
@@ -514,8 +526,25 @@ pub fn dump_mixed_system(
     b.view(&viewer)?;
     IndexSet::range(0, system.n_u)?.view(&viewer)?;
     IndexSet::range(system.n_u, system.n_q)?.view(&viewer)?;
+    let schur = system.schur.block_rows() == system.n_q && system.n_q > 0;
+    let mut near_null_vectors = 0;
+    if schur {
+        let s = Mat::from_block_csr(&system.schur)?;
+        s.view(&viewer)?;
+        let (modes, count) = system.schur_near_null_space();
+        let (_, mut v) = s.create_vecs()?;
+        for mode in modes.chunks_exact(system.n_q) {
+            v.copy_from(mode)?;
+            v.view(&viewer)?;
+        }
+        near_null_vectors = count;
+    }
     viewer.close()?;
-    Ok(path)
+    Ok(MixedDump {
+        path,
+        schur,
+        near_null_vectors,
+    })
 }
 
 /// Reads a system written by [`dump_system`] (needs its `.info` file for the block size).
