@@ -11,9 +11,10 @@ mphflow's scaled `S` and its lattice near-null vectors (the JSON sidecar beside 
 so). The script registers the two fields by name, so every PCFIELDSPLIT option works as in
 mphflow itself, e.g. `-pc_fieldsplit_schur_fact_type lower -fieldsplit_p_ksp_pc_type hypre
 -ksp_monitor`. Without options it runs mphflow's default (`MIXED_DEFAULTS` and
-`PRESSURE_CG_SMOOTHER` in src/solver/petsc/mixed.rs): FGMRES, an upper Schur factorisation,
-Jacobi on `u`, and on `p` a CG to rtol 0.1 with GAMG on the file's `S` (`user`).
-`-mphflow_near_null lattice` gives that `S` its near-null vectors, as in mphflow.
+`PRESSURE_CG_GAMG` in src/solver/petsc/mixed.rs): FGMRES, an upper Schur factorisation,
+Jacobi on `u`, and on `p` a CG to rtol 0.1 with GAMG on the file's `S` (`user`), which gets
+the file's near-null vectors in 2D; `-mphflow_near_null none` or `lattice` decides, as in
+mphflow.
 It prints the iterations, the pressure CG's iterations (one V-cycle each), the converged reason
 and the true relative residual, and exits non-zero if the solve did not converge.
 """
@@ -40,20 +41,23 @@ DEFAULTS = {
     "fieldsplit_p_ksp_ksp_rtol": "0.1",
     "fieldsplit_p_ksp_pc_type": "gamg",
 }
-# GAMG's smoother in that CG, left out under -mphflow_near_null lattice (PRESSURE_CG_SMOOTHER)
-SMOOTHER = {
+# GAMG's settings in that CG (PRESSURE_CG_GAMG): one Richardson + SOR sweep per level, with a
+# diagonal shift for the coarse rows the lattice's modes can leave empty, and plain aggregation
+GAMG = {
     "fieldsplit_p_ksp_mg_levels_ksp_type": "richardson",
     "fieldsplit_p_ksp_mg_levels_pc_type": "sor",
     "fieldsplit_p_ksp_mg_levels_ksp_max_it": "1",
+    "fieldsplit_p_ksp_mg_levels_pc_sor_diagonal_shift": "1e-12",
+    "fieldsplit_p_ksp_pc_gamg_agg_nsmooths": "0",
 }
 
 
 def sidecar(path):
-    """The `mixed` entry of the JSON sidecar of a dump (system_step_N.json beside it)."""
+    """The JSON sidecar of a dump (system_step_N.json beside it)."""
     stem = os.path.basename(path).removesuffix("_mixed.bin")
     try:
         with open(os.path.join(os.path.dirname(path), stem + ".json")) as f:
-            return json.load(f).get("mixed", {})
+            return json.load(f)
     except (OSError, ValueError):
         return {}
 
@@ -62,7 +66,8 @@ def main() -> int:
     if len(sys.argv) < 2:
         print(__doc__, file=sys.stderr)
         return 2
-    info = sidecar(sys.argv[1])
+    dump = sidecar(sys.argv[1])
+    info = dump.get("mixed", {})
     viewer = PETSc.Viewer().createBinary(sys.argv[1], mode="r")
     a = PETSc.Mat().load(viewer)
     b = PETSc.Vec().load(viewer)
@@ -74,12 +79,13 @@ def main() -> int:
         modes = [PETSc.Vec().load(viewer) for _ in range(info.get("near_null_vectors", 0))]
 
     opts = PETSc.Options()
-    near_null = opts.getString("mphflow_near_null", "none")
+    # unset, mphflow gives S the lattice's modes in 2D only (PRESSURE_CG_GAMG)
+    near_null = opts.getString("mphflow_near_null", "lattice" if dump.get("dim") == 2 else "none")
     opts.delValue("mphflow_near_null")
     if near_null not in ("none", "lattice"):
         print(f"-mphflow_near_null {near_null}: use lattice or none", file=sys.stderr)
         return 2
-    defaults = dict(DEFAULTS, **({} if near_null == "lattice" else SMOOTHER))
+    defaults = dict(DEFAULTS, **GAMG)
     if s is None:
         # a dump from a step that did not assemble S: PETSc's own approximation instead
         defaults["pc_fieldsplit_schur_precondition"] = "selfp"

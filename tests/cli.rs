@@ -424,7 +424,8 @@ mod petsc_cli {
     }
 
     /// A PETSc scene that leaves `formulation` unset runs the mixed default (FGMRES, an upper
-    /// Schur fieldsplit on mphflow's `S`, a CG with GAMG on `p`, all shown by `-ksp_view`) and
+    /// Schur fieldsplit on mphflow's `S`, a CG with GAMG on `p`, the lattice's modes as `S`'s
+    /// near-null space in 2D, all shown by `-ksp_view`) and
     /// counts that CG's iterations (its V-cycles) as inner iterations; BoomerAMG on `p` keeps
     /// its two sweeps; a `-pc_type` other than fieldsplit runs the velocity system, as PETSc
     /// users have always run it.
@@ -456,6 +457,8 @@ mod petsc_cli {
                 "relative=0.1,",
                 "PC Object: (fieldsplit_p_ksp_) 1 MPI process\n            type: gamg",
                 "PC Object: (fieldsplit_p_ksp_mg_levels_1_) 1 MPI process\n                type: sor",
+                // a 2D scene's S carries the lattice's modes (PRESSURE_CG_GAMG)
+                "has attached near null space",
             ],
         );
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
@@ -640,6 +643,58 @@ mod petsc_cli {
         );
     }
 
+    /// The default's `S` carries the lattice's modes in 2D, not under `-mphflow_near_null
+    /// none`, and not in 3D, where the eight modes cost more than they save
+    /// (`PRESSURE_CG_GAMG`); `-mphflow_near_null lattice` asks for them there.
+    #[test]
+    fn the_lattice_modes_reach_the_default_in_2d_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = petsc_scene(dir.path());
+        let scene_3d = concat!(env!("CARGO_MANIFEST_DIR"), "/cases/bubble_rise_3d.toml");
+        let out = dir.path().join("run");
+        const SMALL_3D: [&str; 6] = [
+            "--set",
+            "spacing=0.1",
+            "--solver",
+            "petsc",
+            "--end-time",
+            "1e-4",
+        ];
+        for (scene, options, near_null) in [
+            (file.as_str(), &[][..], true),
+            (file.as_str(), &["-mphflow_near_null", "none"][..], false),
+            (scene_3d, &SMALL_3D[..], false),
+            (
+                scene_3d,
+                &[&SMALL_3D[..], &["-mphflow_near_null", "lattice"]].concat()[..],
+                true,
+            ),
+        ] {
+            let mut args = vec![
+                "run",
+                scene,
+                "--out",
+                out.to_str().unwrap(),
+                "--force",
+                "-q",
+                "-ksp_view",
+            ];
+            args.extend_from_slice(options);
+            let (ok, stdout, err) = mphflow(&args);
+            assert!(ok, "{options:?}: {err}");
+            let view = format!("{stdout}{err}");
+            assert!(
+                view.contains("from user provided matrix"),
+                "{options:?}: {view}"
+            );
+            assert_eq!(
+                view.contains("has attached near null space"),
+                near_null,
+                "{scene} {options:?}: {view}"
+            );
+        }
+    }
+
     /// `--dump-system` in the mixed formulation also writes the mixed system with the index
     /// sets of `u` and `p`, and `examples/fieldsplit_mixed.py` (petsc4py, installed by
     /// scripts/setup) solves it offline with a Schur fieldsplit.
@@ -693,7 +748,7 @@ mod petsc_cli {
         ];
         for options in [
             &[][..],
-            &["-mphflow_near_null", "lattice"][..],
+            &["-mphflow_near_null", "none"][..],
             &exact[..],
             &selfp[..],
         ] {

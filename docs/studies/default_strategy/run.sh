@@ -8,8 +8,10 @@ here=$(cd "$(dirname "$0")" && pwd)
 bin=${1:-"$here/../../../target/release/mphflow"}
 cases="$here/../../../cases"
 uptime | tee "$here/load.txt"
+# `previous`: the default of 482820d (no lattice modes, smoothed aggregation)
 strategies=(--strategy native --strategy 'pressure-schur=native preconditioner=pressure-schur'
-            --strategy 'default=')
+            --strategy 'default='
+            --strategy 'previous=-mphflow_near_null none -fieldsplit_p_ksp_pc_gamg_agg_nsmooths 1')
 for s in "0.02 20" "0.01 10" "0.005 3"; do
   set -- $s
   "$bin" bench "$cases/bubble_rise.toml" --set spacing=$1 --steps $2 "${strategies[@]}" \

@@ -33,7 +33,7 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// Jacobi sweep (`M + K` is dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the
 /// outer count unchanged), and the Schur complement by mphflow's own `S = Λ⁻¹ + Cᵀ M⁻¹ C`
 /// (`user`, assembled over the pattern of `Cᵀ C`), solved inside the `preonly` `p` split by a CG
-/// to rtol 0.1 with GAMG (PCKSP; the smoother is [`PRESSURE_CG_SMOOTHER`]). The outer count is
+/// to rtol 0.1 with GAMG (PCKSP; GAMG's settings are [`PRESSURE_CG_GAMG`]). The outer count is
 /// then 6–7 at every spacing where one BoomerAMG V-cycle on `selfp` (the default until 482820d)
 /// needed 21–52, and the step took 0.93–0.98× the native pressure-Schur CG's time at 0.02,
 /// 0.94–0.95× at 0.01, 0.63–0.64× at 0.005 and 0.80–0.97× in 3D. rtol 0.1 was the fastest or
@@ -45,11 +45,28 @@ pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
      -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type ksp \
      -fieldsplit_p_ksp_ksp_type cg -fieldsplit_p_ksp_ksp_rtol 0.1 -fieldsplit_p_ksp_pc_type gamg";
 
-/// GAMG's level smoother in the default's pressure CG: one Richardson + SOR sweep, as in the
-/// native pressure-Schur CG's inner solve ([`super::SchurKsp`]). Left out under
-/// `-mphflow_near_null lattice`, whose coarse levels can have zero diagonals where SOR fails.
-pub const PRESSURE_CG_SMOOTHER: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richardson \
-     -fieldsplit_p_ksp_mg_levels_pc_type sor -fieldsplit_p_ksp_mg_levels_ksp_max_it 1";
+/// GAMG's settings in the default's pressure CG, with the lattice's pressure modes as its
+/// near-null space in 2D (`-mphflow_near_null`, unset: `lattice` in 2D, `none` in 3D):
+/// - one Richardson + SOR sweep per level, as in the native pressure-Schur CG's inner solve
+///   ([`super::SchurKsp`]), with a diagonal shift of 1e-12. With the four modes an aggregate
+///   of fewer than four carriers leaves zero rows and diagonals on the coarse levels, where
+///   SOR would divide by zero. Such a row's restricted residual is zero too, so the shifted
+///   sweep leaves its unknown at zero; `S`'s scaled diagonal is 1, so the shift changes no other
+///   row measurably.
+/// - plain aggregation (`agg_nsmooths 0`): a smoothed prolongator carries four values per
+///   aggregate over a neighbourhood of `S`'s wide stencil and cost more, in its product and in
+///   every V-cycle, than its fewer V-cycles saved.
+///
+/// Measured (`docs/studies/default_strategy/README.md`, "The lattice's modes in the default"):
+/// without the modes the V-cycles per step grew 1.56× and 1.53× per halving of the spacing at a
+/// fixed Δt (they miss the near-null pressure fields that alternate with the lattice); with
+/// them they grow 1.20× and 1.17×, at 0.93×, 0.88× and 0.70× the time per step at 0.02, 0.01
+/// and 0.005. In 3D the eight modes made the step 1.34× slower than plain aggregation without
+/// them, so 3D leaves them out.
+pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richardson \
+     -fieldsplit_p_ksp_mg_levels_pc_type sor -fieldsplit_p_ksp_mg_levels_ksp_max_it 1 \
+     -fieldsplit_p_ksp_mg_levels_pc_sor_diagonal_shift 1e-12 \
+     -fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0";
 
 /// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`) where
 /// `-fieldsplit_p_pc_type hypre` asks for it (the default before the pressure CG), set at the
@@ -155,11 +172,9 @@ impl MixedKsp {
         let mut defaults = vec![];
         if pc_is_fieldsplit {
             defaults = runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?;
-            if !super::lattice_near_null()? {
-                defaults.extend(runtime::insert_with_lowest_precedence(
-                    PRESSURE_CG_SMOOTHER,
-                )?);
-            }
+            defaults.extend(runtime::insert_with_lowest_precedence(PRESSURE_CG_GAMG)?);
+            // an unknown -mphflow_near_null value is an error before the first step
+            super::lattice_near_null(true)?;
         }
         Ok(MixedKsp {
             rtol: settings.rtol,
@@ -368,7 +383,7 @@ impl MixedKsp {
                 ));
             }
             let s = Mat::from_block_csr(&sys.schur)?;
-            if super::lattice_near_null()? {
+            if super::lattice_near_null(sys.dim == 2)? {
                 let (modes, count) = sys.schur_near_null_space();
                 if count > 0 {
                     s.set_near_null_space(&modes, count)?;
@@ -644,7 +659,7 @@ impl LinearSolver for MixedKsp {
 
 #[cfg(test)]
 mod tests {
-    use super::{MIXED_DEFAULTS, PRESSURE_CG_SMOOTHER};
+    use super::{MIXED_DEFAULTS, PRESSURE_CG_GAMG};
     use std::collections::BTreeMap;
 
     /// The `"name": "value"` lines of the dict `name = {…}` in the offline script.
@@ -683,9 +698,6 @@ mod tests {
     fn the_offline_script_runs_the_default() {
         let script = include_str!("../../../examples/fieldsplit_mixed.py");
         assert_eq!(script_dict(script, "DEFAULTS"), options(MIXED_DEFAULTS));
-        assert_eq!(
-            script_dict(script, "SMOOTHER"),
-            options(PRESSURE_CG_SMOOTHER)
-        );
+        assert_eq!(script_dict(script, "GAMG"), options(PRESSURE_CG_GAMG));
     }
 }

@@ -28,7 +28,7 @@ mod mixed;
 mod objects;
 mod runtime;
 
-pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS, PRESSURE_CG_SMOOTHER};
+pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS, PRESSURE_CG_GAMG};
 pub use objects::{
     BinaryViewer, BlockLayout, BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct,
     SplitCsrArrays, Vector,
@@ -309,15 +309,18 @@ impl LinearSolver for PetscKsp {
 /// mphflow's own entry in PETSc's options database: `-mphflow_near_null lattice` gives every `S`
 /// that mphflow hands to PETSc (the pressure-Schur CG's inner matrix, the mixed form's
 /// `-pc_fieldsplit_schur_precondition user` matrix) the lattice's pressure modes as its
-/// near-null space ([`crate::system::PressureCoupling::lattice_modes`]); `none` (the default)
-/// gives none. GAMG builds its coarse spaces from them, other PCs ignore them.
+/// near-null space ([`crate::system::PressureCoupling::lattice_modes`]); `none` gives none.
+/// GAMG builds its coarse spaces from them, other PCs ignore them. Unset, the mixed form's `S`
+/// gets them in 2D and the pressure-Schur CG's never ([`PRESSURE_CG_GAMG`] says why).
 pub const NEAR_NULL_OPTION: &str = "-mphflow_near_null";
 
-/// Whether [`NEAR_NULL_OPTION`] asks for the lattice's pressure modes; an unknown value is an
-/// error naming the option and its values. Needs [`initialize`] first.
-pub fn lattice_near_null() -> Result<bool, PetscError> {
+/// Whether [`NEAR_NULL_OPTION`] asks for the lattice's pressure modes, `unset` where it is not
+/// given; an unknown value is an error naming the option and its values. Needs [`initialize`]
+/// first.
+pub fn lattice_near_null(unset: bool) -> Result<bool, PetscError> {
     match runtime::option_value(NEAR_NULL_OPTION)?.as_deref() {
-        None | Some("none") => Ok(false),
+        None => Ok(unset),
+        Some("none") => Ok(false),
         Some("lattice") => Ok(true),
         Some("") => Err(PetscError::wrapper(format!(
             "{NEAR_NULL_OPTION} needs a value: lattice or none"
@@ -382,7 +385,7 @@ impl SchurKsp {
         // SOR smoother is set only when GAMG is in use, so no option is left unused otherwise.
         // With the lattice's near-null space GAMG's coarse levels can have zero diagonals
         // (an aggregate with fewer particles than modes), where SOR fails: GAMG keeps its own.
-        let near_null = lattice_near_null()?;
+        let near_null = lattice_near_null(false)?;
         let mut defaults = vec![];
         if ksp.preconditioner()? == "gamg" && !near_null {
             defaults = runtime::insert_with_lowest_precedence(
