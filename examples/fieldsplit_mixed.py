@@ -10,11 +10,11 @@ fields `u` and `p` (src/system/mixed.rs documents the layout); where the step as
 mphflow's scaled `S` and its lattice near-null vectors (the JSON sidecar beside the file says
 so). The script registers the two fields by name, so every PCFIELDSPLIT option works as in
 mphflow itself, e.g. `-pc_fieldsplit_schur_fact_type lower -fieldsplit_p_ksp_pc_type hypre
--ksp_monitor`. Without options it runs mphflow's default (`MIXED_DEFAULTS` and
-`PRESSURE_CG_GAMG` in src/solver/petsc/mixed.rs): FGMRES, an upper Schur factorisation,
-Jacobi on `u`, and on `p` a CG to rtol 0.1 with GAMG on the file's `S` (`user`), which gets
-the file's near-null vectors in 2D; `-mphflow_near_null none` or `lattice` decides, as in
-mphflow.
+-ksp_monitor`. Without options it runs mphflow's default (`MIXED_DEFAULTS`, `PRESSURE_CG_GAMG`
+and `LATTICE_AGGREGATION` in src/solver/petsc/mixed.rs): FGMRES, an upper Schur
+factorisation, Jacobi on `u`, and on `p` a CG to rtol 0.1 with GAMG on the file's `S`
+(`user`), which gets the file's near-null vectors in 2D; `-mphflow_near_null none` or
+`lattice` decides, as in mphflow.
 It prints the iterations, the pressure CG's iterations (one V-cycle each), the converged reason
 and the true relative residual, and exits non-zero if the solve did not converge.
 """
@@ -41,13 +41,16 @@ DEFAULTS = {
     "fieldsplit_p_ksp_ksp_rtol": "0.1",
     "fieldsplit_p_ksp_pc_type": "gamg",
 }
-# GAMG's settings in that CG (PRESSURE_CG_GAMG): one Richardson + SOR sweep per level, with a
-# diagonal shift for the coarse rows the lattice's modes can leave empty, and plain aggregation
+# GAMG's smoother in that CG (PRESSURE_CG_GAMG): one Richardson + SOR sweep per level, with a
+# diagonal shift for the coarse rows the lattice's modes can leave empty
 GAMG = {
     "fieldsplit_p_ksp_mg_levels_ksp_type": "richardson",
     "fieldsplit_p_ksp_mg_levels_pc_type": "sor",
     "fieldsplit_p_ksp_mg_levels_ksp_max_it": "1",
     "fieldsplit_p_ksp_mg_levels_pc_sor_diagonal_shift": "1e-12",
+}
+# with the lattice's modes, plain aggregation (LATTICE_AGGREGATION)
+LATTICE = {
     "fieldsplit_p_ksp_pc_gamg_agg_nsmooths": "0",
 }
 
@@ -85,7 +88,7 @@ def main() -> int:
     if near_null not in ("none", "lattice"):
         print(f"-mphflow_near_null {near_null}: use lattice or none", file=sys.stderr)
         return 2
-    defaults = dict(DEFAULTS, **GAMG)
+    defaults = dict(DEFAULTS, **GAMG, **(LATTICE if near_null == "lattice" else {}))
     if s is None:
         # a dump from a step that did not assemble S: PETSc's own approximation instead
         defaults["pc_fieldsplit_schur_precondition"] = "selfp"

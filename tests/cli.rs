@@ -643,9 +643,9 @@ mod petsc_cli {
         );
     }
 
-    /// The default's `S` carries the lattice's modes in 2D, not under `-mphflow_near_null
-    /// none`, and not in 3D, where the eight modes cost more than they save
-    /// (`PRESSURE_CG_GAMG`); `-mphflow_near_null lattice` asks for them there.
+    /// The default's `S` carries the lattice's modes in 2D, with plain aggregation, not under
+    /// `-mphflow_near_null none`, and not in 3D, where the eight modes cost more than they save
+    /// (`LATTICE_AGGREGATION`); `-mphflow_near_null lattice` asks for them there.
     #[test]
     fn the_lattice_modes_reach_the_default_in_2d_only() {
         let dir = tempfile::tempdir().unwrap();
@@ -690,6 +690,12 @@ mod petsc_cli {
             assert_eq!(
                 view.contains("has attached near null space"),
                 near_null,
+                "{scene} {options:?}: {view}"
+            );
+            // with the modes, plain aggregation (LATTICE_AGGREGATION); without, GAMG's own
+            let steps = if near_null { 0 } else { 1 };
+            assert!(
+                view.contains(&format!("Number smoothing steps {steps}\n")),
                 "{scene} {options:?}: {view}"
             );
         }

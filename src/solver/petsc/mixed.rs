@@ -33,7 +33,8 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// Jacobi sweep (`M + K` is dominated by its diagonal `ρ/Δt`: ILU or a CG to 1e-6 on it left the
 /// outer count unchanged), and the Schur complement by mphflow's own `S = Λ⁻¹ + Cᵀ M⁻¹ C`
 /// (`user`, assembled over the pattern of `Cᵀ C`), solved inside the `preonly` `p` split by a CG
-/// to rtol 0.1 with GAMG (PCKSP; GAMG's settings are [`PRESSURE_CG_GAMG`]). The outer count is
+/// to rtol 0.1 with GAMG (PCKSP; its smoother is [`PRESSURE_CG_GAMG`], its aggregation
+/// [`LATTICE_AGGREGATION`] with the lattice's modes in 2D). The outer count is
 /// then 6–7 at every spacing where one BoomerAMG V-cycle on `selfp` (the default until 482820d)
 /// needed 21–52, and the step took 0.93–0.98× the native pressure-Schur CG's time at 0.02,
 /// 0.94–0.95× at 0.01, 0.63–0.64× at 0.005 and 0.80–0.97× in 3D. rtol 0.1 was the fastest or
@@ -45,28 +46,33 @@ pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
      -fieldsplit_p_ksp_type preonly -fieldsplit_p_pc_type ksp \
      -fieldsplit_p_ksp_ksp_type cg -fieldsplit_p_ksp_ksp_rtol 0.1 -fieldsplit_p_ksp_pc_type gamg";
 
-/// GAMG's settings in the default's pressure CG, with the lattice's pressure modes as its
-/// near-null space in 2D (`-mphflow_near_null`, unset: `lattice` in 2D, `none` in 3D):
-/// - one Richardson + SOR sweep per level, as in the native pressure-Schur CG's inner solve
-///   ([`super::SchurKsp`]), with a diagonal shift of 1e-12. With the four modes an aggregate
-///   of fewer than four carriers leaves zero rows and diagonals on the coarse levels, where
-///   SOR would divide by zero. Such a row's restricted residual is zero too, so the shifted
-///   sweep leaves its unknown at zero; `S`'s scaled diagonal is 1, so the shift changes no other
-///   row measurably.
-/// - plain aggregation (`agg_nsmooths 0`): a smoothed prolongator carries four values per
-///   aggregate over a neighbourhood of `S`'s wide stencil and cost more, in its product and in
-///   every V-cycle, than its fewer V-cycles saved.
+/// GAMG's level smoother in the default's pressure CG: one Richardson + SOR sweep per level, as
+/// in the native pressure-Schur CG's inner solve ([`super::SchurKsp`]), with a diagonal shift
+/// of 1e-12. With the lattice's modes as `S`'s near-null space (one process, 2D: see
+/// [`LATTICE_AGGREGATION`]) an aggregate of fewer carriers than modes leaves zero rows and
+/// diagonals on the coarse levels, where SOR would divide by zero. Such a row's restricted
+/// residual is zero too, so the shifted sweep leaves its unknown at zero; `S`'s scaled diagonal
+/// is 1, so the shift changes no other row measurably. (Before the shift the lattice's modes
+/// fell back to GAMG's Chebyshev smoother, with which the V-cycles still grew 1.46× and 1.30×
+/// per halving of the spacing.)
+pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richardson \
+     -fieldsplit_p_ksp_mg_levels_pc_type sor -fieldsplit_p_ksp_mg_levels_ksp_max_it 1 \
+     -fieldsplit_p_ksp_mg_levels_pc_sor_diagonal_shift 1e-12";
+
+/// GAMG's aggregation in the default's pressure CG where `S` carries the lattice's pressure
+/// modes as its near-null space (`-mphflow_near_null`; unset: `lattice` on one process in 2D,
+/// `none` in 3D and under mpirun): plain aggregation. A smoothed prolongator with four columns
+/// per aggregate spreads over `S`'s wide stencil and cost more, in its product and in every
+/// V-cycle, than its fewer V-cycles saved.
 ///
 /// Measured (`docs/studies/default_strategy/README.md`, "The lattice's modes in the default"):
 /// without the modes the V-cycles per step grew 1.56× and 1.53× per halving of the spacing at a
-/// fixed Δt (they miss the near-null pressure fields that alternate with the lattice); with
-/// them they grow 1.20× and 1.17×, at 0.93×, 0.88× and 0.70× the time per step at 0.02, 0.01
-/// and 0.005. In 3D the eight modes made the step 1.34× slower than plain aggregation without
-/// them, so 3D leaves them out.
-pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richardson \
-     -fieldsplit_p_ksp_mg_levels_pc_type sor -fieldsplit_p_ksp_mg_levels_ksp_max_it 1 \
-     -fieldsplit_p_ksp_mg_levels_pc_sor_diagonal_shift 1e-12 \
-     -fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0";
+/// fixed Δt (GAMG's coarse space misses the near-null pressure fields that alternate with the
+/// lattice); with them they grew 1.20× and 1.17× in a short bench, at 0.93×, 0.88× and 0.70×
+/// the time per step at 0.02, 0.01 and 0.005. In 3D the eight modes made the step 1.34× slower
+/// than plain aggregation without them, so 3D leaves them out. A distributed `S` gets none
+/// (its rows would need the modes orthonormalised over the ranks).
+pub const LATTICE_AGGREGATION: &str = "-fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0";
 
 /// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`) where
 /// `-fieldsplit_p_pc_type hypre` asks for it (the default before the pressure CG), set at the
@@ -117,9 +123,10 @@ pub struct MixedKsp {
     /// The default options this solver put in the database, taken out again on drop so that a
     /// later solver (another `bench` strategy) does not inherit them.
     defaults: Vec<String>,
-    /// BoomerAMG's defaults on the `p` split ([`PRESSURE_AMG`], then [`BOOMERAMG_DEFAULTS`])
-    /// still to be set, at the first solve, which knows the dimension.
-    p_amg_pending: bool,
+    /// [`LATTICE_AGGREGATION`] and BoomerAMG's defaults on the `p` split ([`PRESSURE_AMG`],
+    /// then [`BOOMERAMG_DEFAULTS`]) still to be decided, at the first solve, which knows the
+    /// dimension.
+    first_solve_pending: bool,
     /// PETSc's copy of the matrix, refilled at every preconditioner build (the Mat over it
     /// lives as long as that preconditioner).
     arrays: CsrArrays,
@@ -179,7 +186,7 @@ impl MixedKsp {
         Ok(MixedKsp {
             rtol: settings.rtol,
             max_iterations: settings.max_iterations,
-            p_amg_pending: pc_is_fieldsplit,
+            first_solve_pending: pc_is_fieldsplit,
             defaults,
             arrays: CsrArrays::default(),
             split: SplitCsrArrays::default(),
@@ -226,12 +233,24 @@ impl MixedKsp {
         Ok(runtime::option_value(name)?.as_deref() == Some(value))
     }
 
-    /// BoomerAMG's settings on the `p` split while it is hypre's BoomerAMG, set at the first
-    /// solve: this dimension's ([`PRESSURE_AMG`]), then the velocity form's (each only where no
-    /// other source set it).
-    fn set_pressure_amg_defaults(&mut self, dim: usize) -> Result<(), PetscError> {
-        if std::mem::take(&mut self.p_amg_pending)
-            && Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
+    /// The defaults that wait for the first solve, which knows the dimension: plain aggregation
+    /// where `S` gets the lattice's modes ([`LATTICE_AGGREGATION`]; `modes_given` is false for
+    /// a distributed solve, which gives none), and BoomerAMG's settings on the `p` split while
+    /// it is hypre's BoomerAMG: this dimension's ([`PRESSURE_AMG`]), then the velocity form's
+    /// (each only where no other source set it).
+    fn set_first_solve_defaults(
+        &mut self,
+        dim: usize,
+        modes_given: bool,
+    ) -> Result<(), PetscError> {
+        if !std::mem::take(&mut self.first_solve_pending) {
+            return Ok(());
+        }
+        if modes_given && super::lattice_near_null(dim == 2)? {
+            self.defaults
+                .extend(runtime::insert_with_lowest_precedence(LATTICE_AGGREGATION)?);
+        }
+        if Self::option_value_is("-fieldsplit_p_pc_type", "hypre")?
             && runtime::option_value("-fieldsplit_p_pc_hypre_type")?
                 .is_none_or(|t| t == "boomeramg")
         {
@@ -323,7 +342,7 @@ impl MixedKsp {
                 y.len()
             )));
         }
-        self.set_pressure_amg_defaults(sys.dim)?;
+        self.set_first_solve_defaults(sys.dim, true)?;
         let sizes = (sys.n_u, sys.n_q);
         let over_arrays = runtime::option_value("-mat_type")?.is_none();
         let shell_allowed = over_arrays && !Self::pc_uses_amat()?;
@@ -475,7 +494,7 @@ impl MixedKsp {
                 rows.owned
             )));
         }
-        self.set_pressure_amg_defaults(sys.dim)?;
+        self.set_first_solve_defaults(sys.dim, false)?;
         let fields = (
             IndexSet::range(rows.first, owned_u)?,
             IndexSet::range(rows.first + owned_u, rows.owned - owned_u)?,
@@ -659,7 +678,7 @@ impl LinearSolver for MixedKsp {
 
 #[cfg(test)]
 mod tests {
-    use super::{MIXED_DEFAULTS, PRESSURE_CG_GAMG};
+    use super::{LATTICE_AGGREGATION, MIXED_DEFAULTS, PRESSURE_CG_GAMG};
     use std::collections::BTreeMap;
 
     /// The `"name": "value"` lines of the dict `name = {…}` in the offline script.

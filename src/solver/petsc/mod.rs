@@ -28,7 +28,9 @@ mod mixed;
 mod objects;
 mod runtime;
 
-pub use mixed::{unset_formulation_is_mixed, MixedKsp, MIXED_DEFAULTS, PRESSURE_CG_GAMG};
+pub use mixed::{
+    unset_formulation_is_mixed, MixedKsp, LATTICE_AGGREGATION, MIXED_DEFAULTS, PRESSURE_CG_GAMG,
+};
 pub use objects::{
     BinaryViewer, BlockLayout, BlockRows, CsrArrays, IndexSet, Ksp, Mat, ShellProduct,
     SplitCsrArrays, Vector,
@@ -311,7 +313,8 @@ impl LinearSolver for PetscKsp {
 /// `-pc_fieldsplit_schur_precondition user` matrix) the lattice's pressure modes as its
 /// near-null space ([`crate::system::PressureCoupling::lattice_modes`]); `none` gives none.
 /// GAMG builds its coarse spaces from them, other PCs ignore them. Unset, the mixed form's `S`
-/// gets them in 2D and the pressure-Schur CG's never ([`PRESSURE_CG_GAMG`] says why).
+/// gets them on one process in 2D and the pressure-Schur CG's never ([`LATTICE_AGGREGATION`]
+/// says why).
 pub const NEAR_NULL_OPTION: &str = "-mphflow_near_null";
 
 /// Whether [`NEAR_NULL_OPTION`] asks for the lattice's pressure modes, `unset` where it is not
