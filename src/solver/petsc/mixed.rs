@@ -718,5 +718,6 @@ mod tests {
         let script = include_str!("../../../examples/fieldsplit_mixed.py");
         assert_eq!(script_dict(script, "DEFAULTS"), options(MIXED_DEFAULTS));
         assert_eq!(script_dict(script, "GAMG"), options(PRESSURE_CG_GAMG));
+        assert_eq!(script_dict(script, "LATTICE"), options(LATTICE_AGGREGATION));
     }
 }
