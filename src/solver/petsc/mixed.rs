@@ -36,8 +36,9 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// to rtol 0.1 with GAMG (PCKSP; its smoother is [`PRESSURE_CG_GAMG`], its aggregation
 /// [`LATTICE_AGGREGATION`] with the lattice's modes in 2D). The outer count is
 /// then 6–7 at every spacing where one BoomerAMG V-cycle on `selfp` (the default until 482820d)
-/// needed 21–52, and the step took 0.93–0.98× the native pressure-Schur CG's time at 0.02,
-/// 0.94–0.95× at 0.01, 0.63–0.64× at 0.005 and 0.80–0.97× in 3D. rtol 0.1 was the fastest or
+/// needed 21–52, and the step took 1.06× the native pressure-Schur CG's time at 0.02, 0.93× at
+/// 0.01 and 0.52× at 0.005 (one run, with the lattice's modes), and 0.80–0.97× in 3D (two
+/// runs). rtol 0.1 was the fastest or
 /// within 5 % of it at every size (0.3 and 0.01 measured); BoomerAMG inside the CG took
 /// 1.2–1.3× the time with the velocity form's settings, 3–5× with PETSc's.
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
@@ -68,9 +69,9 @@ pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richard
 /// Measured (`docs/studies/default_strategy/README.md`, "The lattice's modes in the default"):
 /// without the modes the V-cycles per step grew 1.56× and 1.53× per halving of the spacing at a
 /// fixed Δt (GAMG's coarse space misses the near-null pressure fields that alternate with the
-/// lattice); with them they grew 1.20× and 1.17× in a short bench, at 0.93×, 0.88× and 0.70×
-/// the time per step at 0.02, 0.01 and 0.005. In 3D the eight modes made the step 1.34× slower
-/// than plain aggregation without them, so 3D leaves them out. A distributed `S` gets none
+/// lattice); with them they grew 1.19× and 1.29× over 5 steps, 1.35× and 1.17× over 10, at
+/// 1.00–1.16×, 0.78–0.96× and 0.75–0.89× the time per step at 0.02, 0.01 and 0.005. In 3D the
+/// eight modes made the step 1.16× slower, so 3D leaves them out. A distributed `S` gets none
 /// (its rows would need the modes orthonormalised over the ranks).
 pub const LATTICE_AGGREGATION: &str = "-fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0";
 
