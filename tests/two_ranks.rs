@@ -996,6 +996,59 @@ fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
     );
 }
 
+/// A distributed `S` gets the lattice's pressure modes in 2D as on one process (each rank its
+/// own rows, orthonormalised over both), with plain aggregation, as `-ksp_view` shows, and
+/// `-mphflow_near_null none` leaves them out.
+#[test]
+fn a_distributed_s_gets_the_lattice_modes_in_2d() {
+    let scene = scene_path();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    for (extra, modes) in [
+        (&[][..], true),
+        (&["-mphflow_near_null", "none"][..], false),
+    ] {
+        let mut args = vec![
+            "run",
+            scene.as_str(),
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "--set",
+            "spacing=0.04",
+            "--end-time",
+            "1e-4",
+            "-ksp_view",
+        ];
+        args.extend_from_slice(extra);
+        let r = within_deadline(
+            on_two_ranks(&args)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap(),
+        );
+        let view = format!(
+            "{}{}",
+            String::from_utf8_lossy(&r.stdout),
+            String::from_utf8_lossy(&r.stderr)
+        );
+        assert!(r.status.success(), "{extra:?}: {view}");
+        assert!(view.contains("from user provided matrix"), "{view}");
+        assert_eq!(
+            view.contains("has attached near null space"),
+            modes,
+            "{extra:?}: {view}"
+        );
+        let steps = if modes { 0 } else { 1 };
+        assert!(
+            view.contains(&format!("Number smoothing steps {steps}\n")),
+            "{extra:?}: {view}"
+        );
+    }
+}
+
 /// A checkpoint holds the whole scene, so a 2-rank run resumes on 3 ranks: 10 steps on 2
 /// ranks, then 10 more on 3, follow 20 uninterrupted steps on 2 (H within 1e-9, the last
 /// frame within 1e-6 spacing), and the last frame has a piece per rank of the resumed run.

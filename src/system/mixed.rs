@@ -394,19 +394,32 @@ impl MixedSystem {
     /// pressure modes divided by the pressure scales (`Dₛ S Dₛ` takes `Dₛ⁻¹ z` where `S` takes
     /// `z`), orthonormalised, and how many; none without `schur`.
     pub fn schur_near_null_space(&self) -> (Vec<f64>, usize) {
-        let (n_u, n_q) = (self.n_u, self.n_q);
-        if n_q == 0 || !self.pressure_modes.len().is_multiple_of(n_q) {
+        let n_q = self.n_q;
+        let (mut modes, count) = self.schur_lattice_modes();
+        if count == 0 {
             return (Vec::new(), 0);
         }
-        let mut modes: Vec<f64> = self
-            .pressure_modes
-            .iter()
-            .enumerate()
-            .map(|(t, z)| z / self.scale[n_u + t % n_q])
-            .collect();
         let count = super::pressure_coupling::orthonormalise(&mut modes, n_q);
         modes.truncate(count * n_q);
         (modes, count)
+    }
+
+    /// The lattice's pressure modes for the scaled `schur`, divided by the pressure scales as in
+    /// [`MixedSystem::schur_near_null_space`] but not orthonormalised, `2^dim` of them over all
+    /// `n_q` carriers of this system; none without `schur`. A distributed solve picks its own
+    /// rows from them and orthonormalises over the ranks.
+    pub fn schur_lattice_modes(&self) -> (Vec<f64>, usize) {
+        let n_q = self.n_q;
+        if n_q == 0 || !self.pressure_modes.len().is_multiple_of(n_q) {
+            return (Vec::new(), 0);
+        }
+        let modes = self
+            .pressure_modes
+            .iter()
+            .enumerate()
+            .map(|(t, z)| z / self.scale[self.n_u + t % n_q])
+            .collect();
+        (modes, self.pressure_modes.len() / n_q)
     }
 
     /// The particles whose rows of the scaled matrix or right-hand side hold a value that is

@@ -49,7 +49,7 @@ pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
 
 /// GAMG's level smoother in the default's pressure CG: one Richardson + SOR sweep per level, as
 /// in the native pressure-Schur CG's inner solve ([`super::SchurKsp`]), with a diagonal shift
-/// of 1e-12. With the lattice's modes as `S`'s near-null space (one process, 2D: see
+/// of 1e-12. With the lattice's modes as `S`'s near-null space (2D: see
 /// [`LATTICE_AGGREGATION`]) an aggregate of fewer carriers than modes leaves zero rows and
 /// diagonals on the coarse levels, where SOR would divide by zero. Such a row's restricted
 /// residual is zero too, so the shifted sweep leaves its unknown at zero; `S`'s scaled diagonal
@@ -61,8 +61,8 @@ pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richard
      -fieldsplit_p_ksp_mg_levels_pc_sor_diagonal_shift 1e-12";
 
 /// GAMG's aggregation in the default's pressure CG where `S` carries the lattice's pressure
-/// modes as its near-null space (`-mphflow_near_null`; unset: `lattice` on one process in 2D,
-/// `none` in 3D and under mpirun): plain aggregation. A smoothed prolongator with four columns
+/// modes as its near-null space (`-mphflow_near_null`; unset: `lattice` in 2D, on one process
+/// and over ranks, `none` in 3D): plain aggregation. A smoothed prolongator with four columns
 /// per aggregate spreads over `S`'s wide stencil and cost more, in its product and in every
 /// V-cycle, than its fewer V-cycles saved.
 ///
@@ -71,8 +71,8 @@ pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richard
 /// fixed Δt (GAMG's coarse space misses the near-null pressure fields that alternate with the
 /// lattice); with them they grew 1.19× and 1.29× over 5 steps, 1.35× and 1.17× over 10, at
 /// 1.00–1.16×, 0.78–0.96× and 0.75–0.89× the time per step at 0.02, 0.01 and 0.005. In 3D the
-/// eight modes made the step 1.16× slower, so 3D leaves them out. A distributed `S` gets none
-/// (its rows would need the modes orthonormalised over the ranks).
+/// eight modes made the step 1.16× slower, so 3D leaves them out. A distributed `S` gets each
+/// rank's rows of the modes, orthonormalised over the ranks ([`Mat::set_near_null_space`]).
 pub const LATTICE_AGGREGATION: &str = "-fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0";
 
 /// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`) where
@@ -235,19 +235,14 @@ impl MixedKsp {
     }
 
     /// The defaults that wait for the first solve, which knows the dimension: plain aggregation
-    /// where `S` gets the lattice's modes ([`LATTICE_AGGREGATION`]; `modes_given` is false for
-    /// a distributed solve, which gives none), and BoomerAMG's settings on the `p` split while
-    /// it is hypre's BoomerAMG: this dimension's ([`PRESSURE_AMG`]), then the velocity form's
-    /// (each only where no other source set it).
-    fn set_first_solve_defaults(
-        &mut self,
-        dim: usize,
-        modes_given: bool,
-    ) -> Result<(), PetscError> {
+    /// where `S` gets the lattice's modes ([`LATTICE_AGGREGATION`]), and BoomerAMG's settings
+    /// on the `p` split while it is hypre's BoomerAMG: this dimension's ([`PRESSURE_AMG`]), then
+    /// the velocity form's (each only where no other source set it).
+    fn set_first_solve_defaults(&mut self, dim: usize) -> Result<(), PetscError> {
         if !std::mem::take(&mut self.first_solve_pending) {
             return Ok(());
         }
-        if modes_given && super::lattice_near_null(dim == 2)? {
+        if super::lattice_near_null(dim == 2)? {
             self.defaults
                 .extend(runtime::insert_with_lowest_precedence(LATTICE_AGGREGATION)?);
         }
@@ -343,7 +338,7 @@ impl MixedKsp {
                 y.len()
             )));
         }
-        self.set_first_solve_defaults(sys.dim, true)?;
+        self.set_first_solve_defaults(sys.dim)?;
         let sizes = (sys.n_u, sys.n_q);
         let over_arrays = runtime::option_value("-mat_type")?.is_none();
         let shell_allowed = over_arrays && !Self::pc_uses_amat()?;
@@ -495,7 +490,7 @@ impl MixedKsp {
                 rows.owned
             )));
         }
-        self.set_first_solve_defaults(sys.dim, false)?;
+        self.set_first_solve_defaults(sys.dim)?;
         let fields = (
             IndexSet::range(rows.first, owned_u)?,
             IndexSet::range(rows.first + owned_u, rows.owned - owned_u)?,
@@ -527,7 +522,22 @@ impl MixedKsp {
                     "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it",
                 ));
             }
-            Mat::from_block_rows(&sys.schur, &schur, true)
+            let s = Mat::from_block_rows(&sys.schur, &schur, true)?;
+            if super::lattice_near_null(sys.dim == 2)? {
+                // this rank's rows of every mode (the same count on every rank, each call
+                // below is collective), orthonormalised over the ranks by the Mat
+                let count = 1 << sys.dim;
+                let (modes, have) = sys.schur_lattice_modes();
+                let mut picked = Vec::with_capacity(count * numbering.q_rows.len());
+                for k in 0..count {
+                    picked.extend(numbering.q_rows.iter().map(|&q| match have == count {
+                        true => modes[k * sys.n_q + q],
+                        false => 0.0,
+                    }));
+                }
+                s.set_near_null_space(&picked, count)?;
+            }
+            Ok(s)
         })?;
         let pick = |v: &[f64]| local.iter().map(|&i| v[i]).collect::<Vec<f64>>();
         let (mut xv, mut bv) = (

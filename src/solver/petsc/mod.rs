@@ -313,7 +313,7 @@ impl LinearSolver for PetscKsp {
 /// `-pc_fieldsplit_schur_precondition user` matrix) the lattice's pressure modes as its
 /// near-null space ([`crate::system::PressureCoupling::lattice_modes`]); `none` gives none.
 /// GAMG builds its coarse spaces from them, other PCs ignore them. Unset, the mixed form's `S`
-/// gets them on one process in 2D and the pressure-Schur CG's never ([`LATTICE_AGGREGATION`]
+/// gets them in 2D (on one process and over ranks) and the pressure-Schur CG's never ([`LATTICE_AGGREGATION`]
 /// says why).
 pub const NEAR_NULL_OPTION: &str = "-mphflow_near_null";
 

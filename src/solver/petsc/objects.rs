@@ -817,15 +817,31 @@ impl Mat {
     }
 
     /// Gives the matrix a near-null space (`MatSetNearNullSpace`), which GAMG builds its coarse
-    /// spaces from and other preconditioners ignore: `count` vectors of this process's rows,
-    /// one after the other in `vectors`, orthonormal (PETSc's rule for a null space).
+    /// spaces from and other preconditioners ignore: `count` vectors of this rank's rows, one
+    /// after the other in `vectors`, and `count` the same on every rank (each call is
+    /// collective). They are orthonormalised over all ranks first (modified
+    /// Gram–Schmidt; PETSc's rule for a null space): a distributed matrix's rows are picked
+    /// from vectors orthonormal over each rank's own and ghost rows, which makes them neither.
+    /// A vector that is dependent on the ones before it (its norm falls below 1e-10 of what it
+    /// was) is left out.
     pub fn set_near_null_space(&self, vectors: &[f64], count: usize) -> Result<(), PetscError> {
+        // every rank takes part in every product, also one that owns no row (n = 0)
         let n = vectors.len() / count.max(1);
-        let mut vecs = Vec::with_capacity(count);
-        for v in vectors.chunks_exact(n.max(1)).take(count) {
+        let mut vecs: Vec<Vector> = Vec::with_capacity(count);
+        for k in 0..count {
+            let v = &vectors[k * n..(k + 1) * n];
             let (mut x, _) = self.create_vecs()?;
             x.copy_from(v)?;
-            vecs.push(x);
+            let before = x.norm()?;
+            for q in &vecs {
+                let d = x.dot(q)?;
+                x.add_scaled(-d, q)?;
+            }
+            let after = x.norm()?;
+            if after > 1e-10 * before && after > 0.0 {
+                x.scale(1.0 / after)?;
+                vecs.push(x);
+            }
         }
         let handles: Vec<ffi::Vec> = vecs.iter().map(|v| v.0).collect();
         let mut space: ffi::MatNullSpace = ptr::null_mut();
@@ -952,6 +968,26 @@ impl Vector {
         // SAFETY: valid Vec and out-pointer.
         check(unsafe { ffi::VecNorm(self.0, ffi::NormType::NORM_2, &mut r) })?;
         Ok(r)
+    }
+
+    /// `x · y` over all ranks (`VecDot`).
+    pub fn dot(&self, y: &Vector) -> Result<f64, PetscError> {
+        let mut r: ffi::PetscScalar = 0.0;
+        // SAFETY: valid Vecs of the same layout (PETSc checks) and out-pointer.
+        check(unsafe { ffi::VecDot(self.0, y.0, &mut r) })?;
+        Ok(r)
+    }
+
+    /// `self += alpha x` (`VecAXPY`).
+    pub fn add_scaled(&mut self, alpha: f64, x: &Vector) -> Result<(), PetscError> {
+        // SAFETY: valid Vecs of the same layout (PETSc checks).
+        check(unsafe { ffi::VecAXPY(self.0, alpha, x.0) })
+    }
+
+    /// `self *= alpha` (`VecScale`).
+    pub fn scale(&mut self, alpha: f64) -> Result<(), PetscError> {
+        // SAFETY: valid Vec.
+        check(unsafe { ffi::VecScale(self.0, alpha) })
     }
 
     /// `self = b − self` (`VecAYPX` with α = −1).
