@@ -399,7 +399,8 @@ impl MixedKsp {
             }
             let s = Mat::from_block_csr(&sys.schur)?;
             if super::lattice_near_null(sys.dim == 2)? {
-                let (modes, count) = sys.schur_near_null_space();
+                // not orthonormalised here: the Mat does it, as for a distributed `S`
+                let (modes, count) = sys.schur_lattice_modes();
                 if count > 0 {
                     s.set_near_null_space(&modes, count)?;
                 }
