@@ -459,6 +459,10 @@ mod petsc_cli {
                 "PC Object: (fieldsplit_p_ksp_mg_levels_1_) 1 MPI process\n                type: sor",
                 // a 2D scene's S carries the lattice's modes (PRESSURE_CG_GAMG)
                 "has attached near null space",
+                // the operator is mphflow's product, the Pmat the field blocks' MATNEST
+                "type: shell",
+                "type: nest",
+                "(0,1) : type=seqaij",
             ],
         );
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();

@@ -129,8 +129,14 @@ pub struct MixedKsp {
     /// dimension.
     first_solve_pending: bool,
     /// PETSc's copy of the matrix, refilled at every preconditioner build (the Mat over it
-    /// lives as long as that preconditioner).
+    /// lives as long as that preconditioner), under a PC other than PCFIELDSPLIT.
     arrays: CsrArrays,
+    /// The same copy as its four field blocks (`uu`, `up`, `pu`, `pp`), the MATNEST under
+    /// PCFIELDSPLIT.
+    field_arrays: [CsrArrays; 4],
+    /// PETSc's copy of mphflow's scaled `S`, the `user` Schur preconditioner (refilled and
+    /// living as `arrays`).
+    schur_arrays: CsrArrays,
     /// This rank's rows in a distributed solve, refilled every solve (the Mat over them lives
     /// only for that solve).
     split: SplitCsrArrays,
@@ -175,8 +181,7 @@ impl MixedKsp {
     pub fn new(settings: &SolverSettings, petsc: &PetscSettings) -> Result<MixedKsp, SolverError> {
         runtime::ensure_running()?;
         runtime::insert_with_lowest_precedence(&petsc.options)?;
-        let pc_is_fieldsplit = !runtime::option_is_set("-pc_type")?
-            || Self::option_value_is("-pc_type", "fieldsplit")?;
+        let pc_is_fieldsplit = Self::pc_is_fieldsplit()?;
         let mut defaults = vec![];
         if pc_is_fieldsplit {
             defaults = runtime::insert_with_lowest_precedence(MIXED_DEFAULTS)?;
@@ -190,6 +195,8 @@ impl MixedKsp {
             first_solve_pending: pc_is_fieldsplit,
             defaults,
             arrays: CsrArrays::default(),
+            field_arrays: Default::default(),
+            schur_arrays: CsrArrays::default(),
             split: SplitCsrArrays::default(),
             blocks: Default::default(),
             pc_lag: petsc.pc_lag.unwrap_or(1).max(1),
@@ -228,6 +235,11 @@ impl MixedKsp {
             Ok(runtime::option_value(name)?.is_some_and(|v| v.eq_ignore_ascii_case(value)))
         };
         Ok(is("-pc_fieldsplit_type", "schur")? && is("-pc_fieldsplit_schur_precondition", "user")?)
+    }
+
+    /// Whether the PC is PCFIELDSPLIT: no `-pc_type`, or `-pc_type fieldsplit`.
+    fn pc_is_fieldsplit() -> Result<bool, PetscError> {
+        Ok(runtime::option_value("-pc_type")?.is_none_or(|pc| pc == "fieldsplit"))
     }
 
     fn option_value_is(name: &str, value: &str) -> Result<bool, PetscError> {
@@ -272,7 +284,7 @@ impl MixedKsp {
     /// `u` and `p` and, under `-pc_fieldsplit_schur_precondition user`, the matrix `schur()`
     /// builds, which is returned to be kept alive as long as the PC.
     fn set_up(
-        &self,
+        (rtol, max_iterations): (f64, usize),
         ksp: &Ksp,
         amat: &Mat,
         a: &Mat,
@@ -280,16 +292,14 @@ impl MixedKsp {
         schur: impl FnOnce() -> Result<Mat, PetscError>,
     ) -> Result<Option<Mat>, PetscError> {
         let pc = ksp.pc()?;
-        let max_it = ffi::PetscInt::try_from(self.max_iterations).unwrap_or(ffi::PetscInt::MAX);
+        let max_it = ffi::PetscInt::try_from(max_iterations).unwrap_or(ffi::PetscInt::MAX);
         let default = ffi::PETSC_DEFAULT as f64;
         // SAFETY: valid KSP, PC, Mat and index sets; names are static C strings. The PC takes its
         // own references to the index sets, the KSP to the Mat.
         unsafe {
             check(ffi::KSPSetType(ksp.0, ffi::KSPFGMRES.as_ptr() as _))?;
             check(ffi::PCSetType(pc, ffi::PCFIELDSPLIT.as_ptr() as _))?;
-            check(ffi::KSPSetTolerances(
-                ksp.0, self.rtol, default, default, max_it,
-            ))?;
+            check(ffi::KSPSetTolerances(ksp.0, rtol, default, default, max_it))?;
             check(ffi::KSPSetInitialGuessNonzero(
                 ksp.0,
                 ffi::PetscBool::PETSC_TRUE,
@@ -362,20 +372,35 @@ impl MixedKsp {
             self.kept = None;
             stale = Some(report);
         }
-        // One AIJ over mphflow's own arrays (no insertion), unless `-mat_type` asks for another
-        // type. A MATNEST of the four field blocks was measured too and was slower: 0.114 against
-        // 0.108 s per solve at `bubble_rise` spacing 0.02, 3.44 against 2.89 s in 3D.
-        // The Mat points into `self.arrays`, which outlive it (the Mat and the KSP holding it
-        // are dropped at the end of this call, or in `self.kept` before the next refill).
-        if over_arrays {
+        // The Pmat over mphflow's own arrays (no insertion), unless `-mat_type` asks for another
+        // type: under PCFIELDSPLIT a MATNEST of the four field blocks, from which the fieldsplit
+        // takes its blocks without extracting them, else one AIJ. (Extracting them from one
+        // AIJ took 12 ms of a 0.12 s step at `bubble_rise` spacing 0.02. A MATNEST had been
+        // slower when it was also the Krylov method's operator: 0.114 against 0.108 s per solve
+        // at 0.02, 3.44 against 2.89 s in 3D; the operator is now mphflow's own product.)
+        // The Mats point into `self.arrays` or `self.field_arrays`, which outlive them (the
+        // Mats and the KSP holding them are dropped at the end of this call, or in `self.kept`
+        // before the next refill).
+        let fields = (
+            IndexSet::range(0, sys.n_u)?,
+            IndexSet::range(sys.n_u, sys.n_q)?,
+        );
+        let nested = over_arrays && Self::pc_is_fieldsplit()?;
+        let a = if nested {
+            let [uu, up, pu, pp] = &mut self.field_arrays;
+            CsrArrays::refill_blocks(&sys.matrix, sys.n_u, [uu, up, pu, pp])?;
+            let mut blocks = Vec::with_capacity(4);
+            for arrays in &mut self.field_arrays {
+                blocks.push(Mat::over_csr_arrays(arrays)?);
+            }
+            Mat::nest([&blocks[0], &blocks[1], &blocks[2], &blocks[3]], &fields)?
+        } else if over_arrays {
             self.arrays.refill(&sys.matrix)?;
-        }
-        let ksp = Ksp::create()?;
-        let a = if over_arrays {
             Mat::over_csr_arrays(&mut self.arrays)?
         } else {
             Mat::from_block_csr_unsymmetric(&sys.matrix)?
         };
+        let ksp = Ksp::create()?;
         // The Krylov method's operator: mphflow's parallel product, unless a PC is told to take
         // its blocks from the operator (which a shell cannot give) or `-mat_type` is set.
         let shell = if shell_allowed {
@@ -387,17 +412,23 @@ impl MixedKsp {
             None
         };
         let amat = shell.as_ref().unwrap_or(&a);
-        let fields = (
-            IndexSet::range(0, sys.n_u)?,
-            IndexSet::range(sys.n_u, sys.n_q)?,
-        );
-        let schur_pre = self.set_up(&ksp, amat, &a, &fields, || {
+        let tolerances = (self.rtol, self.max_iterations);
+        let schur_arrays = &mut self.schur_arrays;
+        let schur_pre = Self::set_up(tolerances, &ksp, amat, &a, &fields, || {
             if sys.schur.block_rows() != sys.n_q {
                 return Err(PetscError::wrapper(
                     "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it (the option was set after the step assembled)",
                 ));
             }
-            let s = Mat::from_block_csr(&sys.schur)?;
+            // over mphflow's arrays, as the Pmat (inserting its entries took 6–7 ms of a 0.12 s
+            // step at `bubble_rise` spacing 0.02)
+            let s = if over_arrays {
+                schur_arrays.refill(&sys.schur)?;
+                Mat::over_csr_arrays(schur_arrays)?
+            } else {
+                Mat::from_block_csr(&sys.schur)?
+            };
+            s.mark_spd()?;
             if super::lattice_near_null(sys.dim == 2)? {
                 // not orthonormalised here: the Mat does it, as for a distributed `S`
                 let (modes, count) = sys.schur_lattice_modes();
@@ -496,8 +527,7 @@ impl MixedKsp {
             IndexSet::range(rows.first, owned_u)?,
             IndexSet::range(rows.first + owned_u, rows.owned - owned_u)?,
         );
-        let fieldsplit = !runtime::option_is_set("-pc_type")?
-            || Self::option_value_is("-pc_type", "fieldsplit")?;
+        let fieldsplit = Self::pc_is_fieldsplit()?;
         let mat_type_set = runtime::option_value("-mat_type")?.is_some();
         // The Mats point into `self.split` and `self.blocks`, which outlive them (all are
         // dropped at the end of this call, before the next refill).
@@ -517,7 +547,8 @@ impl MixedKsp {
         };
         let ksp = Ksp::create()?;
         let schur = numbering.schur_rows();
-        let _schur_pre = self.set_up(&ksp, &a, &a, &fields, || {
+        let tolerances = (self.rtol, self.max_iterations);
+        let _schur_pre = Self::set_up(tolerances, &ksp, &a, &a, &fields, || {
             if sys.schur.block_rows() != sys.n_q {
                 return Err(PetscError::wrapper(
                     "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it",

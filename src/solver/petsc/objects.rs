@@ -56,11 +56,40 @@ pub struct CsrArrays {
 }
 
 impl CsrArrays {
-    /// Copies the scalar (block size 1) matrix `a` into these buffers, in parallel; an error
-    /// when `a` is not scalar or is malformed (columns out of range or not ascending).
+    /// Copies the square scalar (block size 1) matrix `a` into these buffers, in parallel; an
+    /// error when `a` is not scalar or is malformed (columns out of range or not ascending).
     pub fn refill(&mut self, a: &BlockCsr) -> Result<(), PetscError> {
+        Self::refill_split(a, a.block_rows(), [self]).map(|_| ())
+    }
+
+    /// Copies the square scalar matrix `a` as its 2 × 2 blocks at row and column `at` into
+    /// `blocks` (row by row: `[..at, ..at]`, `[..at, at..]`, `[at.., ..at]`, `[at.., at..]`),
+    /// each numbered from its own first row and column: a MATNEST's blocks ([`Mat::nest`]). One
+    /// parallel pass over the rows; the errors of [`CsrArrays::refill`], and one when `at` is
+    /// beyond `a`.
+    pub fn refill_blocks(
+        a: &BlockCsr,
+        at: usize,
+        blocks: [&mut CsrArrays; 4],
+    ) -> Result<(), PetscError> {
+        if at > a.block_rows() {
+            return Err(PetscError::wrapper(format!(
+                "a split at row {at} of a matrix of {} rows",
+                a.block_rows()
+            )));
+        }
+        Self::refill_split(a, at, blocks).map(|_| ())
+    }
+
+    /// [`CsrArrays::refill_blocks`] for any count of blocks `B`: 1 (the whole matrix, `at` its
+    /// size) or 4.
+    fn refill_split<const B: usize>(
+        a: &BlockCsr,
+        at: usize,
+        mut blocks: [&mut CsrArrays; B],
+    ) -> Result<[(); B], PetscError> {
         use rayon::prelude::*;
-        let rows = a.block_rows();
+        let n = a.block_rows();
         if a.bs != 1
             || a.row_ptr.first() != Some(&0)
             || a.row_ptr.last() != Some(&a.stored_blocks())
@@ -72,37 +101,80 @@ impl CsrArrays {
             ));
         }
         petsc_int(a.stored_blocks(), "stored entries")?;
-        petsc_int(rows, "matrix rows")?;
-        self.n_cols = rows;
-        self.row_ptr.clear();
-        // fits: the last (largest) entry was checked above
-        self.row_ptr
-            .extend(a.row_ptr.iter().map(|&p| p as ffi::PetscInt));
-        self.values.resize(a.values.len(), 0.0);
-        self.values
-            .par_chunks_mut(1 << 16)
-            .zip(a.values.par_chunks(1 << 16))
-            .for_each(|(d, s)| d.copy_from_slice(s));
-        self.cols.resize(a.col_idx.len(), 0);
-        // one task per row, columns converted and checked on the way
-        let mut out: Vec<&mut [ffi::PetscInt]> = Vec::with_capacity(rows);
-        let mut rest = &mut self.cols[..];
-        for w in a.row_ptr.windows(2) {
-            let (row, tail) = rest.split_at_mut(w[1] - w[0]);
-            out.push(row);
-            rest = tail;
+        petsc_int(n, "matrix rows")?;
+        // block `b` of a row: its row block `b / 2` (B = 4), its column block `b % 2`
+        let row_block = |i: usize| usize::from(B == 4 && i >= at);
+        let sizes = [(at, at), (at, n - at), (n - at, at), (n - at, n - at)];
+        // where each row's columns pass `at` (they ascend; checked below)
+        let cut: Vec<usize> = (0..n)
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|i| a.row_cols(i).partition_point(|&c| (c as usize) < at))
+            .collect();
+        for (b, block) in blocks.iter_mut().enumerate() {
+            let (rows, cols) = if B == 4 { sizes[b] } else { (n, n) };
+            let first_row = if b >= 2 { at } else { 0 };
+            block.n_cols = cols;
+            block.row_ptr.clear();
+            block.row_ptr.push(0);
+            let mut total = 0;
+            let span = first_row..first_row + rows;
+            for (w, &k) in a.row_ptr[span.start..=span.end].windows(2).zip(&cut[span]) {
+                let len = w[1] - w[0];
+                total += match (B, b % 2) {
+                    (1, _) => len,
+                    (_, 0) => k,
+                    _ => len - k,
+                };
+                // fits: at most `a`'s stored entries, checked above
+                block.row_ptr.push(total as ffi::PetscInt);
+            }
+            block.cols.resize(total, 0);
+            block.values.resize(total, 0.0);
         }
-        let bad = out
+        // each row's destination slices, in its left (or only) and right block
+        type Part<'a> = (&'a mut [ffi::PetscInt], &'a mut [f64]);
+        let mut rests: Vec<Part> = blocks
+            .iter_mut()
+            .map(|b| (&mut b.cols[..], &mut b.values[..]))
+            .collect();
+        let mut parts: Vec<(Part, Option<Part>)> = Vec::with_capacity(n);
+        for (i, &k) in cut.iter().enumerate() {
+            let len = a.row_ptr[i + 1] - a.row_ptr[i];
+            let mut take = |b: usize, m: usize| -> Part {
+                let (c, v) = std::mem::take(&mut rests[b]);
+                let (c, c_rest) = c.split_at_mut(m);
+                let (v, v_rest) = v.split_at_mut(m);
+                rests[b] = (c_rest, v_rest);
+                (c, v)
+            };
+            if B == 1 {
+                parts.push((take(0, len), None));
+            } else {
+                let r = 2 * row_block(i);
+                let left = take(r, k);
+                parts.push((left, Some(take(r + 1, len - k))));
+            }
+        }
+        let bad = parts
             .into_par_iter()
             .enumerate()
             .with_min_len(256)
-            .map(|(i, dst)| {
-                let src = a.row_cols(i);
-                for (d, &c) in dst.iter_mut().zip(src) {
+            .map(|(i, (left, right))| {
+                let (src_c, src_v) = (a.row_cols(i), a.row_values(i));
+                let k = left.0.len();
+                for (d, &c) in left.0.iter_mut().zip(src_c) {
                     *d = c as ffi::PetscInt;
                 }
-                let bad = src.last().is_some_and(|&c| c as usize >= rows)
-                    || src.windows(2).any(|w| w[0] >= w[1]);
+                left.1.copy_from_slice(&src_v[..k]);
+                if let Some((dc, dv)) = right {
+                    for (d, &c) in dc.iter_mut().zip(&src_c[k..]) {
+                        *d = (c as usize).wrapping_sub(at) as ffi::PetscInt;
+                    }
+                    dv.copy_from_slice(&src_v[k..]);
+                }
+                let bad = src_c.last().is_some_and(|&c| c as usize >= n)
+                    || src_c.windows(2).any(|w| w[0] >= w[1]);
                 (i, bad)
             })
             .find_any(|&(_, bad)| bad)
@@ -111,7 +183,7 @@ impl CsrArrays {
             Some(i) => Err(PetscError::wrapper(format!(
                 "row {i} has columns out of range or not ascending"
             ))),
-            None => Ok(()),
+            None => Ok([(); B]),
         }
     }
 }
@@ -721,15 +793,20 @@ impl Mat {
                 m.0,
                 ffi::MatAssemblyType::MAT_FINAL_ASSEMBLY,
             ))?;
-            if spd {
-                check(ffi::MatSetOption(
-                    m.0,
-                    ffi::MatOption::MAT_SPD,
-                    ffi::PetscBool::PETSC_TRUE,
-                ))?;
-            }
+        }
+        if spd {
+            m.mark_spd()?;
         }
         Ok(m)
+    }
+
+    /// Marks the matrix symmetric positive definite (`MAT_SPD`), as the velocity system and `S`
+    /// are (method.md §3.3).
+    pub fn mark_spd(&self) -> Result<(), PetscError> {
+        // SAFETY: a valid, assembled Mat.
+        check(unsafe {
+            ffi::MatSetOption(self.0, ffi::MatOption::MAT_SPD, ffi::PetscBool::PETSC_TRUE)
+        })
     }
 
     /// Reads the next matrix from a binary viewer (AIJ; the block size comes from the `.info` file).
@@ -1226,5 +1303,104 @@ impl Ksp {
             ffi::KSPGetTolerances(self.0, &mut rtol, &mut abstol, &mut dtol, &mut max_it)
         })?;
         Ok((rtol, max_it.max(0) as usize))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::CsrArrays;
+    use crate::system::BlockCsr;
+    use proptest::prelude::*;
+
+    /// A scalar matrix of `n` rows from a dense pattern (`Some(value)` is stored).
+    fn scalar(n: usize, dense: &[Option<f64>]) -> BlockCsr {
+        let mut a = BlockCsr {
+            bs: 1,
+            row_ptr: vec![0],
+            col_idx: vec![],
+            values: vec![],
+        };
+        for row in dense.chunks(n) {
+            for (j, v) in row.iter().enumerate() {
+                if let Some(v) = v {
+                    a.col_idx.push(j as u32);
+                    a.values.push(*v);
+                }
+            }
+            a.row_ptr.push(a.col_idx.len());
+        }
+        a
+    }
+
+    /// The entries of `b` as (row, column, value), shifted by `(r0, c0)`.
+    fn entries(b: &CsrArrays, (r0, c0): (usize, usize)) -> Vec<(usize, usize, f64)> {
+        let mut out = vec![];
+        for (i, w) in b.row_ptr.windows(2).enumerate() {
+            for t in w[0] as usize..w[1] as usize {
+                assert!((b.cols[t] as usize) < b.n_cols, "column within the block");
+                out.push((r0 + i, c0 + b.cols[t] as usize, b.values[t]));
+            }
+        }
+        out
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// The four blocks at any split hold every entry of the matrix once, in their own
+        /// numbering, and the whole-matrix copy holds them all.
+        #[test]
+        fn the_field_blocks_hold_every_entry_once(
+            n in 1usize..9,
+            at_fraction in 0.0..=1.0f64,
+            cells in prop::collection::vec(prop::option::weighted(0.4, -5.0..5.0f64), 64),
+        ) {
+            let a = scalar(n, &cells[..n * n]);
+            let at = ((n as f64) * at_fraction).round() as usize;
+            let mut blocks: [CsrArrays; 4] = Default::default();
+            let [uu, up, pu, pp] = &mut blocks;
+            CsrArrays::refill_blocks(&a, at, [uu, up, pu, pp]).unwrap();
+            let offsets = [(0, 0), (0, at), (at, 0), (at, at)];
+            let sizes = [(at, at), (at, n - at), (n - at, at), (n - at, n - at)];
+            let mut found = vec![];
+            for ((b, &o), &(rows, cols)) in blocks.iter().zip(&offsets).zip(&sizes) {
+                prop_assert_eq!(b.row_ptr.len(), rows + 1);
+                prop_assert_eq!(b.n_cols, cols);
+                found.extend(entries(b, o));
+            }
+            found.sort_by_key(|e| (e.0, e.1));
+            let mut whole = CsrArrays::default();
+            whole.refill(&a).unwrap();
+            let expected = entries(&whole, (0, 0));
+            prop_assert_eq!(&found, &expected);
+            prop_assert_eq!(expected.len(), a.values.len());
+        }
+    }
+
+    #[test]
+    fn a_malformed_matrix_or_split_is_an_error() {
+        let mut a = scalar(
+            3,
+            &[
+                Some(1.0),
+                None,
+                Some(2.0),
+                None,
+                Some(3.0),
+                None,
+                None,
+                None,
+                Some(4.0),
+            ],
+        );
+        let mut b: [CsrArrays; 4] = Default::default();
+        let [uu, up, pu, pp] = &mut b;
+        let err = CsrArrays::refill_blocks(&a, 4, [uu, up, pu, pp]).unwrap_err();
+        assert!(err.to_string().contains("split at row 4"), "{err}");
+        a.col_idx.swap(0, 1);
+        let [uu, up, pu, pp] = &mut b;
+        let err = CsrArrays::refill_blocks(&a, 1, [uu, up, pu, pp]).unwrap_err();
+        assert!(err.to_string().contains("row 0 has columns"), "{err}");
+        assert!(CsrArrays::default().refill(&a).is_err());
     }
 }
