@@ -52,6 +52,7 @@ GAMG = {
 # with the lattice's modes, plain aggregation (LATTICE_AGGREGATION)
 LATTICE = {
     "fieldsplit_p_ksp_pc_gamg_agg_nsmooths": "0",
+    "fieldsplit_p_ksp_pc_gamg_square_graph": "10",
 }
 
 

@@ -696,10 +696,15 @@ mod petsc_cli {
                 near_null,
                 "{scene} {options:?}: {view}"
             );
-            // with the modes, plain aggregation (LATTICE_AGGREGATION); without, GAMG's own
-            let steps = if near_null { 0 } else { 1 };
+            // with the modes, plain aggregation on the graph squared at every level
+            // (LATTICE_AGGREGATION); without, GAMG's own
+            let (steps, squared) = if near_null { (0, 10) } else { (1, 1) };
             assert!(
                 view.contains(&format!("Number smoothing steps {steps}\n")),
+                "{scene} {options:?}: {view}"
+            );
+            assert!(
+                view.contains(&format!("Number of levels to square graph {squared}\n")),
                 "{scene} {options:?}: {view}"
             );
         }

@@ -62,9 +62,13 @@ pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richard
 
 /// GAMG's aggregation in the default's pressure CG where `S` carries the lattice's pressure
 /// modes as its near-null space (`-mphflow_near_null`; unset: `lattice` in 2D, on one process
-/// and over ranks, `none` in 3D): plain aggregation. A smoothed prolongator with four columns
-/// per aggregate spreads over `S`'s wide stencil and cost more, in its product and in every
-/// V-cycle, than its fewer V-cycles saved.
+/// and over ranks, `none` in 3D): plain aggregation, on the squared graph at every level. A
+/// smoothed prolongator with four columns per aggregate spreads over `S`'s wide stencil and cost
+/// more, in its product and in every V-cycle, than its fewer V-cycles saved. Squaring the graph
+/// at every level (`square_graph 10`; PETSc's default squares the finest only) coarsens faster:
+/// 0.84× the time per step at 0.005 (53.5 against 60.0 V-cycles), 0.92× at 0.01 and the same at
+/// 0.02, at density ratio 10⁴ and in the viscous `hydrostatic` tank, in two pairs of `bench`
+/// rows each (de8611f; in 3D it changed nothing).
 ///
 /// Measured (`docs/studies/default_strategy/README.md`, "The lattice's modes in the default"):
 /// without the modes the V-cycles per step grew 1.56× and 1.53× per halving of the spacing at a
@@ -73,7 +77,8 @@ pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richard
 /// 1.00–1.16×, 0.78–0.96× and 0.75–0.89× the time per step at 0.02, 0.01 and 0.005. In 3D the
 /// eight modes made the step 1.16× slower, so 3D leaves them out. A distributed `S` gets each
 /// rank's rows of the modes, orthonormalised over the ranks ([`Mat::set_near_null_space`]).
-pub const LATTICE_AGGREGATION: &str = "-fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0";
+pub const LATTICE_AGGREGATION: &str =
+    "-fieldsplit_p_ksp_pc_gamg_agg_nsmooths 0 -fieldsplit_p_ksp_pc_gamg_square_graph 10";
 
 /// BoomerAMG's settings on the `p` split by dimension (index `dim - 2`) where
 /// `-fieldsplit_p_pc_type hypre` asks for it (the default before the pressure CG), set at the
