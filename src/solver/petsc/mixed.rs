@@ -36,9 +36,8 @@ use crate::system::{MixedSystem, VelocitySystem};
 /// to rtol 0.1 with GAMG (PCKSP; its smoother is [`PRESSURE_CG_GAMG`], its aggregation
 /// [`LATTICE_AGGREGATION`] with the lattice's modes in 2D). The outer count is
 /// then 6–7 at every spacing where one BoomerAMG V-cycle on `selfp` (the default until 482820d)
-/// needed 21–52, and the step took 1.06× the native pressure-Schur CG's time at 0.02, 0.93× at
-/// 0.01 and 0.52× at 0.005 (one run, with the lattice's modes), and 0.80–0.97× in 3D (two
-/// runs). rtol 0.1 was the fastest or
+/// needed 21–52, and the step took 0.86× the native pressure-Schur CG's time at 0.02, 0.67× at
+/// 0.01, 0.48× at 0.005 and 0.71× in 3D (one `run.sh`, 7aca371). rtol 0.1 was the fastest or
 /// within 5 % of it at every size (0.3 and 0.01 measured); BoomerAMG inside the CG took
 /// 1.2–1.3× the time with the velocity form's settings, 3–5× with PETSc's.
 pub const MIXED_DEFAULTS: &str = "-pc_fieldsplit_type schur \
@@ -66,7 +65,7 @@ pub const PRESSURE_CG_GAMG: &str = "-fieldsplit_p_ksp_mg_levels_ksp_type richard
 /// smoothed prolongator with four columns per aggregate spreads over `S`'s wide stencil and cost
 /// more, in its product and in every V-cycle, than its fewer V-cycles saved. Squaring the graph
 /// at every level (`square_graph 10`; PETSc's default squares the finest only) coarsens faster:
-/// 0.84× the time per step at 0.005 (53.5 against 60.0 V-cycles), 0.92× at 0.01 and the same at
+/// 0.86–0.88× the time per step at 0.005 (53.5 against 60.0 V-cycles), 0.90–0.95× at 0.01, the same at
 /// 0.02, at density ratio 10⁴ and in the viscous `hydrostatic` tank, in two pairs of `bench`
 /// rows each (de8611f; in 3D it changed nothing).
 ///
@@ -147,6 +146,8 @@ pub struct MixedKsp {
     split: SplitCsrArrays,
     /// The four field blocks of this rank's rows in a distributed PCFIELDSPLIT solve.
     blocks: [SplitCsrArrays; 4],
+    /// This rank's rows of the distributed `user` Schur preconditioner.
+    schur_split: SplitCsrArrays,
     /// Rebuild the preconditioner every `pc_lag` solves (1: every solve).
     pc_lag: usize,
     /// The KSP and preconditioner kept for the next solves under `pc_lag > 1`.
@@ -204,6 +205,7 @@ impl MixedKsp {
             schur_arrays: CsrArrays::default(),
             split: SplitCsrArrays::default(),
             blocks: Default::default(),
+            schur_split: SplitCsrArrays::default(),
             pc_lag: petsc.pc_lag.unwrap_or(1).max(1),
             kept: None,
         })
@@ -553,13 +555,22 @@ impl MixedKsp {
         let ksp = Ksp::create()?;
         let schur = numbering.schur_rows();
         let tolerances = (self.rtol, self.max_iterations);
+        let schur_split = &mut self.schur_split;
         let _schur_pre = Self::set_up(tolerances, &ksp, &a, &a, &fields, || {
             if sys.schur.block_rows() != sys.n_q {
                 return Err(PetscError::wrapper(
                     "-pc_fieldsplit_schur_precondition user asks for mphflow's S, but this mixed system was built without it",
                 ));
             }
-            let s = Mat::from_block_rows(&sys.schur, &schur, true)?;
+            // over mphflow's arrays unless `-mat_type` names a format, as on one process
+            let s = if mat_type_set {
+                Mat::from_block_rows(&sys.schur, &schur, true)?
+            } else {
+                schur_split.refill(&sys.schur, &schur)?;
+                let s = Mat::over_split_arrays(schur_split)?;
+                s.mark_spd()?;
+                s
+            };
             if super::lattice_near_null(sys.dim == 2)? {
                 // this rank's rows of every mode (the same count on every rank, each call
                 // below is collective), orthonormalised over the ranks by the Mat
