@@ -157,8 +157,9 @@ pub struct MixedKsp {
 /// A set-up KSP kept for later solves of a system with the same field sizes (`pc_lag`).
 struct KeptSetup {
     ksp: Ksp,
-    /// The assembled Pmat the preconditioner was built from, over [`MixedKsp::arrays`]; those
-    /// are not refilled while it lives.
+    /// The assembled Pmat the preconditioner was built from, over [`MixedKsp::field_arrays`]
+    /// (or [`MixedKsp::arrays`]), with `S` over [`MixedKsp::schur_arrays`]; those are not
+    /// refilled while it lives.
     pmat: Mat,
     /// The splits' index sets and `user` Schur matrix, alive as long as the PC that holds them.
     _fields: (IndexSet, IndexSet),

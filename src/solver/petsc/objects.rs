@@ -1369,11 +1369,17 @@ mod tests {
                 found.extend(entries(b, o));
             }
             found.sort_by_key(|e| (e.0, e.1));
+            // the dense pattern's stored entries, row by row
+            let expected: Vec<(usize, usize, f64)> = cells[..n * n]
+                .iter()
+                .enumerate()
+                .filter_map(|(k, v)| v.map(|v| (k / n, k % n, v)))
+                .collect();
+            prop_assert_eq!(&found, &expected);
             let mut whole = CsrArrays::default();
             whole.refill(&a).unwrap();
-            let expected = entries(&whole, (0, 0));
-            prop_assert_eq!(&found, &expected);
-            prop_assert_eq!(expected.len(), a.values.len());
+            prop_assert_eq!(whole.n_cols, n);
+            prop_assert_eq!(&entries(&whole, (0, 0)), &expected);
         }
     }
 
