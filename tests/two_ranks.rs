@@ -997,7 +997,8 @@ fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
 }
 
 /// A distributed `S` gets the lattice's pressure modes in 2D as on one process (each rank its
-/// own rows, orthonormalised over both), with plain aggregation, as `-ksp_view` shows, and
+/// own rows, orthonormalised over both), with plain aggregation on a graph squared at every
+/// level, as `-ksp_view` shows, and
 /// `-mphflow_near_null none` leaves them out.
 #[test]
 fn a_distributed_s_gets_the_lattice_modes_in_2d() {
@@ -1022,28 +1023,26 @@ fn a_distributed_s_gets_the_lattice_modes_in_2d() {
             "-ksp_view",
         ];
         args.extend_from_slice(extra);
-        let r = within_deadline(
-            on_two_ranks(&args)
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .unwrap(),
-        );
+        let r = ran(&mut on_two_ranks(&args));
         let view = format!(
             "{}{}",
             String::from_utf8_lossy(&r.stdout),
             String::from_utf8_lossy(&r.stderr)
         );
-        assert!(r.status.success(), "{extra:?}: {view}");
         assert!(view.contains("from user provided matrix"), "{view}");
         assert_eq!(
             view.contains("has attached near null space"),
             modes,
             "{extra:?}: {view}"
         );
-        let steps = if modes { 0 } else { 1 };
+        // LATTICE_AGGREGATION with the modes, GAMG's own without
+        let (steps, squared) = if modes { (0, 10) } else { (1, 1) };
         assert!(
             view.contains(&format!("Number smoothing steps {steps}\n")),
+            "{extra:?}: {view}"
+        );
+        assert!(
+            view.contains(&format!("Number of levels to square graph {squared}\n")),
             "{extra:?}: {view}"
         );
     }

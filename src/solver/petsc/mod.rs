@@ -418,16 +418,15 @@ impl SchurSolve for SchurKsp {
         }
     }
 
-    /// Orthonormalised and kept for the next [`SchurSolve::setup`], under
-    /// `-mphflow_near_null lattice` only.
+    /// Kept for the next [`SchurSolve::setup`], under `-mphflow_near_null lattice` only; the
+    /// Mat orthonormalises them ([`Mat::set_near_null_space`]).
     fn set_near_null_space(&mut self, vectors: &[f64], count: usize) {
         let (kept, n) = &mut self.near_null;
         kept.clear();
         *n = 0;
         if self.lattice_near_null && count > 0 && vectors.len().is_multiple_of(count) {
             kept.extend_from_slice(vectors);
-            *n = crate::system::pressure_coupling::orthonormalise(kept, vectors.len() / count);
-            kept.truncate(*n * (vectors.len() / count));
+            *n = count;
         }
     }
 
