@@ -710,6 +710,82 @@ mod petsc_cli {
         }
     }
 
+    /// The default starts each solve's `q` from the last step's pressure as well
+    /// (`CarriedPressure`): on `bubble_rise` at spacing 0.01 over 10 steps it took 336 V-cycles
+    /// where `-mphflow_pressure_start consistent` took 473, to the same answer (both to rtol
+    /// 1e-6), with H falling alike; an unknown value is refused naming the option.
+    #[test]
+    fn the_carried_pressure_start_saves_v_cycles_and_changes_no_answer() {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/cases/bubble_rise.toml");
+        let out = dir.path().join("run");
+        let run = |options: &[&str]| {
+            let mut args = vec![
+                "run",
+                scene,
+                "--out",
+                out.to_str().unwrap(),
+                "--force",
+                "-q",
+                "--set",
+                "spacing=0.01",
+                "--end-time",
+                "1.00001e-3",
+            ];
+            args.extend_from_slice(options);
+            let (ok, _, err) = mphflow(&args);
+            assert!(ok, "{options:?}: {err}");
+            let mut csv = csv::Reader::from_path(out.join("diagnostics.csv")).unwrap();
+            let header = csv.headers().unwrap().clone();
+            let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+            let rows: Vec<Vec<f64>> = csv
+                .records()
+                .map(|r| {
+                    r.unwrap()
+                        .iter()
+                        .map(|v| v.parse().unwrap_or(f64::NAN))
+                        .collect()
+                })
+                .collect();
+            assert_eq!(rows.len(), 10, "{options:?}");
+            let v_cycles: f64 = rows.iter().map(|r| r[col("solver_inner_iterations")]).sum();
+            let h: Vec<f64> = rows.iter().map(|r| r[col("total_h")]).collect();
+            (v_cycles, h, rows[9][col("kinetic")])
+        };
+        let (carried, h_carried, ke_carried) = run(&[]);
+        let (consistent, h_consistent, ke_consistent) =
+            run(&["-mphflow_pressure_start", "consistent"]);
+        assert!(
+            carried < 0.85 * consistent,
+            "V-cycles: carried start {carried}, consistent {consistent}"
+        );
+        let dke = (ke_carried - ke_consistent).abs() / ke_consistent;
+        assert!(
+            dke < 1e-5,
+            "kinetic energy after 10 steps differs by {dke:e}"
+        );
+        for h in [&h_carried, &h_consistent] {
+            assert!(h.windows(2).all(|w| w[1] <= w[0]), "H rose: {h:?}");
+        }
+        let (ok, _, err) = mphflow(&[
+            "run",
+            scene,
+            "--out",
+            out.to_str().unwrap(),
+            "--force",
+            "-q",
+            "--end-time",
+            "1e-4",
+            "-mphflow_pressure_start",
+            "carry",
+        ]);
+        assert!(
+            !ok && err.contains("-mphflow_pressure_start carry: unknown value")
+                && err.contains("use carried"),
+            "{err}"
+        );
+    }
+
     /// `--dump-system` in the mixed formulation also writes the mixed system with the index
     /// sets of `u` and `p`, and `examples/fieldsplit_mixed.py` (petsc4py, installed by
     /// scripts/setup) solves it offline with a Schur fieldsplit.

@@ -281,11 +281,13 @@ impl Folder {
                 assert!(o.status.success(), "{}", stderr(&o));
                 if still_running {
                     assert_eq!(second.status.code(), Some(1), "{}", stderr(&second));
-                    assert!(
-                        stderr(&second).contains(&format!("mphflow process {pid}")),
-                        "{}",
-                        stderr(&second)
-                    );
+                    // A holder that is finishing removes run.lock before it releases the lock
+                    // (the other order could delete a new holder's PID), so a second run in that
+                    // window meets the lock without a PID to name; `first` still runs its exit.
+                    let named = stderr(&second).contains(&format!("mphflow process {pid}"));
+                    let finishing = stderr(&second)
+                        .contains("is in use by another process (it holds the folder's lock)");
+                    assert!(named || finishing, "{}", stderr(&second));
                 }
                 assert_eq!(self.steps().len(), STEPS);
             }

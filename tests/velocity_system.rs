@@ -326,3 +326,116 @@ fn mixed_system_eliminates_2d_density_ratio_1000() {
 fn mixed_system_eliminates_3d_density_ratio_1000_moving_walls() {
     check_mixed_eliminates::<3>(&scene_text(3, true, Some("[0.0, 0.0, 0.2]")));
 }
+
+/// Solves each step's mixed system exactly, starting from the carried pressure, and records the
+/// start's residual against that of the start consistent with `uⁿ` alone.
+struct CarryingDense(std::sync::Arc<std::sync::Mutex<Vec<(f64, f64)>>>);
+
+impl LinearSolver for CarryingDense {
+    fn name(&self) -> String {
+        "dense-mixed-carrying".into()
+    }
+    fn needs_pressure_coupling(&self) -> bool {
+        true
+    }
+    fn solves_mixed(&self) -> bool {
+        true
+    }
+    fn carries_pressure(&self) -> bool {
+        true
+    }
+    fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
+        Err(SolverError::Backend("mixed only".into()))
+    }
+    fn solve_mixed(
+        &mut self,
+        sys: &MixedSystem,
+        y: &mut [f64],
+    ) -> Result<SolveReport, SolverError> {
+        // the carried start moves q only: the consistent one is rebuilt from its velocities
+        let mut u = vec![0.0; sys.n_u];
+        sys.velocities(y, &mut u);
+        let mut consistent = vec![];
+        sys.scaled_guess(&u, &mut consistent);
+        self.0
+            .lock()
+            .unwrap()
+            .push((sys.relative_residual(y), sys.relative_residual(&consistent)));
+        DenseMixed.solve_mixed(sys, y)
+    }
+}
+
+/// The carried start (`CarriedPressure`) lies on a line through the consistent start, at least
+/// residual: never further from the answer than the consistent start, and, where sound waves
+/// carry the pressure (`κ Δt / λ = 0.1` here, as in the bubble scenes), at least ten times
+/// closer from the third step on (measured: 30–150×). What it carries is the pressure of
+/// method.md §4 that the solve left.
+fn check_carried_start<const D: usize>(text: &str) {
+    let starts = std::sync::Arc::new(std::sync::Mutex::new(vec![]));
+    let mut sim = Simulation::<D>::new(
+        scene(text),
+        Box::new(CarryingDense(starts.clone())),
+        SimulationOptions::default(),
+    );
+    for _ in 0..6 {
+        sim.step().unwrap();
+    }
+    let starts = starts.lock().unwrap().clone();
+    eprintln!("{D}D starts (carried, consistent): {starts:?}");
+    assert_eq!(
+        starts[0].0, starts[0].1,
+        "{D}D: nothing is carried into step 1"
+    );
+    for (n, &(carried, consistent)) in starts.iter().enumerate() {
+        assert!(
+            carried <= consistent * (1.0 + 1e-9),
+            "{D}D step {}: the carried start's residual {carried:e} exceeds the consistent one's {consistent:e}",
+            n + 1
+        );
+    }
+    for (n, &(carried, consistent)) in starts.iter().enumerate().skip(2) {
+        assert!(
+            carried < 0.1 * consistent,
+            "{D}D step {}: the carried start's residual {carried:e} is not below a tenth of the consistent one's {consistent:e}",
+            n + 1
+        );
+    }
+    // Ψ_k = q_k + p'_k of the last solve is the pressure the step leaves (method.md §4)
+    let pressure = sim.pressure();
+    let scale = pressure.iter().fold(0.0f64, |m, p| m.max(p.abs()));
+    let carried: Vec<usize> = sim.mixed.particle.iter().map(|&k| k as usize).collect();
+    assert!(
+        carried.len() > sim.particles.n_fluid,
+        "{D}D: walls carry pressure too"
+    );
+    for &k in &carried {
+        let psi = sim
+            .carried_pressure()
+            .get(k)
+            .expect("every carrier is kept");
+        assert!(
+            (psi - pressure[k]).abs() <= 1e-9 * scale,
+            "{D}D particle {k}: carried {psi:e}, pressure {:e}",
+            pressure[k]
+        );
+    }
+}
+
+/// [`scene_text`] nearly incompressible: `λ Δt / (ρ l²) = 100` (`bubble_rise`: 250 at spacing
+/// 0.02), `κ Δt / λ = 0.1` as before.
+fn stiff(text: String) -> String {
+    text.replace("bulk_modulus = 1.0e5", "bulk_modulus = 1.0e8")
+        .replace("bulk_viscosity = 1.0e3", "bulk_viscosity = 1.0e6")
+        .replace("bulk_modulus = 1.0e3", "bulk_modulus = 1.0e6")
+        .replace("bulk_viscosity = 1.0e1", "bulk_viscosity = 1.0e4")
+}
+
+#[test]
+fn the_carried_start_is_never_further_2d_density_ratio_1000_moving_walls() {
+    check_carried_start::<2>(&stiff(scene_text(2, true, Some("[0.5, 0.0]"))));
+}
+
+#[test]
+fn the_carried_start_is_never_further_3d_density_ratio_1000() {
+    check_carried_start::<3>(&stiff(scene_text(3, true, None)));
+}

@@ -284,6 +284,14 @@ impl<const D: usize> StepDistribution<D> for RankShare<D> {
         false
     }
 
+    fn carries_pressure(&self) -> bool {
+        #[cfg(feature = "petsc")]
+        if let RankSolver::PetscMixed(ksp) = &self.solver {
+            return crate::solver::LinearSolver::carries_pressure(&**ksp);
+        }
+        false
+    }
+
     #[cfg_attr(not(feature = "petsc"), allow(unused_variables))]
     fn solve_mixed(
         &mut self,

@@ -86,6 +86,11 @@ pub trait LinearSolver {
     fn solves_mixed(&self) -> bool {
         false
     }
+    /// Whether the step starts the mixed solve's `q` from the last step's pressure as well
+    /// ([`crate::system::CarriedPressure`]), not only from the `q` consistent with `uⁿ`.
+    fn carries_pressure(&self) -> bool {
+        false
+    }
     /// Solves the scaled mixed system ([`MixedSystem`]) with `y` holding the scaled initial
     /// guess on entry and the scaled solution on exit. Only the PETSc backend can.
     fn solve_mixed(

@@ -169,6 +169,14 @@ impl<const D: usize> Simulation<D> {
         let solved = if mixed {
             self.mixed
                 .scaled_guess(&self.solution, &mut self.mixed_solution);
+            // q from the last step's pressure too (CarriedPressure's doc)
+            let carry = self
+                .distribution
+                .as_ref()
+                .map_or(self.solver.carries_pressure(), |d| d.carries_pressure());
+            if carry {
+                self.carried_pressure_stage(step, false)?;
+            }
             let distributed = self.distribution.is_some();
             let r = if distributed {
                 // a rank with a non-finite system would stop before the solve's collectives
@@ -186,6 +194,9 @@ impl<const D: usize> Simulation<D> {
             };
             self.mixed
                 .velocities(&self.mixed_solution, &mut self.solution);
+            if carry && r.as_ref().is_ok_and(|r| r.converged) {
+                self.carried_pressure_stage(step, true)?;
+            }
             r
         } else if self.distribution.is_some() {
             // a rank with a non-finite system would stop before the solve's collectives
@@ -417,5 +428,38 @@ impl<const D: usize> Simulation<D> {
             position: format!("{:?}", p.x[first].as_slice()),
             particles: bad,
         })
+    }
+
+    /// The mixed solve's start from the last step's pressure (`keep == false`, before the
+    /// solve), or keeping this step's pressure for the next (after a converged solve): see
+    /// [`crate::system::CarriedPressure`]. Collective in a distributed step.
+    fn carried_pressure_stage(&mut self, step: usize, keep: bool) -> Result<(), StepError> {
+        let dist = self.distribution.as_ref();
+        let ids = dist.map(|d| d.global_ids());
+        let ghosts = dist.map(|d| d.ghosts());
+        let (assembler, p, mats) = (&self.assembler, &self.particles, &self.materials);
+        let explicit = |k: usize| assembler.row_pressure(k, p, mats, Coupling::InPressureRows);
+        let id = |k: usize| ids.map_or(k, |ids| ids[k] as usize);
+        let owned = |k: usize| ghosts.is_none_or(|g| !g[k]);
+        if keep {
+            self.carried_pressure
+                .keep(&self.mixed, &self.mixed_solution, explicit, id, owned);
+            return Ok(());
+        }
+        let sum = |dots: [f64; 2]| match dist {
+            Some(d) => d.sum(&dots).map(|s| [s[0], s[1]]),
+            None => Ok(dots),
+        };
+        self.carried_pressure
+            .start(
+                &self.mixed,
+                explicit,
+                id,
+                owned,
+                sum,
+                &mut self.mixed_solution,
+            )
+            .map_err(|message| StepError::Distribution { step, message })?;
+        Ok(())
     }
 }

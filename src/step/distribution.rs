@@ -59,6 +59,11 @@ pub trait StepDistribution<const D: usize> {
     fn solves_mixed(&self) -> bool {
         false
     }
+    /// Whether the mixed solve starts `q` from the last step's pressure as well
+    /// (`crate::solver::LinearSolver::carries_pressure`).
+    fn carries_pressure(&self) -> bool {
+        false
+    }
     /// Solves the owned rows of the rank-local scaled mixed system `sys` over all ranks (its
     /// ghosts' scales exchanged). `y` holds the scaled unknowns: the initial guess, then the
     /// answer in the owned rows, and the ghosts' velocity unknowns from their owners.

@@ -113,6 +113,11 @@ impl<const D: usize> Simulation<D> {
             .reduce(|| 0.0, f64::max)
     }
 
+    /// The pressure the last mixed solve left for the next one's start.
+    pub fn carried_pressure(&self) -> &crate::system::CarriedPressure {
+        &self.carried_pressure
+    }
+
     /// Pressure `P_k = λ_k D_k(u) + κ_k ε_k⁺` of every particle with the current velocities and
     /// neighbour lists (method.md §4). With a separate elastic kernel the elastic part is the
     /// pair forces' virial ([`elastic::virial_pressure`]), which also holds the stabiliser's.

@@ -18,7 +18,7 @@ use crate::particles::{MaterialTable, Particles};
 use crate::scene::fill::fill;
 use crate::scene::Scene;
 use crate::solver::LinearSolver;
-use crate::system::{EnergyFlows, MixedSystem, VelocityAssembler, VelocitySystem};
+use crate::system::{CarriedPressure, EnergyFlows, MixedSystem, VelocityAssembler, VelocitySystem};
 use crate::Vector;
 
 /// The [`StepState`] of a simulation, borrowed field by field (so that its effect list can be
@@ -127,6 +127,8 @@ pub struct Simulation<const D: usize> {
     pub mixed: MixedSystem,
     /// Its scaled solution.
     mixed_solution: Vec<f64>,
+    /// The pressure of the last mixed solve, the next one's start for `q`.
+    carried_pressure: CarriedPressure,
     /// `A U` scratch of the energy flows.
     product: Vec<f64>,
     /// This rank's part in a distributed run ([`Simulation::distributed`]); `None` on one rank.
@@ -195,6 +197,7 @@ impl<const D: usize> Simulation<D> {
             solution: vec![],
             mixed: MixedSystem::default(),
             mixed_solution: vec![],
+            carried_pressure: CarriedPressure::default(),
             product: vec![],
             distribution: None,
             scene_counts: None,

@@ -281,6 +281,24 @@ impl<const D: usize> VelocityAssembler<D> {
             });
     }
 
+    /// `p_k` as the velocity rows' `−(C p)_i` sees it (method.md §3.2): without the wall part
+    /// `λ_k d_k^w` under [`Coupling::InPressureRows`], whose pressure rows carry it. Needs
+    /// [`Self::explicit_pressure`] (and [`Self::wall_pressure`]) first.
+    pub fn row_pressure(
+        &self,
+        kk: usize,
+        p: &Particles<D>,
+        mats: &MaterialTable,
+        coupling: Coupling,
+    ) -> f64 {
+        let pk = self.explicit_pressure[kk];
+        if coupling == Coupling::Assembled || self.wall_divergence.is_empty() {
+            pk
+        } else {
+            pk - mats.bulk_viscosity[p.type_id[kk] as usize] * self.wall_divergence[kk]
+        }
+    }
+
     /// Adds inertia `M`, pressure coupling `C Λ Cᵀ` and the right-hand side
     /// `ρ_i/Δt u*_i - (C p)_i` (method.md §3.2). Needs [`Self::explicit_pressure`] (and
     /// [`Self::wall_pressure`]) first. With [`Coupling::InPressureRows`] (the `u` block of the
@@ -304,16 +322,8 @@ impl<const D: usize> VelocityAssembler<D> {
         let c_self = &self.c_self;
         let metric = &self.divergence;
         sys.divergence.clone_from(metric);
-        let pk = &self.explicit_pressure;
         let dw = &self.wall_divergence;
-        // p_k without λ_k d_k^w when the pressure rows carry it (mixed form)
-        let p_of = |kk: usize| {
-            if couple || dw.is_empty() {
-                pk[kk]
-            } else {
-                pk[kk] - mats.bulk_viscosity[p.type_id[kk] as usize] * dw[kk]
-            }
-        };
+        let p_of = |kk: usize| self.row_pressure(kk, p, mats, coupling);
         // With the isotropic measure only the λ part λ_k d_k^w of p_k acts through L_k C; the
         // elastic part κ ε⁺ stays the gradient of U_el (plain C).
         let split = !metric.is_plain() && couple && !dw.is_empty();

@@ -505,3 +505,137 @@ impl MixedSystem {
         }
     }
 }
+
+/// The pressure `Ψ_k = λ_k D_k(u) + κ_k ε_k⁺` (method.md §3.1) of each pressure carrier after
+/// the last mixed solve, by global particle id, and the start of the next solve's `q` from it.
+///
+/// Decision (issue 15): method.md §3.4 starts the velocities from `uⁿ`; the mixed form also
+/// needs a start for `q`, and two predictors offer one:
+/// - **`D` persists**: [`MixedSystem::scaled_guess`]'s `q = Λ (Cᵀ uⁿ + d^w)`, consistent with
+///   `uⁿ`. Its velocity rows then hold `A (uⁿ⁺¹ − uⁿ)`, whose `C Λ Cᵀ` part grows 4× per
+///   halving of the spacing at a fixed Δt: at `bubble_rise` spacing 0.01 this start was 5.7
+///   times further from the answer than zero (‖r₀‖ / ‖b‖).
+/// - **`Ψ` persists**: `q_k = Ψ_kⁿ − p'_kⁿ⁺¹`, with `p'_k` the explicit part of the pressure
+///   (`κ ε⁺` and the effects' explicit pressures, without the walls' `λ d^w`:
+///   [`super::VelocityAssembler::row_pressure`]). Where sound waves carry the pressure (the
+///   bubble scenes, `κ Δt / λ = 0.1`) the pressure changes little from step to step while
+///   its split between `q` and `κ ε⁺` moves; there this start was 18 times closer. In a creeping
+///   tank (`hydrostatic`, `κ Δt / λ = 1`) the strain grows by `Δt D` every step, `D` persists
+///   and `Ψ` does not, and the first start was the better one, 30 times.
+///
+/// So the solve starts from the point on the line through both starts with the least scaled
+/// residual `‖Dₛ(b − 𝒜 y)‖`, the norm the solve's stopping test uses (two products with `𝒜`;
+/// over ranks, the two dot products are summed so that every rank takes the same point). A
+/// carrier without a `Ψ_kⁿ` (it just became one, or moved to another rank) keeps the first
+/// start in both. It is a start only: the answer is the same to the solve's tolerance. A run
+/// resumed from a checkpoint, which does not hold `Ψ`, starts its first step from the first.
+#[derive(Debug, Clone, Default)]
+pub struct CarriedPressure {
+    /// `Ψ` by global particle id; NaN where the last solve had no (owned) carrier.
+    psi: Vec<f64>,
+    /// The difference of the two starts, and residual scratch.
+    step: Vec<f64>,
+    residual: Vec<f64>,
+    product: Vec<f64>,
+}
+
+impl CarriedPressure {
+    /// `Ψ` of the particle with global id `id` after the last solve, if it was a carrier there.
+    pub fn get(&self, id: usize) -> Option<f64> {
+        self.psi.get(id).copied().filter(|v| v.is_finite())
+    }
+
+    /// Moves the scaled start `y` (from [`MixedSystem::scaled_guess`]) along the line towards
+    /// the carried start, `q_k = Ψ_k − p'_k` wherever carrier `k` (a local particle, global id
+    /// `id(k)`) has a `Ψ`, to the point of least residual; `explicit(k)` is `p'_k` of this step.
+    /// The residual counts the rows of the particles that `counted(k)`; `sum` adds the two dot
+    /// products over ranks (on one process, returns them). Returns the step taken along the
+    /// line (0: the first start, 1: the carried one), or `None` where nothing was carried.
+    pub fn start<E>(
+        &mut self,
+        sys: &MixedSystem,
+        explicit: impl Fn(usize) -> f64 + Sync,
+        id: impl Fn(usize) -> usize + Sync,
+        counted: impl Fn(usize) -> bool + Sync,
+        sum: impl FnOnce([f64; 2]) -> Result<[f64; 2], E>,
+        y: &mut [f64],
+    ) -> Result<Option<f64>, E> {
+        if self.psi.is_empty() {
+            return Ok(None);
+        }
+        let n = sys.unknowns();
+        let (n_u, dim) = (sys.n_u, sys.dim);
+        // δ = carried − first, in the q rows only
+        self.step.clear();
+        self.step.resize(n, 0.0);
+        let psi = &self.psi;
+        self.step[n_u..]
+            .par_iter_mut()
+            .zip(&y[n_u..])
+            .zip(&sys.particle)
+            .zip(&sys.scale[n_u..])
+            .for_each(|(((d, yq), &k), s)| {
+                let k = k as usize;
+                if let Some(v) = psi.get(id(k)).filter(|v| v.is_finite()) {
+                    *d = (v - explicit(k)) / s - yq;
+                }
+            });
+        // r = b − 𝒜 y and 𝒜 δ; ‖r − α 𝒜 δ‖ is least at α = ⟨r, 𝒜δ⟩ / ⟨𝒜δ, 𝒜δ⟩
+        self.residual.resize(n, 0.0);
+        self.product.resize(n, 0.0);
+        sys.mul_vec(y, &mut self.residual);
+        sys.mul_vec(&self.step, &mut self.product);
+        let row_counted = |row: usize| {
+            let k = if row < n_u {
+                row / dim
+            } else {
+                sys.particle[row - n_u] as usize
+            };
+            counted(k)
+        };
+        let (r_ad, ad_ad) = (0..n)
+            .into_par_iter()
+            .with_min_len(4096)
+            .filter(|&row| row_counted(row))
+            .map(|row| {
+                let (r, ad) = (sys.rhs[row] - self.residual[row], self.product[row]);
+                (r * ad, ad * ad)
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let [r_ad, ad_ad] = sum([r_ad, ad_ad])?;
+        if !(ad_ad.is_finite() && ad_ad > 0.0 && r_ad.is_finite()) {
+            return Ok(None);
+        }
+        let alpha = r_ad / ad_ad;
+        y[n_u..]
+            .par_iter_mut()
+            .zip(&self.step[n_u..])
+            .for_each(|(yq, d)| *yq += alpha * d);
+        Ok(Some(alpha))
+    }
+
+    /// Keeps `Ψ_k = q_k + p'_k` of the scaled answer `y` for every carrier `k` that `solved(k)`
+    /// (one rank's own carriers; on one process all), by global id `id(k)`, and forgets the rest.
+    pub fn keep(
+        &mut self,
+        sys: &MixedSystem,
+        y: &[f64],
+        explicit: impl Fn(usize) -> f64,
+        id: impl Fn(usize) -> usize,
+        solved: impl Fn(usize) -> bool,
+    ) {
+        self.psi.fill(f64::NAN);
+        let scale = &sys.scale[sys.n_u..];
+        for ((yq, &k), s) in y[sys.n_u..].iter().zip(&sys.particle).zip(scale) {
+            let k = k as usize;
+            if !solved(k) {
+                continue;
+            }
+            let g = id(k);
+            if g >= self.psi.len() {
+                self.psi.resize(g + 1, f64::NAN);
+            }
+            self.psi[g] = yq * s + explicit(k);
+        }
+    }
+}

@@ -17,7 +17,7 @@ pub use divergence::DivergenceMetric;
 pub use energy_flows::{
     counted_energy_flows, pairwise_energy_flows, step_energy_flows, EnergyFlows,
 };
-pub use mixed::MixedSystem;
+pub use mixed::{CarriedPressure, MixedSystem};
 pub use pressure_coupling::PressureCoupling;
 use rayon::prelude::*;
 

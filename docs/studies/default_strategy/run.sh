@@ -8,11 +8,13 @@ here=$(cd "$(dirname "$0")" && pwd)
 bin=${1:-"$here/../../../target/release/mphflow"}
 cases="$here/../../../cases"
 uptime | tee "$here/load.txt"
-# `previous`: the default of 482820d (no lattice modes, smoothed aggregation)
+# `consistent`: the default without the carried pressure start (q = Λ(Cᵀuⁿ + d^w) alone, as
+# up to 3a593ac). Every spacing runs the same 10 steps, the same simulated time at this fixed
+# Δt, so that the work per step compares across spacings (the counts change as the flow starts).
 strategies=(--strategy native --strategy 'pressure-schur=native preconditioner=pressure-schur'
             --strategy 'default='
-            --strategy 'previous=-mphflow_near_null none -fieldsplit_p_ksp_pc_gamg_agg_nsmooths 1')
-for s in "0.02 20" "0.01 10" "0.005 3"; do
+            --strategy 'consistent=-mphflow_pressure_start consistent')
+for s in "0.02 10" "0.01 10" "0.005 10"; do
   set -- $s
   "$bin" bench "$cases/bubble_rise.toml" --set spacing=$1 --steps $2 "${strategies[@]}" \
     --csv "$here/bench_$1.csv" | grep '^|' > "$here/bench_$1.md"

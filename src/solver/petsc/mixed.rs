@@ -132,6 +132,9 @@ pub struct MixedKsp {
     /// then [`BOOMERAMG_DEFAULTS`]) still to be decided, at the first solve, which knows the
     /// dimension.
     first_solve_pending: bool,
+    /// `-mphflow_pressure_start` ([`super::PRESSURE_START_OPTION`]): whether the step starts `q`
+    /// from the last step's pressure as well.
+    carries_pressure: bool,
     /// PETSc's copy of the matrix, refilled at every preconditioner build (the Mat over it
     /// lives as long as that preconditioner), under a PC other than PCFIELDSPLIT.
     arrays: CsrArrays,
@@ -196,7 +199,9 @@ impl MixedKsp {
             // an unknown -mphflow_near_null value is an error before the first step
             super::lattice_near_null(true)?;
         }
+        let carries_pressure = super::pressure_start_carried()?;
         Ok(MixedKsp {
+            carries_pressure,
             rtol: settings.rtol,
             max_iterations: settings.max_iterations,
             first_solve_pending: pc_is_fieldsplit,
@@ -707,6 +712,10 @@ impl LinearSolver for MixedKsp {
 
     fn solves_mixed(&self) -> bool {
         true
+    }
+
+    fn carries_pressure(&self) -> bool {
+        self.carries_pressure
     }
 
     fn needs_schur_matrix(&self) -> bool {

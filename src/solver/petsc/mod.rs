@@ -334,6 +334,26 @@ pub fn lattice_near_null(unset: bool) -> Result<bool, PetscError> {
     }
 }
 
+/// mphflow's own entry in PETSc's options database for the mixed form's start:
+/// `-mphflow_pressure_start carried` (unset: the default) starts each solve's `q` on the line
+/// between the `q` consistent with `uⁿ` and the last step's pressure, at the point of least
+/// residual; `consistent` starts from the first alone, as before issue 15's carried start
+/// ([`crate::system::CarriedPressure`] says why and what it saves).
+pub const PRESSURE_START_OPTION: &str = "-mphflow_pressure_start";
+
+/// Whether [`PRESSURE_START_OPTION`] asks for the carried start; an unknown value is an error
+/// naming the option and its values. Needs [`initialize`] first.
+pub fn pressure_start_carried() -> Result<bool, PetscError> {
+    match runtime::option_value(PRESSURE_START_OPTION)?.as_deref() {
+        None | Some("carried") => Ok(true),
+        Some("consistent") => Ok(false),
+        Some(other) => Err(PetscError::wrapper(format!(
+            "{PRESSURE_START_OPTION} {}: unknown value; use carried (q from the last step's pressure as well, the default) or consistent (q = Λ(Cᵀuⁿ + d^w) alone)",
+            if other.is_empty() { "with no value" } else { other }
+        ))),
+    }
+}
+
 /// PETSc's `PETSC_ERR_MEM` (petscerror.h): unable to allocate requested memory.
 const PETSC_ERR_MEM: i32 = 55;
 
