@@ -593,16 +593,15 @@ impl CarriedPressure {
             };
             counted(k)
         };
-        let (r_ad, ad_ad) = (0..n)
-            .into_par_iter()
-            .with_min_len(4096)
-            .filter(|&row| row_counted(row))
-            .map(|row| {
-                let (r, ad) = (sys.rhs[row] - self.residual[row], self.product[row]);
-                (r * ad, ad * ad)
-            })
-            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-        let [r_ad, ad_ad] = sum([r_ad, ad_ad])?;
+        // the same bits for every thread count (crate::reduce)
+        let dots = crate::reduce::sums(n, |row| {
+            if !row_counted(row) {
+                return [0.0; 2];
+            }
+            let (r, ad) = (sys.rhs[row] - self.residual[row], self.product[row]);
+            [r * ad, ad * ad]
+        });
+        let [r_ad, ad_ad] = sum(dots)?;
         if !(ad_ad.is_finite() && ad_ad > 0.0 && r_ad.is_finite()) {
             return Ok(None);
         }
