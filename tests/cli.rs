@@ -389,6 +389,12 @@ mod petsc_cli {
         }
     }
 
+    /// `mphflow run SCENE --out OUT --force -q REST...`.
+    fn forced_run(scene: &str, out: &std::path::Path, rest: &[&str]) -> (bool, String, String) {
+        let out = out.to_str().unwrap();
+        mphflow(&[&["run", scene, "--out", out, "--force", "-q"], rest].concat())
+    }
+
     fn petsc_scene(dir: &std::path::Path) -> String {
         write_scene(
             dir,
@@ -479,18 +485,16 @@ mod petsc_cli {
         // ... and it is that CG's iterations that are counted, not the preonly split's one per
         // application: with Jacobi (GAMG is one exact level on this small scene) and to 1e-10
         // it needs several per outer iteration (14 for 3 when written)
-        let (ok, _, err) = mphflow(&[
-            "run",
+        let (ok, _, err) = forced_run(
             &file,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "-fieldsplit_p_ksp_ksp_rtol",
-            "1e-10",
-            "-fieldsplit_p_ksp_pc_type",
-            "jacobi",
-        ]);
+            &out,
+            &[
+                "-fieldsplit_p_ksp_ksp_rtol",
+                "1e-10",
+                "-fieldsplit_p_ksp_pc_type",
+                "jacobi",
+            ],
+        );
         assert!(ok, "{err}");
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
         let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
@@ -500,19 +504,17 @@ mod petsc_cli {
         );
         assert!(inner >= 3.0 * outer, "outer {outer}, inner {inner}");
         // BoomerAMG on p, one option away, keeps its measured settings (PRESSURE_AMG)
-        let (ok, stdout, err) = mphflow(&[
-            "run",
+        let (ok, stdout, err) = forced_run(
             &file,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "-ksp_view",
-            "-pc_fieldsplit_schur_precondition",
-            "selfp",
-            "-fieldsplit_p_pc_type",
-            "hypre",
-        ]);
+            &out,
+            &[
+                "-ksp_view",
+                "-pc_fieldsplit_schur_precondition",
+                "selfp",
+                "-fieldsplit_p_pc_type",
+                "hypre",
+            ],
+        );
         assert!(ok, "{err}");
         assert_shows(
             &format!("{stdout}{err}"),
@@ -530,45 +532,14 @@ mod petsc_cli {
             row[col("solver_inner_iterations")],
             "{csv}"
         );
-        let (ok, _, err) = mphflow(&[
-            "run",
-            &file,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "-ksp_type",
-            "cg",
-            "-pc_type",
-            "gamg",
-        ]);
+        let (ok, _, err) = forced_run(&file, &out, &["-ksp_type", "cg", "-pc_type", "gamg"]);
         assert!(ok, "{err}");
         let csv = std::fs::read_to_string(out.join("diagnostics.csv")).unwrap();
         assert!(csv.lines().nth(1).unwrap().contains(",cg,gamg,"), "{csv}");
         // the preconditioner is lagged in either formulation
-        let (ok, _, err) = mphflow(&[
-            "run",
-            &file,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "--pc-lag",
-            "5",
-        ]);
+        let (ok, _, err) = forced_run(&file, &out, &["--pc-lag", "5"]);
         assert!(ok, "{err}");
-        let (ok, _, err) = mphflow(&[
-            "run",
-            &file,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "--pc-lag",
-            "5",
-            "--formulation",
-            "velocity",
-        ]);
+        let (ok, _, err) = forced_run(&file, &out, &["--pc-lag", "5", "--formulation", "velocity"]);
         assert!(ok, "{err}");
     }
 
@@ -616,18 +587,16 @@ mod petsc_cli {
             "{csv}"
         );
         // a fieldsplit that is not Schur's runs too (it has no Schur preconditioner to set)
-        let (ok, _, err) = mphflow(&[
-            "run",
+        let (ok, _, err) = forced_run(
             &file,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "--formulation",
-            "mixed",
-            "-pc_fieldsplit_type",
-            "multiplicative",
-        ]);
+            &out,
+            &[
+                "--formulation",
+                "mixed",
+                "-pc_fieldsplit_type",
+                "multiplicative",
+            ],
+        );
         assert!(ok, "{err}");
         // the native backend cannot take it, and says what to do
         let (ok, _, err) = mphflow(&[
@@ -674,17 +643,7 @@ mod petsc_cli {
                 true,
             ),
         ] {
-            let mut args = vec![
-                "run",
-                scene,
-                "--out",
-                out.to_str().unwrap(),
-                "--force",
-                "-q",
-                "-ksp_view",
-            ];
-            args.extend_from_slice(options);
-            let (ok, stdout, err) = mphflow(&args);
+            let (ok, stdout, err) = forced_run(scene, &out, &[&["-ksp_view"], options].concat());
             assert!(ok, "{options:?}: {err}");
             let view = format!("{stdout}{err}");
             assert!(
@@ -720,20 +679,8 @@ mod petsc_cli {
         let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/cases/bubble_rise.toml");
         let out = dir.path().join("run");
         let run = |options: &[&str]| {
-            let mut args = vec![
-                "run",
-                scene,
-                "--out",
-                out.to_str().unwrap(),
-                "--force",
-                "-q",
-                "--set",
-                "spacing=0.01",
-                "--end-time",
-                "1.00001e-3",
-            ];
-            args.extend_from_slice(options);
-            let (ok, _, err) = mphflow(&args);
+            let ten_steps = ["--set", "spacing=0.01", "--end-time", "1.00001e-3"];
+            let (ok, _, err) = forced_run(scene, &out, &[&ten_steps, options].concat());
             assert!(ok, "{options:?}: {err}");
             let mut csv = csv::Reader::from_path(out.join("diagnostics.csv")).unwrap();
             let header = csv.headers().unwrap().clone();
@@ -767,18 +714,11 @@ mod petsc_cli {
         for h in [&h_carried, &h_consistent] {
             assert!(h.windows(2).all(|w| w[1] <= w[0]), "H rose: {h:?}");
         }
-        let (ok, _, err) = mphflow(&[
-            "run",
+        let (ok, _, err) = forced_run(
             scene,
-            "--out",
-            out.to_str().unwrap(),
-            "--force",
-            "-q",
-            "--end-time",
-            "1e-4",
-            "-mphflow_pressure_start",
-            "carry",
-        ]);
+            &out,
+            &["--end-time", "1e-4", "-mphflow_pressure_start", "carry"],
+        );
         assert!(
             !ok && err.contains("-mphflow_pressure_start carry: unknown value")
                 && err.contains("use carried"),

@@ -160,8 +160,12 @@ fn dense_mixed_solution(sys: &MixedSystem) -> Vec<f64> {
     dense_solve(sys.matrix.to_dense(), sys.rhs.clone(), sys.unknowns())
 }
 
-/// Drives a simulation through the mixed formulation, solving each step's mixed system exactly.
-struct DenseMixed;
+/// Each step's start (scaled residual, and that of the start consistent with `uⁿ` alone).
+type Starts = std::sync::Arc<std::sync::Mutex<Vec<(f64, f64)>>>;
+
+/// Drives a simulation through the mixed formulation, solving each step's mixed system exactly;
+/// with `Some(starts)` it starts `q` from the carried pressure and records each start there.
+struct DenseMixed(Option<Starts>);
 
 impl LinearSolver for DenseMixed {
     fn name(&self) -> String {
@@ -173,6 +177,9 @@ impl LinearSolver for DenseMixed {
     fn solves_mixed(&self) -> bool {
         true
     }
+    fn carries_pressure(&self) -> bool {
+        self.0.is_some()
+    }
     fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
         Err(SolverError::Backend("mixed only".into()))
     }
@@ -181,6 +188,17 @@ impl LinearSolver for DenseMixed {
         sys: &MixedSystem,
         y: &mut [f64],
     ) -> Result<SolveReport, SolverError> {
+        if let Some(starts) = &self.0 {
+            // the carried start moves q only: the consistent one is rebuilt from its velocities
+            let mut u = vec![0.0; sys.n_u];
+            sys.velocities(y, &mut u);
+            let mut consistent = vec![];
+            sys.scaled_guess(&u, &mut consistent);
+            starts
+                .lock()
+                .unwrap()
+                .push((sys.relative_residual(y), sys.relative_residual(&consistent)));
+        }
         y.copy_from_slice(&dense_mixed_solution(sys));
         Ok(SolveReport {
             iterations: 1,
@@ -206,7 +224,7 @@ fn check_mixed_eliminates<const D: usize>(text: &str) {
     let mut velocity_form = sim::<D>(scene(text), 1e-12, SimulationOptions::default());
     let mut sim = Simulation::<D>::new(
         scene(text),
-        Box::new(DenseMixed),
+        Box::new(DenseMixed(None)),
         SimulationOptions::default(),
     );
     velocity_form.step().unwrap();
@@ -327,54 +345,16 @@ fn mixed_system_eliminates_3d_density_ratio_1000_moving_walls() {
     check_mixed_eliminates::<3>(&scene_text(3, true, Some("[0.0, 0.0, 0.2]")));
 }
 
-/// Solves each step's mixed system exactly, starting from the carried pressure, and records the
-/// start's residual against that of the start consistent with `uⁿ` alone.
-struct CarryingDense(std::sync::Arc<std::sync::Mutex<Vec<(f64, f64)>>>);
-
-impl LinearSolver for CarryingDense {
-    fn name(&self) -> String {
-        "dense-mixed-carrying".into()
-    }
-    fn needs_pressure_coupling(&self) -> bool {
-        true
-    }
-    fn solves_mixed(&self) -> bool {
-        true
-    }
-    fn carries_pressure(&self) -> bool {
-        true
-    }
-    fn solve(&mut self, _: &VelocitySystem, _: &mut [f64]) -> Result<SolveReport, SolverError> {
-        Err(SolverError::Backend("mixed only".into()))
-    }
-    fn solve_mixed(
-        &mut self,
-        sys: &MixedSystem,
-        y: &mut [f64],
-    ) -> Result<SolveReport, SolverError> {
-        // the carried start moves q only: the consistent one is rebuilt from its velocities
-        let mut u = vec![0.0; sys.n_u];
-        sys.velocities(y, &mut u);
-        let mut consistent = vec![];
-        sys.scaled_guess(&u, &mut consistent);
-        self.0
-            .lock()
-            .unwrap()
-            .push((sys.relative_residual(y), sys.relative_residual(&consistent)));
-        DenseMixed.solve_mixed(sys, y)
-    }
-}
-
 /// The carried start (`CarriedPressure`) lies on a line through the consistent start, at least
 /// residual: never further from the answer than the consistent start, and, where sound waves
 /// carry the pressure (`κ Δt / λ = 0.1` here, as in the bubble scenes), at least ten times
 /// closer from the third step on (measured: 30–150×). What it carries is the pressure of
 /// method.md §4 that the solve left.
 fn check_carried_start<const D: usize>(text: &str) {
-    let starts = std::sync::Arc::new(std::sync::Mutex::new(vec![]));
+    let starts = Starts::default();
     let mut sim = Simulation::<D>::new(
         scene(text),
-        Box::new(CarryingDense(starts.clone())),
+        Box::new(DenseMixed(Some(starts.clone()))),
         SimulationOptions::default(),
     );
     for _ in 0..6 {
