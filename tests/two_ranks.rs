@@ -998,8 +998,7 @@ fn bench_under_mpirun_splits_each_strategy_and_reports_once() {
 
 /// A distributed `S` gets the lattice's pressure modes in 2D as on one process (each rank its
 /// own rows, orthonormalised over both), with plain aggregation on a graph squared at every
-/// level, as `-ksp_view` shows, and
-/// `-mphflow_near_null none` leaves them out.
+/// level, as `-ksp_view` shows, and `-mphflow_near_null none` leaves them out.
 #[test]
 fn a_distributed_s_gets_the_lattice_modes_in_2d() {
     let scene = scene_path();
