@@ -403,11 +403,21 @@ fn check_carried_start<const D: usize>(text: &str) {
 
 /// [`scene_text`] nearly incompressible: `λ Δt / (ρ l²) = 100` (`bubble_rise`: 250 at spacing
 /// 0.02), `κ Δt / λ = 0.1` as before.
-fn stiff(text: String) -> String {
-    text.replace("bulk_modulus = 1.0e5", "bulk_modulus = 1.0e8")
-        .replace("bulk_viscosity = 1.0e3", "bulk_viscosity = 1.0e6")
-        .replace("bulk_modulus = 1.0e3", "bulk_modulus = 1.0e6")
-        .replace("bulk_viscosity = 1.0e1", "bulk_viscosity = 1.0e4")
+/// Each replacement must find its line, so that a change of the scene cannot leave it soft.
+fn stiff(mut text: String) -> String {
+    for (from, to) in [
+        ("bulk_modulus = 1.0e5", "bulk_modulus = 1.0e8"),
+        ("bulk_viscosity = 1.0e3", "bulk_viscosity = 1.0e6"),
+        ("bulk_modulus = 1.0e3", "bulk_modulus = 1.0e6"),
+        ("bulk_viscosity = 1.0e1", "bulk_viscosity = 1.0e4"),
+    ] {
+        assert!(
+            text.contains(from),
+            "the scene no longer sets `{from}`:\n{text}"
+        );
+        text = text.replace(from, to);
+    }
+    text
 }
 
 #[test]

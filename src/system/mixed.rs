@@ -525,7 +525,10 @@ impl MixedSystem {
 ///
 /// So the solve starts from the point on the line through both starts with the least scaled
 /// residual `‖Dₛ(b − 𝒜 y)‖`, the norm the solve's stopping test uses (two products with `𝒜`;
-/// over ranks, the two dot products are summed so that every rank takes the same point). A
+/// over ranks, the two dot products are summed so that every rank takes the same point; a
+/// rank's ghost carriers are not brought up to date with their owners' moved `q`, which alone
+/// goes into the solve, so near a rank's border the residual that picks the point is
+/// approximate). A
 /// carrier without a `Ψ_kⁿ` (it just became one, or moved to another rank) keeps the first
 /// start in both. It is a start only: the answer is the same to the solve's tolerance. A run
 /// resumed from a checkpoint, which does not hold `Ψ`, starts its first step from the first.
